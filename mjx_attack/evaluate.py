@@ -1,0 +1,179 @@
+"""The evaluator: P candidate perturbations × M rollouts in one jitted MJX step loop.
+
+All P×M rollouts are flattened into one batch, vmapped, and stepped together by
+a single ``lax.scan`` over the horizon. Only reductions leave the loop (returns,
+episode lengths, divergence flags), never trajectories.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env
+from flax import struct
+
+from mjx_attack.perturb import perturb_action, validate_perturbations
+
+Policy = Callable[[jax.Array], jax.Array]  # observation [N_s] -> action [N_a]
+
+
+@struct.dataclass
+class Evaluation:
+  """Scores of P candidates over M rollouts each.
+
+  Attributes:
+    mean_return: [P] mean cumulative reward over the M rollouts (paper Eq. 7);
+      NaN for a candidate any of whose rollouts diverged.
+    returns: [P, M] cumulative reward of each rollout, up to termination,
+      divergence or the horizon.
+    lengths: [P, M] steps survived (== horizon for a rollout that never fell).
+    diverged: [P, M] True where the simulation produced NaN/inf while alive.
+    mean_speed: [P, M] mean forward (+x) velocity in m/s over the steps survived.
+    horizon: T, the steps each rollout was given (static).
+  """
+
+  mean_return: jax.Array
+  returns: jax.Array
+  lengths: jax.Array
+  diverged: jax.Array
+  mean_speed: jax.Array
+  horizon: int = struct.field(pytree_node=False, kw_only=True)
+
+  @property
+  def fell(self) -> jax.Array:
+    """[P, M] True where the episode terminated (torso left the healthy range)."""
+    return (self.lengths < self.horizon) & ~self.diverged
+
+
+def check_policy(env: Env, policy: Policy) -> None:
+  """Raises ValueError if ``policy`` does not map env observations to env actions."""
+  obs = jax.ShapeDtypeStruct((env.observation_size,), jnp.float32)
+  try:
+    action = jax.eval_shape(policy, obs)
+  except Exception as error:  # the policy's own shape error, re-raised with context
+    raise ValueError(
+        f"policy cannot take this env's observation of size {env.observation_size}: {error}"
+    ) from error
+  if getattr(action, "shape", None) != (env.action_size,):
+    raise ValueError(
+        f"policy returns actions of shape {getattr(action, 'shape', action)}, "
+        f"but the env has {env.action_size} actuators"
+    )
+
+
+def _validate_sizes(num_rollouts: int, horizon: int, chunk_size: int | None) -> None:
+  if not isinstance(num_rollouts, int) or num_rollouts < 1:
+    raise ValueError(f"num_rollouts (M) must be an integer >= 1, got {num_rollouts!r}")
+  if not isinstance(horizon, int) or horizon < 1:
+    raise ValueError(f"horizon (T) must be an integer >= 1, got {horizon!r}")
+  if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
+    raise ValueError(f"chunk_size must be an integer >= 1 or None, got {chunk_size!r}")
+
+
+def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key: jax.Array):
+  """One perturbed episode; returns (return, length, diverged, summed x-velocity)."""
+  state = env.reset(reset_key)
+
+  def step(carry, _):
+    state, alive, total, length, diverged, speed = carry
+    action = policy(state.obs)
+    state = env.step(state, perturb_action(action, delta))
+    finite = jnp.isfinite(state.reward) & jnp.all(jnp.isfinite(state.obs))
+    counted = alive & finite
+    total = total + jnp.where(counted, state.reward, 0.0)
+    length = length + counted.astype(jnp.int32)
+    speed = speed + jnp.where(counted, state.metrics["x_velocity"], 0.0)
+    diverged = diverged | (alive & ~finite)
+    alive = counted & (state.done == 0)
+    return (state, alive, total, length, diverged, speed), None
+
+  zero = jnp.float32(0)
+  init = (state, jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero)
+  (_, _, total, length, diverged, speed), _ = jax.lax.scan(step, init, None, length=horizon)
+  return total, length, diverged, speed
+
+
+def evaluate_perturbations(
+    key: jax.Array,
+    env: Env,
+    policy: Policy,
+    deltas: jax.Array,
+    *,
+    num_rollouts: int,
+    horizon: int,
+    common_random_numbers: bool = True,
+    chunk_size: int | None = None,
+) -> Evaluation:
+  """Scores candidate perturbations by their mean cumulative perturbed reward.
+
+  A pure function of its array arguments: callers may ``jax.jit`` it (with
+  ``env``, ``policy`` and the keyword sizes static, e.g. through
+  :func:`make_fitness`), vmap it or call it inside their own scan.
+
+  Args:
+    key: PRNG key for the initial states.
+    env: a Brax env (see :func:`mjx_attack.envs.make_env`).
+    policy: deterministic policy, observation [N_s] -> torque signal [N_a].
+    deltas: [P, N_a] candidate perturbations δ (a' = a + δ⊙a).
+    num_rollouts: M, rollouts per candidate.
+    horizon: T, steps per rollout (episodes end earlier on a fall).
+    common_random_numbers: if True (default) every candidate is scored on the
+      same M initial states, so differences between candidates are not reset
+      noise; if False each of the P×M rollouts draws its own initial state.
+    chunk_size: if set, at most this many rollouts are stepped at once (a
+      ``lax.map`` over chunks), bounding device memory for very large P×M.
+
+  Returns:
+    An :class:`Evaluation` with [P] means and [P, M] per-rollout results.
+  """
+  _validate_sizes(num_rollouts, horizon, chunk_size)
+  deltas = validate_perturbations(deltas, env.action_size)
+  num_candidates = deltas.shape[0]
+  flat_count = num_candidates * num_rollouts
+  if common_random_numbers:
+    reset_keys = jnp.tile(jax.random.split(key, num_rollouts), (num_candidates, 1))
+  else:
+    reset_keys = jax.random.split(key, flat_count)
+  flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)  # [P*M, N_a], candidate-major
+
+  def rollout(args):
+    return _rollout(env, policy, horizon, *args)
+
+  if chunk_size is None or chunk_size >= flat_count:
+    flat = jax.vmap(rollout)((flat_deltas, reset_keys))
+  else:
+    flat = jax.lax.map(rollout, (flat_deltas, reset_keys), batch_size=chunk_size)
+
+  returns, lengths, diverged, speed_sum = (x.reshape(num_candidates, num_rollouts) for x in flat)
+  mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
+  mean_speed = speed_sum / jnp.maximum(lengths, 1)
+  return Evaluation(mean, returns, lengths, diverged, mean_speed, horizon=horizon)
+
+
+def make_fitness(
+    env: Env,
+    policy: Policy,
+    *,
+    num_rollouts: int,
+    horizon: int,
+    common_random_numbers: bool = True,
+    chunk_size: int | None = None,
+) -> Callable[[jax.Array, jax.Array], Evaluation]:
+  """Closes the evaluator over a robot, a policy and sizes: ``fitness(key, deltas)``.
+
+  Checks the policy against the env once, here, so a mismatched action size is
+  a clear error before anything is compiled.
+  """
+  _validate_sizes(num_rollouts, horizon, chunk_size)
+  check_policy(env, policy)
+
+  def fitness(key: jax.Array, deltas: jax.Array) -> Evaluation:
+    return evaluate_perturbations(
+        key, env, policy, deltas,
+        num_rollouts=num_rollouts, horizon=horizon,
+        common_random_numbers=common_random_numbers, chunk_size=chunk_size,
+    )
+
+  return fitness

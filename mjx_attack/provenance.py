@@ -1,0 +1,96 @@
+"""Self-describing results: versions, device, commit, and atomic writes."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import subprocess
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numpy")
+
+
+def versions() -> dict[str, str]:
+  """Installed versions of the packages a result depends on."""
+  found = {"python": platform.python_version()}
+  for name in _PACKAGES:
+    try:
+      found[name] = metadata.version(name)
+    except metadata.PackageNotFoundError:
+      found[name] = "not installed"
+  return found
+
+
+def device_info() -> dict[str, Any]:
+  """The JAX backend and the first device's kind, e.g. {'backend': 'gpu', 'kind': 'NVIDIA H100 80GB HBM3'}."""
+  device = jax.devices()[0]
+  return {"backend": jax.default_backend(), "kind": device.device_kind, "count": jax.device_count()}
+
+
+def git_commit() -> str:
+  """The repository's HEAD commit (with '-dirty' if the tree has changes), or 'unknown'."""
+  root = Path(__file__).resolve().parents[1]
+  try:
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+    ).stdout.strip()
+    return commit + ("-dirty" if dirty else "")
+  except (OSError, subprocess.CalledProcessError):
+    return os.environ.get("MJX_ATTACK_COMMIT", "unknown")
+
+
+def provenance() -> dict[str, Any]:
+  """Everything a result needs to say where it came from."""
+  return {
+      "versions": versions(),
+      "device": device_info(),
+      "commit": git_commit(),
+      "host": platform.node(),
+      "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+  }
+
+
+def to_jsonable(value: Any) -> Any:
+  """Arrays to lists, NaN/inf to None (JSON has neither), tuples to lists, recursively."""
+  if isinstance(value, dict):
+    return {str(k): to_jsonable(v) for k, v in value.items()}
+  if isinstance(value, (list, tuple)):
+    return [to_jsonable(v) for v in value]
+  if isinstance(value, (jax.Array, np.ndarray, np.generic)):
+    return to_jsonable(np.asarray(value).tolist())
+  if isinstance(value, float) and not np.isfinite(value):
+    return None
+  if isinstance(value, Path):
+    return str(value)
+  return value
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+  """Writes ``text`` to ``path`` via a temp file in the same folder and a rename."""
+  path = Path(path)
+  fd, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+  try:
+    with os.fdopen(fd, "w") as handle:
+      handle.write(text)
+      handle.flush()
+      os.fsync(handle.fileno())
+    os.replace(temp, path)
+  except BaseException:
+    Path(temp).unlink(missing_ok=True)
+    raise
+
+
+def write_json(path: str | Path, payload: dict) -> None:
+  """Atomically writes ``payload`` as indented JSON."""
+  write_atomic(path, json.dumps(to_jsonable(payload), indent=2, allow_nan=False) + "\n")
