@@ -1,0 +1,43 @@
+# mjx_attack: every command a reader needs, on CPU or on the GPU machine.
+PY ?= python3
+VENV ?= .venv
+PIP_INSTALL = $(VENV)/bin/pip install -q
+
+.PHONY: setup demo test test-all policies bench bench-quick reproduce clean
+
+setup: $(VENV)/.installed
+$(VENV)/.installed: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(PIP_INSTALL) --upgrade pip
+	$(PIP_INSTALL) -e ".[test]"
+	touch $@
+
+demo: setup            ## the main job on the embedded CPU default (shipped Ant policy)
+	$(VENV)/bin/python -m mjx_attack.run
+
+test: setup            ## the fast CPU test suite (what CI runs)
+	$(VENV)/bin/python -m pytest -q
+
+test-all: setup        ## every test, slow ones included
+	MJX_ATTACK_SLOW=1 $(VENV)/bin/python -m pytest -q
+
+# --- GPU targets: run where `python3` already has the dependencies ---------------
+policies:              ## train both victim policies with Brax PPO (GPU, ~7 min)
+	$(PY) -m mjx_attack.train --env ant
+	$(PY) -m mjx_attack.train --env humanoid
+
+bench:                 ## all benchmarks at paper sizes (GPU)
+	$(PY) -m benchmarks.engine
+	$(PY) -m benchmarks.generation
+	$(PY) -m benchmarks.scaling
+
+bench-quick:           ## the same at toy sizes (CPU smoke test)
+	$(PY) -m benchmarks.engine --quick
+	$(PY) -m benchmarks.generation --quick
+	$(PY) -m benchmarks.scaling --quick
+
+reproduce:             ## regenerate the paper's figures and table (GPU, ~15 min)
+	$(PY) -m mjx_attack.experiments.reproduce
+
+clean:
+	rm -rf $(VENV) .pytest_cache runs
