@@ -57,8 +57,9 @@ def contact_cost(sys: mjx.Model, data: mjx.Data, config: RewardConfig) -> jax.Ar
   if config.contact_cost_weight == 0:
     return jnp.zeros(())
   data = mjx.rne_postconstraint(sys, data)
+  cfrc_ext = getattr(data, "_impl", data).cfrc_ext  # mjx >= 3.4 keeps it in _impl
   low, high = config.contact_force_range
-  forces = jnp.clip(data.cfrc_ext[1:], low, high)
+  forces = jnp.clip(cfrc_ext[1:], low, high)
   return config.contact_cost_weight * jnp.sum(jnp.square(forces))
 
 

@@ -1,0 +1,32 @@
+"""The paper's three black-box searches behind one pure ``init / ask / tell`` interface."""
+
+from mjx_attack.search.base import BestSoFar, SearchMethod, sanitize_fitness
+from mjx_attack.search.de import PAPER_POPULATION_SIZE, DEConfig, DEState, make_de
+from mjx_attack.search.driver import Budget, SearchResult, make_chunk, run_search
+from mjx_attack.search.fd import FDConfig, FDState, make_fd
+from mjx_attack.search.random_search import RandomSearchConfig, RandomSearchState, make_random_search
+
+METHODS = ("random", "de", "fd")
+
+
+def make_method(name: str, dimension: int, epsilon: float, *, population_size: int = 120,
+                batch_size: int | None = None, fd_step: float = 0.05, fd_learning_rate: float = 0.05) -> SearchMethod:
+  """Builds a method by name with the paper's defaults.
+
+  ``batch_size`` for random search defaults to 2·NP, the candidates one DE
+  generation scores, so the methods advance at the same cost per generation.
+  """
+  if name == "de":
+    return make_de(dimension, DEConfig(epsilon, population_size))
+  if name == "random":
+    return make_random_search(dimension, RandomSearchConfig(epsilon, batch_size or 2 * population_size))
+  if name == "fd":
+    return make_fd(dimension, FDConfig(epsilon, fd_step, fd_learning_rate))
+  raise ValueError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
+
+
+__all__ = [
+    "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "DEConfig", "DEState", "FDConfig", "FDState",
+    "RandomSearchConfig", "RandomSearchState", "SearchMethod", "SearchResult", "make_chunk", "make_de",
+    "make_fd", "make_method", "make_random_search", "run_search", "sanitize_fitness",
+]

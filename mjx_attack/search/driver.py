@@ -1,0 +1,227 @@
+"""Runs a search method against an objective under a budget, in jitted chunks.
+
+A generation is ask → evaluate → tell. ``generations_per_chunk`` generations run
+inside one jitted ``lax.scan``; between chunks the host checks the budget,
+reports progress and may checkpoint. Generation g draws its randomness from
+``fold_in(key, g)``, so a run's result does not depend on how it was chunked,
+interrupted or resumed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_attack.evaluate import Evaluation
+from mjx_attack.search.base import SearchMethod
+
+Objective = Callable[[jax.Array, jax.Array], "jax.Array | Evaluation"]  # (key, [B, D]) -> [B]
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+  """When to stop; the first limit reached ends the search (at least one is required).
+
+  ``max_seconds`` counts search time after compilation and is checked between
+  chunks, so a run may overshoot it by up to one chunk.
+  """
+
+  max_generations: int | None = None
+  max_evaluations: int | None = None  # candidates scored
+  max_rollouts: int | None = None  # candidates × M
+  max_env_steps: int | None = None  # candidates × M × T (steps simulated)
+  max_seconds: float | None = None
+
+  def __post_init__(self):
+    values = dataclasses.asdict(self)
+    if all(v is None for v in values.values()):
+      raise ValueError("a budget needs at least one limit (generations, evaluations, rollouts, env steps or seconds)")
+    for name, value in values.items():
+      if value is not None and not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+        raise ValueError(f"budget {name} must be a positive number, got {value!r}")
+
+  def generation_limit(self, evaluations_per_generation: int) -> int | None:
+    """The generation count implied by the count limits (None if only seconds)."""
+    limits = [self.max_generations]
+    if self.max_evaluations is not None:
+      limits.append(math.ceil(self.max_evaluations / evaluations_per_generation))
+    limits = [limit for limit in limits if limit is not None]
+    return int(min(limits)) if limits else None
+
+
+@struct.dataclass
+class GenerationLog:
+  best_fitness: jax.Array  # best-so-far after this generation
+  generation_best: jax.Array  # lowest fitness scored in this generation
+  num_diverged: jax.Array  # rollouts that diverged in this generation
+
+
+@dataclasses.dataclass
+class SearchResult:
+  """What a search returns: the best δ, its fitness, the final state, and the history.
+
+  ``history`` maps names to per-generation numpy arrays: generation,
+  best_fitness, generation_best, num_diverged, evaluations, rollouts, env_steps
+  (cumulative) and elapsed_s (search seconds, interpolated inside a chunk).
+  """
+
+  best_params: np.ndarray
+  best_fitness: float
+  state: Any
+  history: dict[str, np.ndarray]
+  stopped_by: str
+  compile_seconds: float
+  search_seconds: float
+
+
+def _fitness_and_divergence(result) -> tuple[jax.Array, jax.Array]:
+  if isinstance(result, Evaluation):
+    return result.mean_return, jnp.sum(result.diverged)
+  return jnp.asarray(result), jnp.int32(0)
+
+
+def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk: int):
+  """A jitted ``(state, key, first_generation, generation_limit) -> (state, logs)``.
+
+  Runs ``generations_per_chunk`` generations in one ``lax.scan``; generations at
+  or past ``generation_limit`` (a traced value) are skipped by ``lax.cond``, so
+  a budget that ends mid-chunk costs no recompilation.
+  """
+
+  def generation(state, key):
+    ask_key, eval_key = jax.random.split(key)
+    candidates, state = method.ask(ask_key, state)
+    fitness, diverged = _fitness_and_divergence(objective(eval_key, candidates))
+    state = method.tell(state, candidates, fitness)
+    log = GenerationLog(state.best.fitness, jnp.min(jnp.where(jnp.isnan(fitness), jnp.inf, fitness)), diverged)
+    return state, log
+
+  def skip(state, key):
+    del key
+    return state, GenerationLog(state.best.fitness, jnp.float32(jnp.inf), jnp.int32(0))
+
+  def chunk(state, key, first_generation, generation_limit):
+    def body(state, g):
+      key_g = jax.random.fold_in(key, g)
+      return jax.lax.cond(g < generation_limit, generation, skip, state, key_g)
+
+    generations = first_generation + jnp.arange(generations_per_chunk)
+    return jax.lax.scan(body, state, generations)
+
+  return jax.jit(chunk)
+
+
+def run_search(
+    method: SearchMethod,
+    objective: Objective,
+    key: jax.Array,
+    budget: Budget,
+    *,
+    generations_per_chunk: int = 10,
+    rollouts_per_candidate: int = 1,
+    steps_per_rollout: int = 1,
+    initial: dict | None = None,
+    on_chunk: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> SearchResult:
+  """Minimizes ``objective`` with ``method`` until ``budget`` is spent.
+
+  Args:
+    method: a :class:`SearchMethod` (random search, DE or FD).
+    objective: ``(key, candidates [B, D]) -> fitness [B]`` or an
+      :class:`~mjx_attack.evaluate.Evaluation` (its NaN means count as +inf).
+    key: the run's PRNG key; generation g uses ``fold_in(key, g)``.
+    budget: when to stop.
+    generations_per_chunk: generations per jitted call (progress granularity).
+    rollouts_per_candidate / steps_per_rollout: M and T, to count rollouts and
+      env steps for the budget and the history (1 for a plain function).
+    initial: a snapshot from :func:`snapshot` (a resumed run) or None.
+    on_chunk: called after every chunk with the current snapshot (progress,
+      checkpoints). Library code never prints; the CLI passes a callback.
+    should_stop: polled after every chunk; True ends the run early ('interrupted').
+
+  Returns:
+    A :class:`SearchResult`.
+  """
+  if not isinstance(generations_per_chunk, int) or generations_per_chunk < 1:
+    raise ValueError(f"generations_per_chunk must be an integer >= 1, got {generations_per_chunk!r}")
+  init_key, run_key = jax.random.split(key)
+  per_generation = method.batch_size
+  limit = budget.generation_limit(per_generation)
+  for count_limit, per in ((budget.max_rollouts, rollouts_per_candidate),
+                           (budget.max_env_steps, rollouts_per_candidate * steps_per_rollout)):
+    if count_limit is not None:
+      by_count = math.ceil(count_limit / (per_generation * per))
+      limit = by_count if limit is None else min(limit, by_count)
+
+  if initial is None:
+    state = method.init(init_key)
+    generation, elapsed, logs = 0, 0.0, {"best_fitness": [], "generation_best": [], "num_diverged": [], "elapsed_s": []}
+  else:
+    state, generation, elapsed = initial["state"], int(initial["generation"]), float(initial["elapsed_s"])
+    logs = {name: list(values) for name, values in initial["logs"].items()}
+
+  chunk = make_chunk(method, objective, generations_per_chunk)
+  compile_start = time.perf_counter()
+  compiled = chunk.lower(state, run_key, jnp.int32(generation), jnp.int32(0)).compile()
+  compile_seconds = time.perf_counter() - compile_start
+
+  def snapshot() -> dict:
+    return {"state": state, "generation": generation, "elapsed_s": elapsed, "logs": logs}
+
+  stopped_by = "budget"
+  while True:
+    if limit is not None and generation >= limit:
+      stopped_by = "generations" if limit == budget.max_generations else "count budget"
+      break
+    if budget.max_seconds is not None and elapsed >= budget.max_seconds:
+      stopped_by = "seconds"
+      break
+    if should_stop is not None and should_stop():
+      stopped_by = "interrupted"
+      break
+    chunk_limit = generation + generations_per_chunk if limit is None else min(limit, generation + generations_per_chunk)
+    start = time.perf_counter()
+    state, chunk_logs = compiled(state, run_key, jnp.int32(generation), jnp.int32(chunk_limit))
+    chunk_logs = jax.device_get(chunk_logs)
+    seconds = time.perf_counter() - start
+    done = chunk_limit - generation
+    for i in range(done):
+      logs["best_fitness"].append(float(chunk_logs.best_fitness[i]))
+      logs["generation_best"].append(float(chunk_logs.generation_best[i]))
+      logs["num_diverged"].append(int(chunk_logs.num_diverged[i]))
+      logs["elapsed_s"].append(elapsed + seconds * (i + 1) / done)
+    generation, elapsed = chunk_limit, elapsed + seconds
+    if on_chunk is not None:
+      on_chunk(snapshot())
+
+  history = history_arrays(logs, per_generation, rollouts_per_candidate, steps_per_rollout)
+  best = jax.device_get(state.best)
+  return SearchResult(
+      np.asarray(best.params), float(best.fitness), state, history, stopped_by, compile_seconds, elapsed
+  )
+
+
+def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int) -> dict:
+  """Per-generation logs as numpy arrays, with cumulative evaluation counts."""
+  count = len(logs["best_fitness"])
+  generations = np.arange(1, count + 1)
+  evaluations = generations * per_generation
+  return {
+      "generation": generations,
+      "best_fitness": np.asarray(logs["best_fitness"], np.float64),
+      "generation_best": np.asarray(logs["generation_best"], np.float64),
+      "num_diverged": np.asarray(logs["num_diverged"], np.int64),
+      "evaluations": evaluations,
+      "rollouts": evaluations * rollouts_per_candidate,
+      "env_steps": evaluations * rollouts_per_candidate * steps_per_rollout,
+      "elapsed_s": np.asarray(logs["elapsed_s"], np.float64),
+  }

@@ -1,0 +1,73 @@
+"""The robots: names, sizes, reward definitions, and MJX against MuJoCo C."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_attack.envs import ENV_NAMES, actuator_names, make_env
+from mjx_attack.envs.ant import ANT_REWARD
+from mjx_attack.envs.humanoid import HUMANOID_REWARD
+
+
+def test_registry_and_unknown_env():
+  assert ENV_NAMES == ("ant", "humanoid")
+  with pytest.raises(ValueError, match="unknown env 'hopper'"):
+    make_env("hopper")
+
+
+def test_paper_reward_weights():
+  # Eq. 12 and Eq. 13 of the paper.
+  assert (ANT_REWARD.forward_weight, ANT_REWARD.ctrl_cost_weight, ANT_REWARD.contact_cost_weight,
+          ANT_REWARD.healthy_reward) == (1.0, 0.5, 0.5e-3, 1.0)
+  assert (HUMANOID_REWARD.forward_weight, HUMANOID_REWARD.ctrl_cost_weight,
+          HUMANOID_REWARD.contact_cost_weight, HUMANOID_REWARD.healthy_reward) == (3.0, 0.1, 0.5e-6, 5.0)
+  with pytest.raises(ValueError, match="ctrl_cost_weight"):
+    make_env("ant", ctrl_cost_weight=-1.0)
+
+
+def test_actuator_names_follow_the_mjcf(ant_env):
+  assert actuator_names(ant_env) == ("hip_4", "ankle_4", "hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3")
+  assert ant_env.action_size == 8 and ant_env.observation_size == 27
+
+
+def test_humanoid_sizes_and_names():
+  env = make_env("humanoid")
+  names = actuator_names(env)
+  assert env.action_size == 17 and len(names) == 17
+  assert names[:3] == ("abdomen_y", "abdomen_z", "abdomen_x") and names[-1] == "left_elbow"
+
+
+def test_ant_step_matches_mujoco_c_and_its_reward_terms(ant_env):
+  """One env step (5 physics substeps) against MuJoCo C with the same solver options."""
+  state = jax.jit(ant_env.reset)(jax.random.PRNGKey(3))
+  ctrl = jnp.linspace(-0.9, 0.9, 8)
+  steps = 4
+  step = jax.jit(ant_env.step)
+  mjx_state = state
+  for _ in range(steps):
+    mjx_state = step(mjx_state, ctrl)
+
+  model = ant_env.sys.mj_model
+  model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+  model.opt.iterations = int(ant_env.sys.opt.iterations)
+  model.opt.ls_iterations = int(ant_env.sys.opt.ls_iterations)
+  model.opt.disableflags = int(ant_env.sys.opt.disableflags)
+  data = mujoco.MjData(model)
+  data.qpos[:] = np.asarray(state.pipeline_state.qpos)
+  data.qvel[:] = np.asarray(state.pipeline_state.qvel)
+  data.ctrl[:] = np.asarray(ctrl)
+  for _ in range(steps):
+    for _ in range(ant_env._n_frames):
+      mujoco.mj_step(model, data)
+    mujoco.mj_forward(model, data)
+  np.testing.assert_allclose(np.asarray(mjx_state.pipeline_state.qpos), data.qpos, atol=2e-3)
+
+  # Reward of the last step from its terms, with the contact cost recomputed by MuJoCo C.
+  mujoco.mj_rnePostConstraint(model, data)
+  contact = 0.5e-3 * np.sum(np.square(np.clip(data.cfrc_ext[1:], -1, 1)))
+  np.testing.assert_allclose(-float(mjx_state.metrics["reward_contact"]), contact, rtol=0.05, atol=1e-4)
+  expected = (float(mjx_state.metrics["x_velocity"]) - 0.5 * float(jnp.sum(ctrl**2))
+              + float(mjx_state.metrics["reward_contact"]) + 1.0)
+  np.testing.assert_allclose(float(mjx_state.reward), expected, rtol=1e-5)

@@ -1,0 +1,112 @@
+"""The batched evaluator against a plain step-by-step loop over the same keys."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_attack.envs import make_env
+from mjx_attack.evaluate import check_policy, evaluate_perturbations, make_fitness
+from mjx_attack.perturb import perturb_action
+
+M, T = 3, 10
+
+
+def reference_returns(env, policy, delta, key, num_rollouts, horizon):
+  """A plain Python loop: reset, step until done or T, sum rewards; no vmap, no scan, no masks."""
+  reset, step = jax.jit(env.reset), jax.jit(env.step)
+  returns, lengths = [], []
+  for reset_key in jax.random.split(key, num_rollouts):
+    state, total, length = reset(reset_key), 0.0, 0
+    for _ in range(horizon):
+      state = step(state, perturb_action(policy(state.obs), delta))
+      total += float(state.reward)
+      length += 1
+      if float(state.done) > 0:
+        break
+    returns.append(total)
+    lengths.append(length)
+  return np.array(returns), np.array(lengths)
+
+
+@pytest.fixture(scope="module")
+def fitness(ant_env, random_ant_policy):
+  return jax.jit(make_fitness(ant_env, random_ant_policy, num_rollouts=M, horizon=T))
+
+
+@pytest.fixture(scope="module")
+def deltas():
+  return jnp.stack([jnp.zeros(8), jnp.full(8, 0.3), jnp.linspace(-0.5, 0.5, 8), jnp.zeros(8)])
+
+
+@pytest.fixture(scope="module")
+def evaluation(fitness, deltas):
+  return fitness(jax.random.PRNGKey(11), deltas)
+
+
+def test_batched_matches_plain_loop(ant_env, random_ant_policy, deltas, evaluation):
+  for p in (0, 2):  # δ = 0 (the unperturbed rollout) and a mixed-sign δ
+    returns, lengths = reference_returns(ant_env, random_ant_policy, deltas[p], jax.random.PRNGKey(11), M, T)
+    np.testing.assert_allclose(np.asarray(evaluation.returns[p]), returns, rtol=1e-4, atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(evaluation.lengths[p]), lengths)
+  np.testing.assert_allclose(np.asarray(evaluation.mean_return), np.asarray(evaluation.returns).mean(1), rtol=1e-6)
+  assert not bool(jnp.any(evaluation.diverged))
+
+
+def test_common_random_numbers_give_identical_returns_for_identical_candidates(evaluation):
+  np.testing.assert_array_equal(np.asarray(evaluation.returns[0]), np.asarray(evaluation.returns[3]))
+  # ... and the perturbation does change the outcome on those same states.
+  assert not np.allclose(np.asarray(evaluation.returns[0]), np.asarray(evaluation.returns[1]))
+
+
+def test_independent_states_differ_and_chunking_changes_nothing(ant_env, random_ant_policy, deltas, evaluation):
+  independent = evaluate_perturbations(
+      jax.random.PRNGKey(11), ant_env, random_ant_policy, deltas[:1].repeat(2, 0),
+      num_rollouts=M, horizon=T, common_random_numbers=False)
+  assert not np.allclose(np.asarray(independent.returns[0]), np.asarray(independent.returns[1]))
+  chunked = evaluate_perturbations(
+      jax.random.PRNGKey(11), ant_env, random_ant_policy, deltas, num_rollouts=M, horizon=T, chunk_size=5)
+  np.testing.assert_allclose(np.asarray(chunked.returns), np.asarray(evaluation.returns), rtol=1e-5, atol=1e-4)
+
+
+def test_termination_is_masked(random_ant_policy):
+  """With a healthy range the torso soon leaves, episodes end early and stop scoring."""
+  env = make_env("ant", healthy_z_range=(0.2, 0.62))
+  key = jax.random.PRNGKey(5)
+  evaluation = evaluate_perturbations(key, env, random_ant_policy, jnp.zeros((1, 8)), num_rollouts=M, horizon=T)
+  returns, lengths = reference_returns(env, random_ant_policy, jnp.zeros(8), key, M, T)
+  assert np.all(lengths < T)  # every episode terminated: masking is exercised
+  np.testing.assert_array_equal(np.asarray(evaluation.lengths[0]), lengths)
+  np.testing.assert_allclose(np.asarray(evaluation.returns[0]), returns, rtol=1e-4, atol=1e-3)
+  assert bool(jnp.all(evaluation.fell))
+
+
+def test_nonfinite_rollouts_are_flagged_not_scored(ant_env, random_ant_policy):
+  # A δ so large that the squared torque signal overflows float32: the reward is -inf.
+  deltas = jnp.stack([jnp.zeros(8), jnp.full(8, 3e19)])
+  evaluation = evaluate_perturbations(
+      jax.random.PRNGKey(0), ant_env, random_ant_policy, deltas, num_rollouts=2, horizon=4)
+  assert not bool(jnp.any(evaluation.diverged[0])) and bool(jnp.all(evaluation.diverged[1]))
+  assert np.isfinite(float(evaluation.mean_return[0])) and np.isnan(float(evaluation.mean_return[1]))
+  assert np.all(np.isfinite(np.asarray(evaluation.returns)))  # never a NaN/inf score leaks
+
+  nan_policy = lambda obs: jnp.full((8,), jnp.nan)
+  evaluation = evaluate_perturbations(
+      jax.random.PRNGKey(0), ant_env, nan_policy, jnp.zeros((1, 8)), num_rollouts=2, horizon=4)
+  assert bool(jnp.all(evaluation.diverged)) and np.all(np.asarray(evaluation.lengths) == 0)
+
+
+def test_invalid_inputs_raise_clear_errors(ant_env, random_ant_policy):
+  with pytest.raises(ValueError, match="num_rollouts"):
+    make_fitness(ant_env, random_ant_policy, num_rollouts=0, horizon=T)
+  with pytest.raises(ValueError, match="horizon"):
+    make_fitness(ant_env, random_ant_policy, num_rollouts=M, horizon=-1)
+  with pytest.raises(ValueError, match="chunk_size"):
+    make_fitness(ant_env, random_ant_policy, num_rollouts=M, horizon=T, chunk_size=0)
+  with pytest.raises(ValueError, match="8 actuators"):
+    check_policy(ant_env, lambda obs: jnp.zeros(17))
+  with pytest.raises(ValueError, match="observation of size 27"):
+    check_policy(ant_env, lambda obs: jnp.zeros((244, 8)).T @ obs[:244].reshape(244))
+  with pytest.raises(ValueError, match=r"shape \[P, 8\]"):
+    evaluate_perturbations(jax.random.PRNGKey(0), ant_env, random_ant_policy, jnp.zeros((2, 3)),
+                           num_rollouts=M, horizon=T)
