@@ -1,0 +1,59 @@
+"""Shared benchmark plumbing: timing with compile apart, results JSON + markdown."""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+
+from mjx_attack import provenance
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+  p = argparse.ArgumentParser(description=description)
+  p.add_argument("--quick", action="store_true", help="toy sizes for a CPU smoke test")
+  p.add_argument("--repeats", type=int, default=None, help="timed repeats after the warm-up")
+  p.add_argument("--out", type=Path, default=RESULTS_DIR, help="folder for the JSON and markdown")
+  return p
+
+
+def time_compiled(fn: Callable, *args, repeats: int) -> dict:
+  """Compiles ``jax.jit(fn)`` for ``args`` (timed apart), then times ``repeats`` runs."""
+  jitted = jax.jit(fn)
+  start = time.perf_counter()
+  compiled = jitted.lower(*args).compile()
+  compile_s = time.perf_counter() - start
+  seconds = []
+  for _ in range(repeats):
+    start = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    seconds.append(time.perf_counter() - start)
+  return {"compile_s": compile_s, "seconds": seconds, "median_s": statistics.median(seconds)}
+
+
+def time_host(fn: Callable, repeats: int) -> dict:
+  """Times a host function ``repeats`` times (no compilation involved)."""
+  seconds = []
+  for _ in range(repeats):
+    start = time.perf_counter()
+    fn()
+    seconds.append(time.perf_counter() - start)
+  return {"seconds": seconds, "median_s": statistics.median(seconds)}
+
+
+def write_results(out: Path, name: str, payload: dict, table: list[list[str]], header: list[str]) -> Path:
+  """Writes ``<name>.json`` (payload + provenance) and ``<name>.md`` (the table) atomically."""
+  out.mkdir(parents=True, exist_ok=True)
+  provenance.write_json(out / f"{name}.json", {**payload, **provenance.provenance()})
+  info = provenance.device_info()
+  lines = [f"# {name}", "", f"Device: {info['kind']} ({info['backend']}); commit {provenance.git_commit()}.", "",
+           "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+  lines += ["| " + " | ".join(row) + " |" for row in table]
+  provenance.write_atomic(out / f"{name}.md", "\n".join(lines) + "\n")
+  return out / f"{name}.json"

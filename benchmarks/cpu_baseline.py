@@ -1,0 +1,117 @@
+"""The paper-style CPU baseline: MuJoCo C through the ``mujoco`` bindings, policy in numpy.
+
+Same MJCF and solver options as the MJX env (Newton, 1 iteration, 4 line-search
+iterations, Euler damping off), same frame skip, same reward (contact cost from
+``mj_rnePostConstraint``), same policy weights, one rollout after another.
+Ant only: its observation (qpos[2:], qvel) is simple to reproduce exactly.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import mujoco
+import numpy as np
+
+from mjx_attack.envs.ant import ANT_REWARD
+
+
+def numpy_policy(params):
+  """Brax PPO's deterministic Ant policy in numpy: normalize, silu MLP, tanh of the mean."""
+  normalizer, policy_params = params[0], params[1]["params"]
+  mean, std = np.asarray(normalizer.mean, np.float64), np.asarray(normalizer.std, np.float64)
+  layers = [(np.asarray(policy_params[f"hidden_{i}"]["kernel"], np.float64),
+             np.asarray(policy_params[f"hidden_{i}"]["bias"], np.float64)) for i in range(len(policy_params))]
+
+  def policy(obs: np.ndarray) -> np.ndarray:
+    x = (obs - mean) / std
+    for i, (kernel, bias) in enumerate(layers):
+      x = x @ kernel + bias
+      if i < len(layers) - 1:
+        x = x / (1.0 + np.exp(-x))  # silu
+    return np.tanh(x[: x.shape[-1] // 2])
+
+  return policy
+
+
+def ant_model(env) -> mujoco.MjModel:
+  """The env's MjModel with the MJX env's solver options copied in."""
+  model = env.sys.mj_model
+  model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+  model.opt.iterations = int(env.sys.opt.iterations)
+  model.opt.ls_iterations = int(env.sys.opt.ls_iterations)
+  model.opt.disableflags = int(env.sys.opt.disableflags)
+  return model
+
+
+def rollout(model, policy, delta, qpos0, qvel0, horizon: int, n_frames: int) -> tuple[float, int]:
+  """One perturbed Ant episode in MuJoCo C: (cumulative reward, steps survived)."""
+  data = mujoco.MjData(model)
+  data.qpos[:], data.qvel[:] = qpos0, qvel0
+  mujoco.mj_forward(model, data)
+  dt = model.opt.timestep * n_frames
+  total, reward = 0.0, ANT_REWARD
+  for t in range(horizon):
+    obs = np.concatenate([data.qpos[2:], data.qvel])
+    action = policy(obs)
+    data.ctrl[:] = action + delta * action
+    x_before = data.xpos[1, 0]
+    for _ in range(n_frames):
+      mujoco.mj_step(model, data)
+    mujoco.mj_rnePostConstraint(model, data)
+    contact = reward.contact_cost_weight * np.sum(np.square(np.clip(data.cfrc_ext[1:], *reward.contact_force_range)))
+    velocity = (data.xpos[1, 0] - x_before) / dt
+    total += (reward.forward_weight * velocity - reward.ctrl_cost_weight * np.sum(np.square(data.ctrl))
+              - contact + reward.healthy_reward)
+    z = data.xpos[1, 2]
+    if not reward.healthy_z_range[0] <= z <= reward.healthy_z_range[1]:
+      return total, t + 1
+  return total, horizon
+
+
+_WORKER = {}
+
+
+def load(env_name: str = "ant") -> None:
+  """Loads the model and the numpy policy into this process (untimed set-up)."""
+  _init_worker(env_name)
+
+
+def _init_worker(env_name: str):
+  from mjx_attack.envs import make_env
+  from mjx_attack.policies import load_policy
+
+  env = make_env(env_name)
+  _WORKER.update(model=ant_model(env), policy=numpy_policy(load_policy(env_name, env).params),
+                 n_frames=env._n_frames, init_q=np.asarray(env.sys.init_q))
+
+
+def _worker_rollout(args):
+  delta, seed, horizon = args
+  rng = np.random.default_rng(seed)
+  qpos0 = _WORKER["init_q"] + rng.uniform(-0.1, 0.1, _WORKER["init_q"].shape)
+  qvel0 = 0.1 * rng.standard_normal(_WORKER["model"].nv)
+  return rollout(_WORKER["model"], _WORKER["policy"], delta, qpos0, qvel0, horizon, _WORKER["n_frames"])
+
+
+def run_serial(num_rollouts: int, horizon: int, action_size: int = 8) -> list:
+  """``num_rollouts`` rollouts one after another in this process (call :func:`load` first)."""
+  return [_worker_rollout((np.zeros(action_size), seed, horizon)) for seed in range(num_rollouts)]
+
+
+def make_pool(workers: int | None = None) -> ProcessPoolExecutor:
+  """A process pool with every worker's model and policy loaded (start-up is not timed)."""
+  workers = workers or os.cpu_count()
+  # spawn, not fork: forking a process that has started JAX's thread pools can deadlock
+  context = multiprocessing.get_context("spawn")
+  pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=("ant",))
+  list(pool.map(_worker_rollout, [(np.zeros(8), seed, 1) for seed in range(4 * workers)]))  # warm up
+  return pool
+
+
+def run_parallel(pool: ProcessPoolExecutor, num_rollouts: int, horizon: int, action_size: int = 8) -> list:
+  """``num_rollouts`` rollouts spread over ``pool``'s workers."""
+  tasks = [(np.zeros(action_size), seed, horizon) for seed in range(num_rollouts)]
+  return list(pool.map(_worker_rollout, tasks, chunksize=max(1, num_rollouts // (4 * pool._max_workers))))

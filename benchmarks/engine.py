@@ -1,0 +1,75 @@
+"""Engine vs raw MJX: perturbed env-steps/s with the policy in the loop, against raw stepping.
+
+    python -m benchmarks.engine [--quick]
+
+Both sides step the same flat batch of P×M rollouts for T steps in one jitted
+``lax.scan`` from ``vmap(env.reset)``: the raw side feeds zero actions to
+``env.step`` and keeps nothing; the evaluator runs the policy, the perturbation,
+termination masks and divergence checks. Compile time is reported apart.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from benchmarks import common
+from benchmarks.victims import victim
+from mjx_attack.evaluate import make_fitness
+
+PAPER_SIZES = {"ant": (120, 100, 1000), "humanoid": (255, 100, 1000)}  # P, M, T: P×M = 12,000 / 25,500
+QUICK_SIZES = {"ant": (4, 4, 20), "humanoid": (2, 4, 10)}
+
+
+def raw_stepping(env, batch: int, horizon: int):
+  """Zero-action stepping of ``batch`` envs for ``horizon`` steps: the physics floor."""
+  def run(key):
+    states = jax.vmap(env.reset)(jax.random.split(key, batch))
+    zeros = jnp.zeros((batch, env.action_size))
+
+    def step(states, _):
+      return jax.vmap(env.step)(states, zeros), None
+
+    states, _ = jax.lax.scan(step, states, None, length=horizon)
+    return jnp.sum(states.reward)
+
+  return run
+
+
+def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int) -> dict:
+  env, policy, description = victim(env_name)
+  candidates, rollouts, horizon = sizes
+  key = jax.random.PRNGKey(0)
+  deltas = jax.random.uniform(jax.random.PRNGKey(1), (candidates, env.action_size), minval=-0.1, maxval=0.1)
+  evaluator = make_fitness(env, policy, num_rollouts=rollouts, horizon=horizon)
+  evaluated = common.time_compiled(lambda k, d: evaluator(k, d).mean_return, key, deltas, repeats=repeats)
+  raw = common.time_compiled(raw_stepping(env, candidates * rollouts, horizon), key, repeats=repeats)
+  steps = candidates * rollouts * horizon
+  return {
+      "env": env_name, "policy": description, "P": candidates, "M": rollouts, "T": horizon,
+      "batch": candidates * rollouts, "env_steps": steps,
+      "evaluator": evaluated, "raw": raw,
+      "evaluator_steps_per_s": steps / evaluated["median_s"],
+      "raw_steps_per_s": steps / raw["median_s"],
+      "evaluator_over_raw_time": evaluated["median_s"] / raw["median_s"],
+  }
+
+
+def main(argv=None) -> None:
+  args = common.parser(__doc__.splitlines()[0]).parse_args(argv)
+  sizes = QUICK_SIZES if args.quick else PAPER_SIZES
+  repeats = args.repeats or (1 if args.quick else 3)
+  results = [bench_robot(name, size, repeats) for name, size in sizes.items()]
+  table = [[r["env"], f"{r['batch']:,}", str(r["T"]), f"{r['raw_steps_per_s']/1e6:.3f}M",
+            f"{r['evaluator_steps_per_s']/1e6:.3f}M", f"{100*(r['evaluator_over_raw_time']-1):+.1f} %",
+            f"{r['raw']['compile_s']:.1f} / {r['evaluator']['compile_s']:.1f}"] for r in results]
+  header = ["robot", "P×M", "T", "raw env-steps/s", "evaluator env-steps/s", "evaluator time vs raw",
+            "compile s (raw / evaluator)"]
+  name = "engine_quick" if args.quick else "engine"
+  path = common.write_results(args.out, name, {"benchmark": "engine", "quick": args.quick, "repeats": repeats,
+                                               "results": results}, table, header)
+  print(path.read_text() if args.quick else path.with_suffix(".md").read_text())
+
+
+if __name__ == "__main__":
+  main()
