@@ -11,6 +11,10 @@ line 7: both are evaluated every generation). Choices the paper leaves open:
   population member; afterwards it is the best ever seen.
 * The best is kept over every candidate ever scored, trials and re-scored
   targets alike ("the best individual from all generation populations").
+
+``rescore_targets=False`` gives classic DE for deterministic objectives (scipy's):
+NP candidates a generation, targets keep the fitness they were scored with, and
+the first generation scores the initial population itself.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ class DEConfig:
   f_low: float = 0.5  # F ~ U(f_low, f_high]
   f_high: float = 1.0
   dither_per_individual: bool = True
+  rescore_targets: bool = True  # Alg. 2 line 7; False for deterministic objectives
 
   def __post_init__(self):
     validate_epsilon(self.epsilon)
@@ -95,12 +100,18 @@ def make_de(dimension: int, config: DEConfig) -> SearchMethod:
         jnp.arange(dimension)[None, :] == forced[:, None]
     )
     trials = project(jnp.where(cross, mutant, state.population), config.epsilon)
-    return jnp.concatenate([trials, state.population]), state
+    if config.rescore_targets:
+      return jnp.concatenate([trials, state.population]), state
+    # Without re-scoring, generation 0 scores the initial population as its "trials".
+    return jnp.where(state.generation == 0, state.population, trials), state
 
   def tell(state: DEState, candidates: jax.Array, fitness: jax.Array) -> DEState:
     fitness = sanitize_fitness(fitness)
-    trials, targets = candidates[:size], candidates[size:]
-    trial_fitness, target_fitness = fitness[:size], fitness[size:]
+    trials, trial_fitness = candidates[:size], fitness[:size]
+    if config.rescore_targets:
+      targets, target_fitness = candidates[size:], fitness[size:]
+    else:
+      targets, target_fitness = state.population, state.fitness
     accept = trial_fitness <= target_fitness
     return DEState(
         population=jnp.where(accept[:, None], trials, targets),
@@ -110,4 +121,5 @@ def make_de(dimension: int, config: DEConfig) -> SearchMethod:
         num_evaluations=state.num_evaluations + candidates.shape[0],
     )
 
-  return SearchMethod("de", init, ask, tell, 2 * size, dimension)
+  batch_size = 2 * size if config.rescore_targets else size
+  return SearchMethod("de", init, ask, tell, batch_size, dimension)

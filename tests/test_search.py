@@ -1,0 +1,135 @@
+"""The three searches on analytic objectives (no physics): optimum, scipy, gradients, box, keys."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.optimize
+
+from mjx_attack.search import (Budget, DEConfig, FDConfig, RandomSearchConfig, make_de, make_fd,
+                               make_method, make_random_search, run_search)
+
+TARGET = jnp.array([0.3, -0.2, 0.1, 0.45])
+
+
+def shifted_quadratic(key, x):
+  del key
+  return jnp.sum((x - TARGET) ** 2, axis=1)
+
+
+def rastrigin(x):
+  return 10 * x.shape[-1] + jnp.sum(x**2 - 10 * jnp.cos(2 * jnp.pi * x), axis=-1)
+
+
+def rosenbrock(x):
+  return jnp.sum(100 * (x[..., 1:] - x[..., :-1] ** 2) ** 2 + (1 - x[..., :-1]) ** 2, axis=-1)
+
+
+def sphere(x):
+  return jnp.sum(x**2, axis=-1)
+
+
+def test_de_finds_the_minimum_of_a_shifted_quadratic():
+  result = run_search(make_de(4, DEConfig(0.5, 20)), shifted_quadratic, jax.random.PRNGKey(0),
+                      Budget(max_generations=150), generations_per_chunk=50)
+  np.testing.assert_allclose(result.best_params, TARGET, atol=1e-3)
+  assert result.best_fitness < 1e-6
+
+
+def test_random_search_gets_close_to_the_minimum():
+  result = run_search(make_random_search(4, RandomSearchConfig(0.5, 256)), shifted_quadratic,
+                      jax.random.PRNGKey(0), Budget(max_generations=100), generations_per_chunk=50)
+  np.testing.assert_allclose(result.best_params, TARGET, atol=0.08)
+  assert result.best_fitness < 0.01
+
+
+@pytest.mark.parametrize("name,function,bound", [("sphere", sphere, 5.12), ("rastrigin", rastrigin, 5.12),
+                                                 ("rosenbrock", rosenbrock, 2.0)])
+def test_de_is_no_worse_than_scipy_at_equal_evaluations(name, function, bound):
+  dimension, population, generations = 4, 20, 60
+  ours, theirs = [], []
+  for seed in range(4):
+    # These objectives are deterministic, so targets need no re-scoring (scipy's DE).
+    method = make_de(dimension, DEConfig(bound, population, rescore_targets=False))
+    result = run_search(method, lambda k, x: function(x),
+                        jax.random.PRNGKey(seed), Budget(max_generations=generations), generations_per_chunk=60)
+    ours.append(result.best_fitness)
+    # scipy scores NP at init and NP per generation: the same evaluation count.
+    scipy_generations = generations - 1
+    reference = scipy.optimize.differential_evolution(
+        lambda x: float(function(jnp.asarray(x))), [(-bound, bound)] * dimension, strategy="best1bin",
+        mutation=(0.5, 1), recombination=0.7, popsize=population // dimension, maxiter=scipy_generations,
+        tol=0, polish=False, seed=seed, init="random",
+        updating="deferred")  # the whole population per generation, as a batched engine must
+    theirs.append(reference.fun)
+  # "No worse": the median over seeds, with float32 slack (we search in float32).
+  assert np.median(ours) <= np.median(theirs) * 1.5 + 1e-4, (name, ours, theirs)
+
+
+def test_fd_step_follows_the_analytic_gradient():
+  weights = jnp.array([1.0, -2.0, 0.5, 3.0])
+  objective = lambda key, x: jnp.sum(weights * x + 0.5 * x**2, axis=1)
+  method = make_fd(4, FDConfig(epsilon=0.5, step=1e-3, learning_rate=0.1))
+  state = method.init(jax.random.PRNGKey(0))
+  candidates, state = method.ask(jax.random.PRNGKey(1), state)
+  state = method.tell(state, candidates, objective(None, candidates))
+  analytic = weights / jnp.max(jnp.abs(weights))  # the gradient at δ = 0, L∞-normalized
+  np.testing.assert_allclose(state.gradient, analytic, atol=2e-3)
+  np.testing.assert_allclose(state.params, -0.1 * analytic, atol=2e-4)
+
+
+@pytest.mark.parametrize("name", ["random", "de", "fd"])
+def test_every_candidate_ever_evaluated_is_inside_the_box(name):
+  epsilon = 0.2
+  seen = []
+
+  def objective(key, x):
+    seen.append(None)  # trace-time marker; the check itself runs on device below
+    return -jnp.sum(x, axis=1) + jnp.where(jnp.max(jnp.abs(x)) > epsilon + 1e-7, jnp.nan, 0.0)
+
+  method = make_method(name, 6, epsilon, population_size=10)
+  result = run_search(method, objective, jax.random.PRNGKey(3), Budget(max_generations=40), generations_per_chunk=20)
+  # Any out-of-box candidate would have made its whole batch NaN and so +inf everywhere.
+  assert np.all(np.isfinite(result.history["generation_best"]))
+  assert float(np.max(np.abs(result.best_params))) <= epsilon + 1e-7
+  assert result.best_fitness < -6 * epsilon * 0.5  # it pushes toward the +ε corner
+
+
+@pytest.mark.parametrize("name", ["random", "de", "fd"])
+def test_same_key_same_result_and_chunking_does_not_matter(name):
+  method = make_method(name, 4, 0.5, population_size=8)
+  runs = [run_search(method, shifted_quadratic, jax.random.PRNGKey(9), Budget(max_generations=12),
+                     generations_per_chunk=chunk) for chunk in (12, 12, 5)]
+  for other in runs[1:]:
+    np.testing.assert_array_equal(runs[0].best_params, other.best_params)
+    np.testing.assert_array_equal(runs[0].history["best_fitness"], other.history["best_fitness"])
+  different = run_search(method, shifted_quadratic, jax.random.PRNGKey(10), Budget(max_generations=12))
+  if name != "fd":  # FD is deterministic from δ0 = 0
+    assert not np.array_equal(runs[0].best_params, different.best_params)
+
+
+def test_nan_fitness_is_never_selected():
+  # Candidates in the positive half are "diverged" (NaN) although they score lowest otherwise.
+  objective = lambda key, x: jnp.where(x[:, 0] > 0, jnp.nan, -jnp.sum(x, axis=1))
+  result = run_search(make_de(3, DEConfig(1.0, 12)), objective, jax.random.PRNGKey(0), Budget(max_generations=30))
+  assert result.best_params[0] <= 0 and np.isfinite(result.best_fitness)
+
+
+def test_budgets_and_history():
+  method = make_de(2, DEConfig(0.5, 5))
+  result = run_search(method, lambda k, x: jnp.sum(x**2, 1), jax.random.PRNGKey(0),
+                      Budget(max_rollouts=10 * 30 * 7), rollouts_per_candidate=30, steps_per_rollout=50,
+                      generations_per_chunk=4)
+  assert len(result.history["generation"]) == 7  # 10 candidates × 30 rollouts per generation
+  np.testing.assert_array_equal(result.history["rollouts"], np.arange(1, 8) * 300)
+  np.testing.assert_array_equal(result.history["env_steps"], np.arange(1, 8) * 300 * 50)
+  assert np.all(np.diff(result.history["best_fitness"]) <= 0)  # best-so-far never rises
+  assert np.all(np.diff(result.history["elapsed_s"]) >= 0)
+  with pytest.raises(ValueError, match="at least one limit"):
+    Budget()
+  with pytest.raises(ValueError, match="max_seconds"):
+    Budget(max_seconds=-1)
+  with pytest.raises(ValueError, match="population too small"):
+    DEConfig(0.5, 2)
+  with pytest.raises(ValueError, match="unknown method"):
+    make_method("cma", 2, 0.5)
