@@ -1,0 +1,74 @@
+"""Search checkpoints: the method state, generation count and history, saved with orbax.
+
+A checkpoint folder holds ``state/`` (orbax PyTree) and ``search.json`` (the run
+config it belongs to). Orbax finalizes its folder atomically; the JSON is written
+by rename; a resume refuses a checkpoint whose config differs from the run's.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from mjx_attack import provenance
+
+
+def save(folder: Path, snapshot: dict, config: dict) -> None:
+  """Writes ``snapshot`` (from :func:`mjx_attack.search.run_search`) under ``folder``."""
+  folder.mkdir(parents=True, exist_ok=True)
+  leaves = jax.tree.leaves(jax.device_get(snapshot["state"]))
+  tree = {
+      "leaves": {str(i): np.asarray(leaf) for i, leaf in enumerate(leaves)},
+      "generation": np.int64(snapshot["generation"]),
+      "elapsed_s": np.float64(snapshot["elapsed_s"]),
+      "logs": {name: np.asarray(values, np.float64) for name, values in snapshot["logs"].items()},
+  }
+  staging = folder / "state.partial"
+  shutil.rmtree(staging, ignore_errors=True)
+  ocp.PyTreeCheckpointer().save(staging.resolve(), tree)
+  final = folder / "state"
+  old = folder / "state.old"
+  if final.exists():
+    shutil.rmtree(old, ignore_errors=True)
+    final.rename(old)
+  staging.rename(final)
+  shutil.rmtree(old, ignore_errors=True)
+  provenance.write_json(folder / "search.json", {"config": config, "generation": int(snapshot["generation"])})
+
+
+def load(folder: Path, template_state, config: dict) -> dict:
+  """Restores a snapshot; ``template_state`` (e.g. ``method.init(key)``) gives its structure.
+
+  Raises:
+    FileNotFoundError: no checkpoint in ``folder``.
+    ValueError: the checkpoint is corrupt or was made by a run with another config.
+  """
+  if not (folder / "search.json").is_file() or not (folder / "state").is_dir():
+    raise FileNotFoundError(f"no search checkpoint in {folder}")
+  try:
+    saved = json.loads((folder / "search.json").read_text())
+  except json.JSONDecodeError as error:
+    raise ValueError(f"corrupt search checkpoint {folder}: search.json is not JSON ({error})") from None
+  if saved.get("config") != provenance.to_jsonable(config):
+    raise ValueError(f"checkpoint in {folder} belongs to a run with another config; "
+                     "use a new --out folder or the same arguments")
+  try:
+    tree = ocp.PyTreeCheckpointer().restore((folder / "state").resolve())
+    template_leaves, treedef = jax.tree.flatten(template_state)
+    leaves = [np.asarray(tree["leaves"][str(i)]).astype(np.asarray(t).dtype).reshape(np.shape(t))
+              for i, t in enumerate(template_leaves)]
+  except Exception as error:  # orbax raises many types on damaged files
+    raise ValueError(f"corrupt search checkpoint {folder}: {type(error).__name__}: {error}") from None
+  logs = {name: np.asarray(values).tolist() for name, values in tree["logs"].items()}
+  logs["num_diverged"] = [int(v) for v in logs.get("num_diverged", [])]
+  return {
+      "state": jax.tree.unflatten(treedef, [jax.numpy.asarray(leaf) for leaf in leaves]),
+      "generation": int(tree["generation"]),
+      "elapsed_s": float(tree["elapsed_s"]),
+      "logs": logs,
+  }
