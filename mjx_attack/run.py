@@ -142,9 +142,12 @@ def _progress_bar(config: RunConfig):
 
   total = config.generations if config.generations else config.seconds
   unit = "gen" if config.generations else "s"
-  bar = tqdm(total=total, unit=unit, desc=f"{config.method} {config.env} ε={config.epsilon:g}", file=sys.stderr)
+  bar = None  # created at the first report, so an early error prints one clean line
 
   def update(snapshot):
+    nonlocal bar
+    if bar is None:
+      bar = tqdm(total=total, unit=unit, desc=f"{config.method} {config.env} ε={config.epsilon:g}", file=sys.stderr)
     bar.n = snapshot["generation"] if config.generations else min(snapshot["elapsed_s"], total)
     best = snapshot["logs"]["best_fitness"][-1] if snapshot["logs"]["best_fitness"] else float("nan")
     bar.set_postfix(best=f"{best:.1f}")

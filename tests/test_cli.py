@@ -1,0 +1,104 @@
+"""The CLI: help, a tiny real run, and bad input that exits non-zero and leaves files untouched."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mjx_attack.run import main
+
+TINY = ["--population", "3", "--rollouts", "2", "--horizon", "10", "--chunk", "1"]
+
+
+def test_help(capsys):
+  with pytest.raises(SystemExit) as exit_info:
+    main(["--help"])
+  assert exit_info.value.code == 0
+  assert "--epsilon" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--epsilon", "-0.1"], "--epsilon must be a finite number >= 0"),
+    (["--epsilon", "nan"], "--epsilon must be a finite number >= 0"),
+    (["--population", "2"], "population too small"),
+    (["--rollouts", "0"], "--rollouts must be >= 1"),
+    (["--horizon", "0"], "--horizon must be >= 1"),
+    (["--generations", "0"], "--generations must be >= 1"),
+    (["--seconds", "-5"], "--seconds must be > 0"),
+    (["--env", "hopper"], "unknown env 'hopper'"),
+    (["--method", "cma"], "unknown method 'cma'"),
+    (["--policy", "/no/such/checkpoint"], "policy checkpoint not found"),
+    (["--env", "humanoid", "--policy", "ant"], "but the env has 244 and 17"),
+    (["--resume"], "no checkpoint in"),
+])
+def test_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, argv, message):
+  out = tmp_path / "out"
+  assert main([*argv, "--out", str(out)]) == 2
+  error = capsys.readouterr().err.strip()
+  assert message in error and "\n" not in error
+  assert not (out / "result.json").exists()
+
+
+def test_existing_results_and_unwritable_out_are_refused(tmp_path, capsys):
+  out = tmp_path / "out"
+  out.mkdir()
+  (out / "result.json").write_text('{"keep": true}')
+  assert main(["--out", str(out)]) == 2
+  assert "pass --overwrite" in capsys.readouterr().err
+  assert json.loads((out / "result.json").read_text()) == {"keep": True}
+  a_file = tmp_path / "file"
+  a_file.write_text("")
+  assert main(["--out", str(a_file)]) == 2
+  assert "not a folder" in capsys.readouterr().err
+  read_only = tmp_path / "ro"
+  read_only.mkdir(mode=0o500)
+  if os.geteuid() != 0:  # root can write anywhere
+    assert main(["--out", str(read_only / "x")]) == 2
+
+
+def test_tiny_run_writes_a_self_describing_result(tmp_path):
+  out = tmp_path / "run"
+  assert main([*TINY, "--generations", "2", "--out", str(out)]) == 0
+  result = json.loads((out / "result.json").read_text())
+  assert result["status"] == "complete" and result["config"]["method"] == "de"
+  assert set(result["best_delta"]) == {"hip_4", "ankle_4", "hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3"}
+  assert max(abs(v) for v in result["best_delta"].values()) <= 0.5
+  assert len(result["history"]["best_fitness"]) == 2
+  assert {"versions", "device", "commit"} <= set(result)
+  assert result["rescore"]["attacked"]["num_diverged"] == 0
+  assert (out / "history.png").stat().st_size > 0
+
+
+def _cli(*argv):
+  return [sys.executable, "-W", "ignore", "-m", "mjx_attack.run", *TINY, *argv]
+
+
+@pytest.mark.slow
+def test_killed_search_resumes_to_the_uninterrupted_result(tmp_path):
+  """A real SIGINT to a real process, a resume, and the same answer as a run never stopped."""
+  args = ["--generations", "6", "--seed", "3"]
+  reference, interrupted = tmp_path / "reference", tmp_path / "interrupted"
+  subprocess.run(_cli(*args, "--out", str(reference)), check=True, capture_output=True)
+
+  process = subprocess.Popen(_cli(*args, "--out", str(interrupted)), stderr=subprocess.PIPE)
+  marker = interrupted / "checkpoint" / "search.json"
+  while not (marker.exists() and json.loads(marker.read_text())["generation"] >= 2):
+    assert process.poll() is None, process.stderr.read().decode()[-2000:]
+    time.sleep(0.2)
+  process.send_signal(signal.SIGINT)
+  assert process.wait(timeout=300) == 130
+  partial = json.loads((interrupted / "result.json").read_text())
+  assert partial["status"] == "interrupted" and len(partial["history"]["best_fitness"]) < 6
+
+  subprocess.run(_cli(*args, "--out", str(interrupted), "--resume"), check=True, capture_output=True)
+  resumed = json.loads((interrupted / "result.json").read_text())
+  expected = json.loads((reference / "result.json").read_text())
+  assert resumed["status"] == "complete"
+  assert resumed["best_delta"] == expected["best_delta"]
+  assert resumed["fitness"] == expected["fitness"]
+  assert resumed["history"]["best_fitness"] == expected["history"]["best_fitness"]
