@@ -61,9 +61,10 @@ def test_existing_results_and_unwritable_out_are_refused(tmp_path, capsys):
     assert main(["--out", str(read_only / "x")]) == 2
 
 
-def test_tiny_run_writes_a_self_describing_result(tmp_path):
+def test_cpu_default_attack_lowers_the_shipped_ant_return(tmp_path):
+  """The README's CPU default (DE, NP = 6, M = 4, T = 100) with 2 generations, end to end."""
   out = tmp_path / "run"
-  assert main([*TINY, "--generations", "2", "--out", str(out)]) == 0
+  assert main(["--generations", "2", "--out", str(out)]) == 0
   result = json.loads((out / "result.json").read_text())
   assert result["status"] == "complete" and result["config"]["method"] == "de"
   assert set(result["best_delta"]) == {"hip_4", "ankle_4", "hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3"}
@@ -71,6 +72,8 @@ def test_tiny_run_writes_a_self_describing_result(tmp_path):
   assert len(result["history"]["best_fitness"]) == 2
   assert {"versions", "device", "commit"} <= set(result)
   assert result["rescore"]["attacked"]["num_diverged"] == 0
+  # The found δ lowers the mean return on fresh rollouts the search never saw, against δ = 0 on the same.
+  assert result["fitness"]["rescored_attacked"] < result["fitness"]["rescored_baseline"], result["fitness"]
   assert (out / "history.png").stat().st_size > 0
 
 
