@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo test test-all policies bench bench-quick reproduce clean
+.PHONY: setup demo test test-all policies bench bench-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -29,15 +29,10 @@ policies:              ## train both victim policies with Brax PPO (GPU, ~7 min)
 bench:                 ## all benchmarks at paper sizes (GPU)
 	$(PY) -m benchmarks.engine
 	$(PY) -m benchmarks.generation
-	$(PY) -m benchmarks.scaling
 
 bench-quick:           ## the same at toy sizes (CPU smoke test)
 	$(PY) -m benchmarks.engine --quick
 	$(PY) -m benchmarks.generation --quick
-	$(PY) -m benchmarks.scaling --quick
-
-reproduce:             ## regenerate the paper's figures and table (GPU, ~15 min)
-	$(PY) -m mjx_attack.experiments.reproduce
 
 clean:
 	rm -rf $(VENV) .pytest_cache runs
