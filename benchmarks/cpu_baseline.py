@@ -8,6 +8,7 @@ Ant only: its observation (qpos[2:], qvel) is simple to reproduce exactly.
 
 from __future__ import annotations
 
+import copy
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -37,8 +38,8 @@ def numpy_policy(params):
 
 
 def ant_model(env) -> mujoco.MjModel:
-  """The env's MjModel with the MJX env's solver options copied in."""
-  model = env.sys.mj_model
+  """A copy of the env's MjModel with the MJX env's solver options set (the env's is untouched)."""
+  model = copy.deepcopy(env.sys.mj_model)
   model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
   model.opt.iterations = int(env.sys.opt.iterations)
   model.opt.ls_iterations = int(env.sys.opt.ls_iterations)

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from benchmarks import cpu_baseline
 from mjx_attack.envs import ENV_NAMES, actuator_names, make_env
 from mjx_attack.envs.ant import ANT_REWARD
 from mjx_attack.envs.humanoid import HUMANOID_REWARD
@@ -49,11 +50,7 @@ def test_ant_step_matches_mujoco_c_and_its_reward_terms(ant_env):
   for _ in range(steps):
     mjx_state = step(mjx_state, ctrl)
 
-  model = ant_env.sys.mj_model
-  model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-  model.opt.iterations = int(ant_env.sys.opt.iterations)
-  model.opt.ls_iterations = int(ant_env.sys.opt.ls_iterations)
-  model.opt.disableflags = int(ant_env.sys.opt.disableflags)
+  model = cpu_baseline.ant_model(ant_env)
   data = mujoco.MjData(model)
   data.qpos[:] = np.asarray(state.pipeline_state.qpos)
   data.qvel[:] = np.asarray(state.pipeline_state.qvel)
