@@ -65,7 +65,7 @@ def load(folder: Path, template_state, config: dict) -> dict:
   except Exception as error:  # orbax raises many types on damaged files
     raise ValueError(f"corrupt search checkpoint {folder}: {type(error).__name__}: {error}") from None
   logs = {name: np.asarray(values).tolist() for name, values in tree["logs"].items()}
-  logs["num_diverged"] = [int(v) for v in logs.get("num_diverged", [])]
+  logs["num_diverged"] = np.asarray(logs.get("num_diverged", []), np.int64).tolist()
   return {
       "state": jax.tree.unflatten(treedef, [jax.numpy.asarray(leaf) for leaf in leaves]),
       "generation": int(tree["generation"]),

@@ -5,6 +5,7 @@ from mjx_attack.search.de import PAPER_POPULATION_SIZE, DEConfig, DEState, make_
 from mjx_attack.search.driver import Budget, SearchResult, make_chunk, run_search
 from mjx_attack.search.fd import FDConfig, FDState, make_fd
 from mjx_attack.search.random_search import RandomSearchConfig, RandomSearchState, make_random_search
+from mjx_attack.search.sweep import SweepState, make_sweep
 
 METHODS = ("random", "de", "fd")
 
@@ -28,5 +29,6 @@ def make_method(name: str, dimension: int, epsilon: float, *, population_size: i
 __all__ = [
     "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "DEConfig", "DEState", "FDConfig", "FDState",
     "RandomSearchConfig", "RandomSearchState", "SearchMethod", "SearchResult", "make_chunk", "make_de",
-    "make_fd", "make_method", "make_random_search", "run_search", "sanitize_fitness",
+    "make_fd", "make_method", "make_random_search", "make_sweep", "run_search", "sanitize_fitness",
+    "SweepState",
 ]

@@ -68,6 +68,9 @@ class GenerationLog:
 class SearchResult:
   """What a search returns: the best δ, its fitness, the final state, and the history.
 
+  For a sweep (:func:`mjx_attack.search.make_sweep`) ``best_params`` is [K, D],
+  ``best_fitness`` an array [K] and the per-lane history arrays [G, K].
+
   ``history`` maps names to per-generation numpy arrays: generation,
   best_fitness, generation_best, num_diverged, evaluations, rollouts, env_steps
   (cumulative) and elapsed_s (search seconds, interpolated inside a chunk).
@@ -83,9 +86,11 @@ class SearchResult:
 
 
 def _fitness_and_divergence(result) -> tuple[jax.Array, jax.Array]:
+  """(fitness [B], diverged rollouts per candidate [B])."""
   if isinstance(result, Evaluation):
-    return result.mean_return, jnp.sum(result.diverged)
-  return jnp.asarray(result), jnp.int32(0)
+    return result.mean_return, jnp.sum(result.diverged, axis=-1, dtype=jnp.int32)
+  fitness = jnp.asarray(result)
+  return fitness, jnp.zeros(fitness.shape, jnp.int32)
 
 
 def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk: int):
@@ -101,12 +106,18 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
     candidates, state = method.ask(ask_key, state)
     fitness, diverged = _fitness_and_divergence(objective(eval_key, candidates))
     state = method.tell(state, candidates, fitness)
-    log = GenerationLog(state.best.fitness, jnp.min(jnp.where(jnp.isnan(fitness), jnp.inf, fitness)), diverged)
+    # Per lane: a plain method has one (shape ()), a sweep K (shape [K]).
+    lanes = state.best.fitness.shape
+    fitness = jnp.where(jnp.isnan(fitness), jnp.inf, fitness).reshape(lanes + (-1,))
+    log = GenerationLog(state.best.fitness, jnp.min(fitness, axis=-1),
+                        jnp.sum(diverged.reshape(lanes + (-1,)), axis=-1))
     return state, log
 
   def skip(state, key):
     del key
-    return state, GenerationLog(state.best.fitness, jnp.float32(jnp.inf), jnp.int32(0))
+    lanes = state.best.fitness.shape
+    return state, GenerationLog(state.best.fitness, jnp.full(lanes, jnp.inf, jnp.float32),
+                                jnp.zeros(lanes, jnp.int32))
 
   def chunk(state, key, first_generation, generation_limit):
     def body(state, g):
@@ -194,10 +205,10 @@ def run_search(
     chunk_logs = jax.device_get(chunk_logs)
     seconds = time.perf_counter() - start
     done = chunk_limit - generation
-    for i in range(done):
-      logs["best_fitness"].append(float(chunk_logs.best_fitness[i]))
-      logs["generation_best"].append(float(chunk_logs.generation_best[i]))
-      logs["num_diverged"].append(int(chunk_logs.num_diverged[i]))
+    for i in range(done):  # .tolist(): a float for a plain method, a list of K for a sweep
+      logs["best_fitness"].append(chunk_logs.best_fitness[i].astype(float).tolist())
+      logs["generation_best"].append(chunk_logs.generation_best[i].astype(float).tolist())
+      logs["num_diverged"].append(chunk_logs.num_diverged[i].astype(int).tolist())
       logs["elapsed_s"].append(elapsed + seconds * (i + 1) / done)
     generation, elapsed = chunk_limit, elapsed + seconds
     if on_chunk is not None:
@@ -205,8 +216,10 @@ def run_search(
 
   history = history_arrays(logs, per_generation, rollouts_per_candidate, steps_per_rollout)
   best = jax.device_get(state.best)
+  best_fitness = np.asarray(best.fitness, np.float64)
   return SearchResult(
-      np.asarray(best.params), float(best.fitness), state, history, stopped_by, compile_seconds, elapsed
+      np.asarray(best.params), float(best_fitness) if best_fitness.ndim == 0 else best_fitness, state, history,
+      stopped_by, compile_seconds, elapsed,
   )
 
 
