@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo test test-all policies bench bench-quick clean
+.PHONY: setup demo test test-all policies bench bench-quick reproduce reproduce-report reproduce-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -22,17 +22,30 @@ test-all: setup        ## every test, slow ones included
 	MJX_ATTACK_SLOW=1 $(VENV)/bin/python -m pytest -q
 
 # --- GPU targets: run where `python3` already has the dependencies ---------------
-policies:              ## train both victim policies with Brax PPO (GPU, ~7 min)
+policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)
 	$(PY) -m mjx_attack.train --env ant
 	$(PY) -m mjx_attack.train --env humanoid
 
-bench:                 ## all benchmarks at paper sizes (GPU)
-	$(PY) -m benchmarks.engine
+bench:                 ## all benchmarks at paper sizes (GPU, ~6 min; scaling at T = 250 to fit one session)
+	$(PY) -m benchmarks.engine --repeats 2
 	$(PY) -m benchmarks.generation
+	$(PY) -m benchmarks.scaling --horizon 250
 
 bench-quick:           ## the same at toy sizes (CPU smoke test)
 	$(PY) -m benchmarks.engine --quick
 	$(PY) -m benchmarks.generation --quick
+	$(PY) -m benchmarks.scaling --quick
+
+reproduce:             ## the paper's experiments for both robots (GPU, ~9 min), then the report
+	$(PY) -m mjx_attack.reproduce run
+	$(PY) -m mjx_attack.reproduce report
+
+reproduce-report:      ## figures, Fig. 8 frames and report.md from committed JSON (CPU, EGL)
+	$(PY) -m mjx_attack.reproduce report
+
+reproduce-quick:       ## the whole pipeline at toy sizes (CPU smoke test, ~5 min)
+	$(PY) -m mjx_attack.reproduce run --scale cpu --out runs/reproduce-quick
+	$(PY) -m mjx_attack.reproduce report --out runs/reproduce-quick
 
 clean:
 	rm -rf $(VENV) .pytest_cache runs

@@ -52,8 +52,9 @@ PPO_CONFIGS: dict[str, PPOConfig] = {
         num_minibatches=32, num_updates_per_batch=4, reward_scaling=10.0, entropy_cost=1e-2,
     ),
     "humanoid": PPOConfig(
-        num_timesteps=50_000_000, num_envs=2048, batch_size=1024, unroll_length=10,
+        num_timesteps=30_000_000, num_envs=2048, batch_size=1024, unroll_length=10,
         num_minibatches=32, num_updates_per_batch=8, reward_scaling=0.1, entropy_cost=1e-3,
+        num_evals=4,  # 30M steps (not Brax's 50M) to fit one GPU call of 10 minutes
     ),
 }
 
