@@ -81,11 +81,13 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
   if not (math.isfinite(args.epsilon) and args.epsilon >= 0):
     raise UsageError(f"--epsilon must be a finite number >= 0, got {args.epsilon}")
   preset = PRESETS[args.preset]
-  population = args.population or preset["population"] or PAPER_POPULATION_SIZE[args.env]
+  # "is not None", not "or": an explicit 0 must be refused below, not replaced by the preset
+  population = (args.population if args.population is not None
+                else preset["population"] or PAPER_POPULATION_SIZE[args.env])
   rollouts = args.rollouts if args.rollouts is not None else preset["rollouts"]
   horizon = args.horizon if args.horizon is not None else preset["horizon"]
   generations = args.generations if args.generations is not None else (None if args.seconds else preset["generations"])
-  chunk = args.chunk or preset["chunk"]
+  chunk = args.chunk if args.chunk is not None else preset["chunk"]
   if args.method == "de" and population < 3:
     raise UsageError(f"population too small: DE best/1 needs --population >= 3, got {population}")
   for name, value in (("--population", population), ("--rollouts", rollouts), ("--horizon", horizon),
@@ -174,8 +176,10 @@ def main(argv: list[str] | None = None) -> int:
     return 2
   status = result["status"]
   fitness = result["fitness"]
-  print(f"{status}: best δ scores {fitness['search_best']:.2f} in search; on fresh rollouts "
-        f"{fitness['rescored_attacked']:.2f} vs {fitness['rescored_baseline']:.2f} at δ = 0; wrote {out}/result.json")
+  score = lambda value: "n/a (diverged)" if value is None else f"{value:.2f}"  # JSON null: no finite score
+  print(f"{status}: best δ scores {score(fitness['search_best'])} in search; on fresh rollouts "
+        f"{score(fitness['rescored_attacked'])} vs {score(fitness['rescored_baseline'])} at δ = 0; "
+        f"wrote {out}/result.json")
   return 130 if status == "interrupted" else 0
 
 

@@ -42,6 +42,11 @@ class Ant(brax_ant.Ant):
     )
     self.reward_config = reward
 
+  @property
+  def observation_size(self) -> int:
+    """N_s from the reset's abstract shape: Brax's property runs reset eagerly (about a minute on CPU)."""
+    return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+
   def step(self, state: State, action: jax.Array) -> State:
     """Steps the physics ``n_frames`` times under torque signal ``action`` [8]."""
     data0 = state.pipeline_state

@@ -48,6 +48,11 @@ class Humanoid(brax_humanoid.Humanoid):
     )
     self.reward_config = reward
 
+  @property
+  def observation_size(self) -> int:
+    """N_s from the reset's abstract shape: Brax's property runs reset eagerly (about a minute on CPU)."""
+    return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+
   def step(self, state: State, action: jax.Array) -> State:
     """Steps the physics ``n_frames`` times under policy action ``action`` [17]."""
     low = self.sys.actuator.ctrl_range[:, 0]

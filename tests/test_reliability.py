@@ -1,0 +1,591 @@
+"""Reliability (issue 7): diverged simulations, bad input, atomic writes, no pickle, determinism.
+
+1. Divergence. DE searches at ε = 5 and ε = 10 on the shipped Ant policy complete, count
+   diverged rollouts per generation and never select a diverged δ; a random search at
+   ε = 1e25, where every rollout diverges, completes too and selects nothing. The rule
+   (NaN fitness → +inf, ``mjx_attack/search/base.py``) is checked on synthetic objectives
+   for DE, random search and FD, on DE's ``tell`` directly, and on the driver's count of
+   diverged rollouts. CLI runs at ``--epsilon 10`` and ``--epsilon 1e25`` exit 0 and
+   write ``result.json`` with the diverged counts.
+2. Bad input gives one clear line and a non-zero exit, and leaves results untouched:
+   31 API cases (``API_CASES``: unknown robot or method, ε < 0 / NaN / inf / not a number,
+   NP too small, M or T ≤ 0, δ of the wrong size, outside the box or NaN, a missing, garbage,
+   corrupt or truncated policy checkpoint, a policy for another robot, budgets without or
+   with negative limits, a missing, corrupt or mismatched search checkpoint, …) and
+   11 CLI cases (``CLI_CASES``, each with --overwrite or --resume over an existing
+   result.json that must survive) here, on top of the 15 CLI cases of ``tests/test_cli.py``
+   (12 bad arguments, existing result.json without --overwrite, --out that is a file,
+   read-only --out): 57 distinct cases in all.
+3. Atomic writes: a failed serialization, a failed write or a failed rename leaves the old
+   result.json and no temp file; a failed checkpoint save leaves the previous checkpoint.
+4. No pickle: no loader in the package source can run code, and loading the shipped policy
+   and a search checkpoint works with pickle disabled.
+5. Determinism: the same key gives the same best δ, fitness, history and population, the
+   CLI reproduces the library run with the same seed exactly, and another key differs.
+
+Sizes are tiny (NP = 3, M = 2, T = 10, one generation per chunk) and equal to the CLI's
+(``TINY`` below), so the few compiled programs are shared through the persistent cache.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import pickle
+import re
+import shutil
+import signal
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_attack
+from mjx_attack import checkpoint, provenance
+from mjx_attack.attack import RESCORE_KEY
+from mjx_attack.envs import make_env
+from mjx_attack.evaluate import Evaluation, make_fitness
+from mjx_attack.perturb import validate_epsilon, validate_perturbations
+from mjx_attack.policies import SHIPPED_POLICIES_DIR, load_policy
+from mjx_attack.run import build_parser, main, resolve_config
+from mjx_attack.search import (Budget, DEConfig, FDConfig, RandomSearchConfig, make_de, make_method,
+                               run_search, sanitize_fitness)
+from mjx_attack.search.base import BestSoFar
+
+POPULATION, ROLLOUTS, HORIZON, GENERATIONS = 3, 2, 10, 3
+TINY = ["--population", str(POPULATION), "--rollouts", str(ROLLOUTS), "--horizon", str(HORIZON), "--chunk", "1"]
+HUGE_EPSILON = 1e25  # (1 + δ)·a overflows the squared-torque control cost: every rollout diverges
+SHIPPED_ANT = SHIPPED_POLICIES_DIR / "ant" / "000050000000"
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def victim(ant_env):
+  return load_policy("ant", ant_env)
+
+
+@pytest.fixture(scope="module")
+def tiny_fitness(ant_env, victim):
+  return make_fitness(ant_env, victim.policy, num_rollouts=ROLLOUTS, horizon=HORIZON)
+
+
+@pytest.fixture(scope="module")
+def rescore(ant_env, victim):
+  """The CLI's re-score (attack.py): P = 2 (best δ and δ = 0) on fresh rollouts, same sizes."""
+  return jax.jit(make_fitness(ant_env, victim.policy, num_rollouts=ROLLOUTS, horizon=HORIZON))
+
+
+@pytest.fixture(scope="module")
+def search(tiny_fitness):
+  """run_search with the CLI's TINY sizes, memoized per (method, ε, seed)."""
+  done = {}
+
+  def run(method: str, epsilon: float, seed: int = 0, generations: int = GENERATIONS):
+    spec = (method, epsilon, seed, generations)
+    if spec not in done:
+      done[spec] = run_search(make_method(method, 8, epsilon, population_size=POPULATION), tiny_fitness,
+                              jax.random.PRNGKey(seed), Budget(max_generations=generations),
+                              generations_per_chunk=1, rollouts_per_candidate=ROLLOUTS, steps_per_rollout=HORIZON)
+    return done[spec]
+
+  return run
+
+
+@pytest.fixture
+def restore_signals():
+  """main() installs SIGINT/SIGTERM handlers; give pytest its own back."""
+  saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+  yield
+  for s, handler in saved.items():
+    signal.signal(s, handler)
+
+
+def _fresh_key(seed: int) -> jax.Array:
+  return jax.random.fold_in(jax.random.PRNGKey(seed), RESCORE_KEY)
+
+
+# --------------------------------------------------------------------------- 1. divergence
+
+
+@pytest.mark.parametrize("epsilon", [5.0, 10.0])
+def test_large_epsilon_de_search_completes_and_never_selects_a_diverged_delta(search, rescore, epsilon):
+  result = search("de", epsilon)
+  history = result.history
+  assert result.stopped_by == "generations" and len(history["generation"]) == GENERATIONS
+  # Diverged rollouts are counted per generation: integers in [0, 2·NP·M].
+  assert history["num_diverged"].dtype.kind == "i" and history["num_diverged"].shape == (GENERATIONS,)
+  assert np.all((0 <= history["num_diverged"]) & (history["num_diverged"] <= 2 * POPULATION * ROLLOUTS))
+  # At ε ≤ 10 the Ant's clipped torques keep the physics finite, so a best was found ...
+  assert math.isfinite(result.best_fitness), history
+  assert result.best_fitness == history["best_fitness"][-1]
+  assert np.all(np.diff(history["best_fitness"]) <= 0)
+  assert float(np.max(np.abs(result.best_params))) <= epsilon * (1 + 1e-6)
+  # ... and the selected δ is not one that diverges: re-scored on fresh rollouts it is finite,
+  # and the ε-sized attack does lower the reward against δ = 0 on the same rollouts.
+  both = rescore(_fresh_key(0), jnp.stack([jnp.asarray(result.best_params), jnp.zeros(8)]))
+  assert not bool(jnp.any(both.diverged)), both.diverged
+  attacked, baseline = (float(v) for v in both.mean_return)
+  assert math.isfinite(attacked) and attacked < baseline, (attacked, baseline)
+
+
+def test_search_where_every_rollout_diverges_completes_and_selects_nothing(search):
+  result = search("random", HUGE_EPSILON, generations=2)
+  batch = 2 * POPULATION  # random search asks 2·NP candidates a generation
+  np.testing.assert_array_equal(result.history["num_diverged"], [batch * ROLLOUTS] * 2)
+  # NaN → +inf: no candidate was ever kept, the best stays the empty +inf one.
+  assert result.best_fitness == math.inf
+  assert np.all(np.isinf(result.history["best_fitness"])) and np.all(np.isinf(result.history["generation_best"]))
+  np.testing.assert_array_equal(result.best_params, np.zeros(8))
+
+
+def _nan_where_first_coordinate_positive(key, x):
+  """−Σx, lowest in the +ε corner, but NaN ("diverged") wherever x₀ > 0."""
+  del key
+  return jnp.where(x[:, 0] > 0, jnp.nan, -jnp.sum(x, axis=1))
+
+
+@pytest.mark.parametrize("name", ["de", "random", "fd"])
+def test_selection_treats_nan_fitness_as_worst(name):
+  result = run_search(make_method(name, 3, 1.0, population_size=8), _nan_where_first_coordinate_positive,
+                      jax.random.PRNGKey(1), Budget(max_generations=25), generations_per_chunk=25)
+  assert math.isfinite(result.best_fitness) and result.best_params[0] <= 0, result.best_params
+  # The reported fitness is that of the reported δ, and the search did make progress elsewhere.
+  np.testing.assert_allclose(result.best_fitness, -np.sum(result.best_params), rtol=1e-6)
+  assert result.best_fitness < -1.0, result.best_fitness
+  assert np.all(np.isfinite(result.history["generation_best"]))
+
+
+def test_de_tell_rejects_nan_trials_and_sanitize_maps_nan_to_inf():
+  np.testing.assert_array_equal(sanitize_fitness(jnp.array([jnp.nan, jnp.inf, -1.0, 2.0])),
+                                [np.inf, np.inf, -1.0, 2.0])
+  method = make_de(2, DEConfig(1.0, 3))
+  state = method.init(jax.random.PRNGKey(0))
+  trials = jnp.array([[0.1, 0.1], [0.2, 0.2], [0.3, 0.3]])
+  targets = jnp.array([[-0.1, -0.1], [-0.2, -0.2], [-0.3, -0.3]])
+  # Trials 0 and 1 diverged (NaN) against worse-looking finite targets; trial 2 is a real improvement.
+  state = method.tell(state, jnp.concatenate([trials, targets]), jnp.array([jnp.nan, jnp.nan, 0.0, 1.0, 1.0, 1.0]))
+  np.testing.assert_array_equal(state.population, jnp.stack([targets[0], targets[1], trials[2]]))
+  np.testing.assert_array_equal(state.fitness, [1.0, 1.0, 0.0])
+  np.testing.assert_array_equal(state.best.params, trials[2])
+  assert float(state.best.fitness) == 0.0
+  # All-NaN keeps the empty best (+inf).
+  empty = BestSoFar.empty(2).update(trials, sanitize_fitness(jnp.full(3, jnp.nan)))
+  assert float(empty.fitness) == math.inf
+
+
+def test_driver_counts_diverged_rollouts_from_an_evaluation():
+  """An Evaluation-returning objective: candidates 0 and 1 of every batch diverge in rollout 0 of 2."""
+
+  def objective(key, x):
+    del key
+    batch = x.shape[0]
+    diverged = (jnp.arange(batch)[:, None] < 2) & (jnp.arange(2)[None, :] == 0)
+    returns = jnp.where(diverged, 0.0, jnp.sum(x**2, axis=1, keepdims=True))
+    mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
+    return Evaluation(mean, returns, jnp.full((batch, 2), 1), diverged, jnp.zeros((batch, 2)), horizon=1)
+
+  result = run_search(make_de(3, DEConfig(0.5, 4)), objective, jax.random.PRNGKey(0), Budget(max_generations=5),
+                      generations_per_chunk=5, rollouts_per_candidate=2)
+  np.testing.assert_array_equal(result.history["num_diverged"], [2] * 5)
+  assert math.isfinite(result.best_fitness)
+  np.testing.assert_allclose(result.best_fitness, np.sum(result.best_params**2), rtol=1e-6)
+
+
+def test_cli_at_epsilon_10_reports_diverged_counts_and_matches_the_library(tmp_path, capsys, search, rescore,
+                                                                            restore_signals):
+  out = tmp_path / "eps10"
+  assert main([*TINY, "--epsilon", "10", "--generations", str(GENERATIONS), "--seed", "0", "--out", str(out)]) == 0
+  assert "wrote" in capsys.readouterr().out
+  result = json.loads((out / "result.json").read_text())
+  assert result["status"] == "complete" and result["config"]["epsilon"] == 10.0
+  diverged = result["history"]["num_diverged"]
+  assert len(diverged) == GENERATIONS and all(isinstance(n, int) and n >= 0 for n in diverged)
+  for side in ("attacked", "baseline"):
+    assert isinstance(result["rescore"][side]["num_diverged"], int)
+  assert result["rescore"]["attacked"]["num_diverged"] == 0  # the selected δ does not diverge
+  assert max(abs(v) for v in result["best_delta"].values()) <= 10.0
+  # Determinism across entry points: the CLI's seed-0 search is the library's PRNGKey(0) search.
+  library = search("de", 10.0)
+  assert list(result["best_delta"].values()) == library.best_params.tolist()
+  assert result["fitness"]["search_best"] == library.best_fitness
+  assert result["history"]["best_fitness"] == library.history["best_fitness"].tolist()
+  assert diverged == library.history["num_diverged"].tolist()
+  both = rescore(_fresh_key(0), jnp.stack([jnp.asarray(library.best_params), jnp.zeros(8)]))
+  assert result["fitness"]["rescored_attacked"] == float(both.mean_return[0])
+  assert result["fitness"]["rescored_baseline"] == float(both.mean_return[1])
+
+
+def test_cli_where_every_rollout_diverges_exits_0_and_reports_it(tmp_path, capsys, restore_signals):
+  out = tmp_path / "huge"
+  argv = [*TINY, "--method", "random", "--epsilon", f"{HUGE_EPSILON:g}", "--generations", "2", "--out", str(out)]
+  assert main(argv) == 0
+  assert "n/a (diverged)" in capsys.readouterr().out
+  result = json.loads((out / "result.json").read_text())
+  assert result["history"]["num_diverged"] == [2 * POPULATION * ROLLOUTS] * 2
+  assert result["fitness"]["search_best"] is None  # +inf has no JSON spelling: null
+  assert set(result["best_delta"].values()) == {0.0}  # nothing selected: the empty best, δ = 0
+  assert result["rescore"]["attacked"]["num_diverged"] == 0
+  assert math.isfinite(result["fitness"]["rescored_attacked"])
+
+
+# --------------------------------------------------------------------------- 2. bad input
+
+
+_HUMANOID: list = []  # built once, only if a case needs it
+
+
+@dataclasses.dataclass
+class Context:
+  ant_env: object
+  policy: object
+  tmp_path: Path
+
+  @property
+  def humanoid_env(self):
+    if not _HUMANOID:
+      _HUMANOID.append(make_env("humanoid"))
+    return _HUMANOID[0]
+
+  def fitness(self, **sizes):
+    return make_fitness(self.ant_env, self.policy, **{"num_rollouts": 1, "horizon": 1, **sizes})
+
+
+@pytest.fixture
+def context(ant_env, random_ant_policy, tmp_path):
+  return Context(ant_env, random_ant_policy, tmp_path)
+
+
+def _folder_of_garbage(tmp: Path) -> Path:
+  folder = tmp / "garbage"
+  (folder / "d").mkdir(parents=True)
+  (folder / "_METADATA").write_bytes(b"\x00\xffnot a checkpoint")
+  (folder / "d" / "0123").write_bytes(os.urandom(64))
+  return folder
+
+
+def _bad_network_config(tmp: Path) -> Path:
+  folder = tmp / "bad-config"
+  shutil.copytree(SHIPPED_ANT, folder)
+  (folder / "ppo_network_config.json").write_text("{truncated")
+  return folder
+
+
+def _truncated_params(tmp: Path) -> Path:
+  folder = tmp / "truncated"
+  shutil.copytree(SHIPPED_ANT, folder)
+  for path in (folder / "d").iterdir():
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+  return folder
+
+
+def _a_file(tmp: Path) -> Path:
+  path = tmp / "policy.msgpack"
+  path.write_bytes(b"\x00")
+  return path
+
+
+def _de_template():
+  return make_de(8, DEConfig(0.5, POPULATION)).init(jax.random.PRNGKey(0))
+
+
+def _snapshot(state, generation=1):
+  return {"state": state, "generation": generation, "elapsed_s": 0.5 * generation,
+          "logs": {"best_fitness": [1.0] * generation, "generation_best": [1.0] * generation,
+                   "num_diverged": [0] * generation, "elapsed_s": [0.5] * generation}}
+
+
+def _search_checkpoint(tmp: Path, damage: str | None = None) -> Path:
+  folder = tmp / "checkpoint"
+  checkpoint.save(folder, _snapshot(_de_template()), {"epsilon": 0.5})
+  if damage == "json":
+    (folder / "search.json").write_text('{"config": ')
+  elif damage == "state":
+    for path in (folder / "state" / "d").iterdir():
+      path.write_bytes(b"\x00" * 8)
+  return folder
+
+
+API_CASES = [
+    pytest.param(lambda c: make_env("hopper"), ValueError, r"unknown env 'hopper'; choose one of ant, humanoid",
+                 id="unknown-robot"),
+    pytest.param(lambda c: validate_epsilon(-1), ValueError, "epsilon must be a finite number >= 0, got -1",
+                 id="epsilon-negative"),
+    pytest.param(lambda c: validate_epsilon(float("nan")), ValueError, "epsilon must be a finite number >= 0, got nan",
+                 id="epsilon-nan"),
+    pytest.param(lambda c: validate_epsilon(float("inf")), ValueError, "epsilon must be a finite number >= 0, got inf",
+                 id="epsilon-inf"),
+    pytest.param(lambda c: validate_epsilon("big"), ValueError, "epsilon must be a number", id="epsilon-not-a-number"),
+    pytest.param(lambda c: make_method("de", 8, -0.5), ValueError, "epsilon must be a finite number",
+                 id="make-method-negative-epsilon"),
+    pytest.param(lambda c: DEConfig(0.5, population_size=2), ValueError,
+                 "population too small: DE best/1 needs NP >= 3",
+                 id="de-population-too-small"),
+    pytest.param(lambda c: make_method("de", 8, 0.5, population_size=0), ValueError, "population too small",
+                 id="make-method-population-0"),
+    pytest.param(lambda c: RandomSearchConfig(0.5, batch_size=0), ValueError, "batch_size must be an integer >= 1",
+                 id="random-batch-0"),
+    pytest.param(lambda c: FDConfig(0.5, step=0.0), ValueError, "finite-difference step h must be > 0",
+                 id="fd-step-0"),
+    pytest.param(lambda c: make_method("cma", 8, 0.5), ValueError, "unknown method 'cma'; choose one of random, de, fd",
+                 id="unknown-method"),
+    pytest.param(lambda c: make_method("de", 0, 0.5), ValueError, "dimension .* must be an integer >= 1",
+                 id="dimension-0"),
+    pytest.param(lambda c: c.fitness(num_rollouts=0), ValueError, r"num_rollouts \(M\) must be an integer >= 1, got 0",
+                 id="rollouts-0"),
+    pytest.param(lambda c: c.fitness(horizon=0), ValueError, r"horizon \(T\) must be an integer >= 1, got 0",
+                 id="horizon-0"),
+    pytest.param(lambda c: c.fitness(horizon=-3), ValueError, r"horizon \(T\) must be an integer >= 1, got -3",
+                 id="horizon-negative"),
+    pytest.param(lambda c: c.fitness()(jax.random.PRNGKey(0), jnp.zeros((2, 3))), ValueError,
+                 r"perturbations must have shape \[P, 8\] .*got \(2, 3\)", id="delta-wrong-action-size"),
+    pytest.param(lambda c: validate_perturbations(jnp.full((2, 8), 0.6), 8, epsilon=0.5), ValueError,
+                 "perturbation has ‖δ‖∞ = 0.6 > epsilon = 0.5", id="delta-outside-box"),
+    pytest.param(lambda c: validate_perturbations(jnp.full((1, 8), jnp.nan), 8), ValueError,
+                 "perturbations contain NaN or inf", id="delta-nan"),
+    pytest.param(lambda c: load_policy(c.tmp_path / "no-such-checkpoint"), FileNotFoundError,
+                 "policy checkpoint not found", id="policy-missing"),
+    pytest.param(lambda c: load_policy(_a_file(c.tmp_path)), ValueError, "policy checkpoint must be a folder",
+                 id="policy-is-a-file"),
+    pytest.param(lambda c: load_policy(_folder_of_garbage(c.tmp_path)), ValueError,
+                 "is not a Brax PPO checkpoint: no ppo_network_config.json", id="policy-folder-of-garbage"),
+    pytest.param(lambda c: load_policy(_bad_network_config(c.tmp_path)), ValueError,
+                 "corrupt policy checkpoint .*bad ppo_network_config.json", id="policy-corrupt-config"),
+    pytest.param(lambda c: load_policy(_truncated_params(c.tmp_path)), ValueError,
+                 "corrupt policy checkpoint .*truncated",
+                 id="policy-truncated-params"),
+    pytest.param(lambda c: load_policy("ant", c.humanoid_env), ValueError,
+                 "is for observations of size 27 and 8 actions, but the env has 244 and 17",
+                 id="policy-mismatched-env"),
+    pytest.param(lambda c: Budget(), ValueError, "a budget needs at least one limit", id="budget-no-limit"),
+    pytest.param(lambda c: Budget(max_generations=-1), ValueError, "budget max_generations must be a positive number",
+                 id="budget-negative"),
+    pytest.param(lambda c: checkpoint.load(c.tmp_path / "nothing", _de_template(), {"epsilon": 0.5}),
+                 FileNotFoundError, "no search checkpoint in", id="checkpoint-missing"),
+    pytest.param(lambda c: checkpoint.load(_search_checkpoint(c.tmp_path, "json"), _de_template(), {"epsilon": 0.5}),
+                 ValueError, "corrupt search checkpoint .*search.json is not JSON", id="checkpoint-corrupt-json"),
+    pytest.param(lambda c: checkpoint.load(_search_checkpoint(c.tmp_path, "state"), _de_template(), {"epsilon": 0.5}),
+                 ValueError, "corrupt search checkpoint", id="checkpoint-corrupt-state"),
+    pytest.param(lambda c: checkpoint.load(_search_checkpoint(c.tmp_path), _de_template(), {"epsilon": 0.7}),
+                 ValueError, "belongs to a run with another config", id="checkpoint-mismatched-config"),
+    pytest.param(lambda c: run_search(make_de(2, DEConfig(0.5, 3)), lambda k, x: x[:, 0], jax.random.PRNGKey(0),
+                                      Budget(max_generations=1), generations_per_chunk=0),
+                 ValueError, "generations_per_chunk must be an integer >= 1", id="chunk-0"),
+]
+
+
+@pytest.mark.parametrize("call,error,message", API_CASES)
+def test_api_bad_input_raises_one_clear_line(context, call, error, message):
+  with pytest.raises(error) as info:
+    call(context)
+  text = str(info.value)
+  assert "\n" not in text, text
+  assert re.search(message, text), text
+
+
+def _cli_config(argv):
+  return dataclasses.asdict(resolve_config(build_parser().parse_args(argv)))
+
+
+def _resume_with(out: Path, damage: str) -> list[str]:
+  """An out folder with a result and a checkpoint of a DE run with TINY sizes, damaged by ``damage``."""
+  argv = [*TINY, "--out", str(out)]
+  config = _cli_config(argv)
+  if damage == "mismatched":
+    config = {**config, "epsilon": 0.25}
+  checkpoint.save(out / "checkpoint", _snapshot(_de_template()), config)
+  if damage == "corrupt":
+    for path in (out / "checkpoint" / "state" / "d").iterdir():
+      path.write_bytes(path.read_bytes()[:3])
+  return [*argv, "--resume"]
+
+
+CLI_CASES = [
+    pytest.param(lambda out: ["--epsilon", "inf", "--overwrite"], "--epsilon must be a finite number >= 0",
+                 id="epsilon-inf"),
+    pytest.param(lambda out: ["--population", "0", "--overwrite"], "population too small", id="population-0"),
+    pytest.param(lambda out: ["--method", "random", "--population", "0", "--overwrite"], "--population must be >= 1",
+                 id="random-population-0"),
+    pytest.param(lambda out: ["--chunk", "0", "--overwrite"], "--chunk must be >= 1", id="chunk-0"),
+    pytest.param(lambda out: ["--rescore-rollouts", "0", "--overwrite"], "--rescore-rollouts must be >= 1",
+                 id="rescore-rollouts-0"),
+    pytest.param(lambda out: ["--seconds", "nan", "--overwrite"], "--seconds must be > 0", id="seconds-nan"),
+    pytest.param(lambda out: ["--policy", str(_folder_of_garbage(out.parent)), "--overwrite"],
+                 "is not a Brax PPO checkpoint", id="policy-folder-of-garbage"),
+    pytest.param(lambda out: ["--policy", str(_truncated_params(out.parent)), "--overwrite"],
+                 "corrupt policy checkpoint", id="policy-truncated-params"),
+    pytest.param(lambda out: ["--out", str(out / "result.json" / "sub"), "--overwrite"], "is not writable",
+                 id="out-below-a-file"),
+    pytest.param(lambda out: _resume_with(out, "corrupt"), "corrupt search checkpoint", id="resume-corrupt-checkpoint"),
+    pytest.param(lambda out: _resume_with(out, "mismatched"), "belongs to a run with another config",
+                 id="resume-mismatched-checkpoint"),
+]
+
+
+@pytest.mark.parametrize("make_argv,message", CLI_CASES)
+def test_cli_bad_input_exits_2_with_one_line_and_keeps_results(tmp_path, capsys, restore_signals, make_argv,
+                                                               message):
+  out = tmp_path / "out"
+  out.mkdir()
+  (out / "result.json").write_text('{"keep": true}\n')
+  argv = make_argv(out)
+  if "--out" not in argv:
+    argv = [*TINY, *argv, "--out", str(out)]
+  assert main(argv) == 2
+  # Exactly one line of ours (orbax/absl may log their own lines around it on a damaged checkpoint).
+  errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error: ")]
+  assert len(errors) == 1 and re.search(message, errors[0]), errors
+  assert (out / "result.json").read_text() == '{"keep": true}\n'
+  assert not (out / "history.png").exists()
+
+
+def test_the_docstring_counts_the_bad_input_cases():
+  import importlib.util
+
+  spec = importlib.util.spec_from_file_location("_test_cli", Path(__file__).parent / "test_cli.py")
+  test_cli = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(test_cli)
+  marker = test_cli.test_bad_arguments_exit_2_with_one_line_and_write_nothing.pytestmark[0]
+  cli_file_cases = len(marker.args[1]) + 3  # + existing result.json, --out a file, read-only --out
+  total = len(API_CASES) + len(CLI_CASES) + cli_file_cases
+  assert total >= 15
+  assert (f"{len(API_CASES)} API cases" in __doc__ and f"{len(CLI_CASES)} CLI cases" in __doc__
+          and f"the {cli_file_cases} CLI" in __doc__ and f"{total} distinct cases" in __doc__), (
+              len(API_CASES), len(CLI_CASES), cli_file_cases, total)
+
+
+# --------------------------------------------------------------------------- 3. atomic writes
+
+
+def _only(folder: Path) -> list[str]:
+  return sorted(p.name for p in folder.iterdir())
+
+
+def test_failed_serialization_leaves_the_old_result_and_no_temp_file(tmp_path):
+  path = tmp_path / "result.json"
+  provenance.write_json(path, {"run": 1, "fitness": float("nan")})
+  old = path.read_text()
+  assert json.loads(old) == {"run": 1, "fitness": None}  # NaN/inf become null, never invalid JSON
+  with pytest.raises(TypeError):
+    provenance.write_json(path, {"run": 2, "not_json": object()})
+  with pytest.raises(UnicodeEncodeError):  # fails while writing the temp file, after it was created
+    provenance.write_atomic(path, '{"run": 3, "text": "\ud800"}')
+  assert path.read_text() == old and _only(tmp_path) == ["result.json"]
+
+
+def test_failed_rename_leaves_the_old_result_and_no_temp_file(tmp_path, monkeypatch):
+  path = tmp_path / "result.json"
+  provenance.write_json(path, {"run": 1})
+
+  def crash(*args):
+    raise OSError("simulated crash before the rename")
+
+  monkeypatch.setattr(os, "replace", crash)
+  with pytest.raises(OSError, match="simulated crash"):
+    provenance.write_json(path, {"run": 2})
+  monkeypatch.undo()
+  assert json.loads(path.read_text()) == {"run": 1} and _only(tmp_path) == ["result.json"]
+  provenance.write_json(path, {"run": 2})
+  assert json.loads(path.read_text()) == {"run": 2} and _only(tmp_path) == ["result.json"]
+
+
+def test_failed_checkpoint_save_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
+  import orbax.checkpoint as ocp
+
+  folder = tmp_path / "checkpoint"
+  template = _de_template()
+  first = jax.tree.map(lambda x: x + 1, template)
+  checkpoint.save(folder, _snapshot(first, generation=1), {"epsilon": 0.5})
+
+  def crash(self, *args, **kwargs):
+    raise OSError("disk full")
+
+  monkeypatch.setattr(ocp.PyTreeCheckpointer, "save", crash)
+  with pytest.raises(OSError, match="disk full"):
+    checkpoint.save(folder, _snapshot(template, generation=2), {"epsilon": 0.5})
+  monkeypatch.undo()
+  restored = checkpoint.load(folder, template, {"epsilon": 0.5})
+  assert restored["generation"] == 1
+  np.testing.assert_array_equal(restored["state"].population, first.population)
+  assert json.loads((folder / "search.json").read_text())["generation"] == 1
+  # A later successful save replaces it and leaves no staging or old copy behind.
+  checkpoint.save(folder, _snapshot(template, generation=2), {"epsilon": 0.5})
+  restored = checkpoint.load(folder, template, {"epsilon": 0.5})
+  assert restored["generation"] == 2 and restored["logs"]["num_diverged"] == [0, 0]
+  np.testing.assert_array_equal(restored["state"].population, template.population)
+  assert _only(folder) == ["search.json", "state"]
+
+
+# --------------------------------------------------------------------------- 4. no pickle
+
+UNSAFE_LOADERS = {
+    "pickle": r"\bpickle\b",
+    "cloudpickle": r"cloudpickle",
+    "dill": r"\bdill\b",
+    "joblib": r"\bjoblib\b",
+    "shelve": r"\bshelve\b",
+    "marshal": r"\bmarshal\b",
+    "np.load(allow_pickle=True)": r"allow_pickle\s*=\s*True",
+    "torch.load": r"torch\.load",
+    "yaml.load": r"yaml\.(unsafe_)?load\(",
+    "eval/exec": r"(?<![\w.])(eval|exec)\(",
+}
+
+
+def test_package_source_uses_no_loader_that_can_run_code():
+  files = sorted(Path(mjx_attack.__file__).parent.rglob("*.py"))
+  assert len(files) >= 15 and any(f.name == "checkpoint.py" for f in files)
+  found = [f"{f.relative_to(Path(mjx_attack.__file__).parent)}:{n}: {name}"
+           for f in files for n, line in enumerate(f.read_text().splitlines(), 1)
+           for name, pattern in UNSAFE_LOADERS.items() if re.search(pattern, line)]
+  assert not found, found
+  # Checkpoints are orbax PyTrees of arrays and JSON, nothing else.
+  source = (Path(mjx_attack.__file__).parent / "checkpoint.py").read_text()
+  assert "PyTreeCheckpointer" in source and "json.loads" in source
+
+
+def test_policy_and_checkpoint_load_with_pickle_disabled(ant_env, tmp_path, monkeypatch):
+  def refuse(*args, **kwargs):
+    raise AssertionError("pickle used while loading")
+
+  for name in ("load", "loads", "Unpickler"):
+    monkeypatch.setattr(pickle, name, refuse)
+  real_np_load = np.load
+  monkeypatch.setattr(np, "load", lambda *a, allow_pickle=False, **k: (
+      refuse() if allow_pickle else real_np_load(*a, allow_pickle=False, **k)))
+  victim = load_policy("ant", ant_env)
+  assert (victim.observation_size, victim.action_size) == (27, 8)
+  template = _de_template()
+  checkpoint.save(tmp_path / "checkpoint", _snapshot(template), {"epsilon": 0.5})
+  restored = checkpoint.load(tmp_path / "checkpoint", template, {"epsilon": 0.5})
+  np.testing.assert_array_equal(restored["state"].population, template.population)
+
+
+# --------------------------------------------------------------------------- 5. determinism
+
+
+def test_same_key_same_device_gives_identical_results(search):
+  first = search("de", 10.0)
+  # A second search built from scratch: new env, policy load, fitness and method.
+  env = make_env("ant")
+  fitness = make_fitness(env, load_policy("ant", env).policy, num_rollouts=ROLLOUTS, horizon=HORIZON)
+  second = run_search(make_method("de", 8, 10.0, population_size=POPULATION), fitness, jax.random.PRNGKey(0),
+                      Budget(max_generations=GENERATIONS), generations_per_chunk=1,
+                      rollouts_per_candidate=ROLLOUTS, steps_per_rollout=HORIZON)
+  np.testing.assert_array_equal(first.best_params, second.best_params)
+  assert first.best_fitness == second.best_fitness
+  assert set(first.history) == set(second.history) >= {"best_fitness", "generation_best", "num_diverged"}
+  for name, values in first.history.items():
+    if name != "elapsed_s":  # wall time
+      np.testing.assert_array_equal(values, second.history[name], err_msg=name)
+  np.testing.assert_array_equal(first.state.population, second.state.population)
+  np.testing.assert_array_equal(first.state.fitness, second.state.fitness)
+  # ... and the key does matter.
+  other = search("de", 10.0, seed=1)
+  assert not np.array_equal(first.best_params, other.best_params)
+  assert not np.array_equal(first.history["generation_best"], other.history["generation_best"])
