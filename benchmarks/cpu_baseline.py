@@ -108,7 +108,17 @@ def make_pool(workers: int | None = None) -> ProcessPoolExecutor:
   # spawn, not fork: forking a process that has started JAX's thread pools can deadlock
   context = multiprocessing.get_context("spawn")
   pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=("ant",))
-  list(pool.map(_worker_rollout, [(np.zeros(8), seed, 1) for seed in range(4 * workers)]))  # warm up
+  # Workers inherit the environment when they start (at the warm-up): keep their
+  # JAX (used only to load the policy) off the GPU, which 16 processes would exhaust.
+  saved = os.environ.get("JAX_PLATFORMS")
+  os.environ["JAX_PLATFORMS"] = "cpu"
+  try:
+    list(pool.map(_worker_rollout, [(np.zeros(8), seed, 1) for seed in range(4 * workers)]))  # warm up
+  finally:
+    if saved is None:
+      os.environ.pop("JAX_PLATFORMS")
+    else:
+      os.environ["JAX_PLATFORMS"] = saved
   return pool
 
 

@@ -36,7 +36,13 @@ def device_info() -> dict[str, Any]:
 
 
 def git_commit() -> str:
-  """The repository's HEAD commit (with '-dirty' if the tree has changes), or 'unknown'."""
+  """The repository's HEAD commit (with '-dirty' if the tree has changes), or 'unknown'.
+
+  ``MJX_ATTACK_COMMIT`` overrides it: a copy of the tree sent to another machine
+  (the GPU machine here) may carry a stale ``.git``.
+  """
+  if os.environ.get("MJX_ATTACK_COMMIT"):
+    return os.environ["MJX_ATTACK_COMMIT"]
   root = Path(__file__).resolve().parents[1]
   try:
     commit = subprocess.run(
