@@ -24,6 +24,19 @@ def test_shipped_ant_policy_loads_and_walks(ant_env):
   assert not bool(jnp.any(evaluation.diverged))
 
 
+def test_shipped_humanoid_policy_loads_and_walks():
+  env = make_env("humanoid")
+  victim = load_policy("humanoid", env)
+  assert (victim.observation_size, victim.action_size) == (244, 17)
+  assert victim.metadata["env"] == "humanoid"
+  from mjx_attack.evaluate import make_fitness
+
+  evaluation = jax.jit(make_fitness(env, victim.policy, num_rollouts=2, horizon=30))(
+      jax.random.PRNGKey(0), jnp.zeros((1, 17)))
+  assert not bool(jnp.any(evaluation.fell)) and not bool(jnp.any(evaluation.diverged))
+  assert float(np.mean(evaluation.mean_speed)) > 0.2
+
+
 def test_numpy_policy_matches_the_jax_policy(ant_env):
   victim = load_policy("ant", ant_env)
   obs = np.random.default_rng(0).normal(size=27)
