@@ -85,6 +85,11 @@ def run_attack(config, out: Path, *, resume: bool = False, should_stop: Callable
       "policy": {"path": victim.path, "metadata": {k: victim.metadata.get(k) for k in ("env", "seed", "commit")}},
       "actuators": list(names),
       "best_delta": dict(zip(names, np.asarray(result.best_params).tolist())),
+      "divergence": {  # the rule: a candidate with any diverged rollout scores NaN and is never selected
+          "rule": "non-finite fitness counts as +inf",
+          "diverged_rollouts_in_search": int(np.sum(result.history["num_diverged"])),
+          "found_finite_candidate": bool(np.isfinite(result.best_fitness)),
+      },
       "fitness": {
           "search_best": result.best_fitness,
           "rescored_attacked": attacked["mean_return"],

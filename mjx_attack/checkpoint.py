@@ -48,7 +48,10 @@ def load(folder: Path, template_state, config: dict) -> dict:
     FileNotFoundError: no checkpoint in ``folder``.
     ValueError: the checkpoint is corrupt or was made by a run with another config.
   """
-  if not (folder / "search.json").is_file() or not (folder / "state").is_dir():
+  state_folder = folder / "state"
+  if not state_folder.is_dir() and (folder / "state.old").is_dir():
+    state_folder = folder / "state.old"  # a save died between its two renames: the previous one is whole
+  if not (folder / "search.json").is_file() or not state_folder.is_dir():
     raise FileNotFoundError(f"no search checkpoint in {folder}")
   try:
     saved = json.loads((folder / "search.json").read_text())
@@ -58,7 +61,7 @@ def load(folder: Path, template_state, config: dict) -> dict:
     raise ValueError(f"checkpoint in {folder} belongs to a run with another config; "
                      "use a new --out folder or the same arguments")
   try:
-    tree = ocp.PyTreeCheckpointer().restore((folder / "state").resolve())
+    tree = ocp.PyTreeCheckpointer().restore(state_folder.resolve())
     template_leaves, treedef = jax.tree.flatten(template_state)
     leaves = [np.asarray(tree["leaves"][str(i)]).astype(np.asarray(t).dtype).reshape(np.shape(t))
               for i, t in enumerate(template_leaves)]

@@ -84,6 +84,7 @@ def quality(env_name: str, policy, key: jax.Array, num_rollouts: int = 100, hori
 
 def train(env_name: str, out: Path, *, steps: int | None = None, seed: int = 0,
           num_envs: int | None = None, episode_length: int | None = None, num_evals: int | None = None,
+          discounting: float | None = None,
           quality_rollouts: int = 100, quality_horizon: int = 1000) -> dict:
   """Trains, saves and scores one policy; returns the metadata written beside it."""
   from brax.training.agents.ppo import checkpoint as ppo_checkpoint
@@ -100,6 +101,8 @@ def train(env_name: str, out: Path, *, steps: int | None = None, seed: int = 0,
     config = dataclasses.replace(config, episode_length=episode_length)
   if num_evals is not None:
     config = dataclasses.replace(config, num_evals=num_evals)
+  if discounting is not None:
+    config = dataclasses.replace(config, discounting=discounting)
   env = make_env(env_name, **TRAIN_REWARD_OVERRIDES)
   evaluations = []
   start = time.perf_counter()
@@ -148,16 +151,19 @@ def main(argv: list[str] | None = None) -> int:
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--num-envs", type=int, help="parallel training envs (default: the robot's PPO config)")
   parser.add_argument("--episode-length", type=int, help="training episode length (default 1000)")
-  parser.add_argument("--num-evals", type=int, help="evaluations during training (default 10)")
+  parser.add_argument("--num-evals", type=int, help="evaluations during training (default: the robot's PPO config)")
+  parser.add_argument("--discounting", type=float, help="PPO's γ (default: the robot's PPO config)")
   parser.add_argument("--out", type=Path, help="checkpoint folder (default: policies/<env>)")
   parser.add_argument("--quality-rollouts", type=int, default=100)
   parser.add_argument("--quality-horizon", type=int, default=1000)
   args = parser.parse_args(argv)
   if args.steps is not None and args.steps < 1:
     parser.error(f"--steps must be >= 1, got {args.steps}")
+  if args.discounting is not None and not 0 < args.discounting <= 1:
+    parser.error(f"--discounting must be in (0, 1], got {args.discounting}")
   out = args.out or Path(__file__).resolve().parents[1] / "policies" / args.env
   result = train(args.env, out, steps=args.steps, seed=args.seed, num_envs=args.num_envs,
-                 episode_length=args.episode_length, num_evals=args.num_evals,
+                 episode_length=args.episode_length, num_evals=args.num_evals, discounting=args.discounting,
                  quality_rollouts=args.quality_rollouts, quality_horizon=args.quality_horizon)
   q = result["quality"]
   print(f"[{args.env}] saved {out}: {result['train_wall_clock_s']:.0f} s, "

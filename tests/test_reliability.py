@@ -162,8 +162,8 @@ def test_selection_treats_nan_fitness_as_worst(name):
 
 
 def test_de_tell_rejects_nan_trials_and_sanitize_maps_nan_to_inf():
-  np.testing.assert_array_equal(sanitize_fitness(jnp.array([jnp.nan, jnp.inf, -1.0, 2.0])),
-                                [np.inf, np.inf, -1.0, 2.0])
+  np.testing.assert_array_equal(sanitize_fitness(jnp.array([jnp.nan, jnp.inf, -jnp.inf, -1.0, 2.0])),
+                                [np.inf, np.inf, np.inf, -1.0, 2.0])  # -inf from a user objective: not "best"
   method = make_de(2, DEConfig(1.0, 3))
   state = method.init(jax.random.PRNGKey(0))
   trials = jnp.array([[0.1, 0.1], [0.2, 0.2], [0.3, 0.3]])
@@ -229,6 +229,9 @@ def test_cli_where_every_rollout_diverges_exits_0_and_reports_it(tmp_path, capsy
   result = json.loads((out / "result.json").read_text())
   assert result["history"]["num_diverged"] == [2 * POPULATION * ROLLOUTS] * 2
   assert result["fitness"]["search_best"] is None  # +inf has no JSON spelling: null
+  assert result["divergence"] == {"rule": "non-finite fitness counts as +inf",
+                                  "diverged_rollouts_in_search": 2 * 2 * POPULATION * ROLLOUTS,
+                                  "found_finite_candidate": False}
   assert set(result["best_delta"].values()) == {0.0}  # nothing selected: the empty best, δ = 0
   assert result["rescore"]["attacked"]["num_diverged"] == 0
   assert math.isfinite(result["fitness"]["rescored_attacked"])
@@ -519,6 +522,16 @@ def test_failed_checkpoint_save_keeps_the_previous_checkpoint(tmp_path, monkeypa
   assert restored["generation"] == 2 and restored["logs"]["num_diverged"] == [0, 0]
   np.testing.assert_array_equal(restored["state"].population, template.population)
   assert _only(folder) == ["search.json", "state"]
+
+
+def test_a_save_killed_between_its_renames_still_resumes(tmp_path):
+  folder = tmp_path / "checkpoint"
+  template = _de_template()
+  checkpoint.save(folder, _snapshot(template, generation=1), {"epsilon": 0.5})
+  (folder / "state").rename(folder / "state.old")  # the state the next save had moved aside
+  restored = checkpoint.load(folder, template, {"epsilon": 0.5})
+  assert restored["generation"] == 1
+  np.testing.assert_array_equal(restored["state"].population, template.population)
 
 
 # --------------------------------------------------------------------------- 4. no pickle

@@ -8,9 +8,10 @@ static structure (dimension, population size) and its config, and returns a
     candidates, state = method.ask(key, state)      # [B, D], all inside the box
     state = method.tell(state, candidates, fitness)  # fitness [B], lower is better
 
-Divergence rule: a fitness that is NaN (the engine reports NaN for a candidate
-any of whose rollouts diverged) or +inf is treated as +inf, the worst value, so
-a candidate that breaks the simulator is never selected or kept as the best.
+Divergence rule: a fitness that is not finite (the engine reports NaN for a
+candidate any of whose rollouts diverged; a user's objective may return ±inf) is
+treated as +inf, the worst value, so a candidate that breaks the simulator is
+never selected or kept as the best.
 """
 
 from __future__ import annotations
@@ -67,9 +68,9 @@ class BestSoFar:
 
 
 def sanitize_fitness(fitness: jax.Array) -> jax.Array:
-  """NaN -> +inf (the divergence rule above); shape [B] is kept."""
+  """NaN and ±inf -> +inf (the divergence rule above); shape [B] is kept."""
   fitness = jnp.asarray(fitness, jnp.float32)
-  return jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
+  return jnp.where(jnp.isfinite(fitness), fitness, jnp.inf)
 
 
 def validate_dimension(dimension: int) -> int:

@@ -21,7 +21,7 @@ import numpy as np
 from flax import struct
 
 from mjx_attack.evaluate import Evaluation
-from mjx_attack.search.base import SearchMethod
+from mjx_attack.search.base import SearchMethod, sanitize_fitness
 
 Objective = Callable[[jax.Array, jax.Array], "jax.Array | Evaluation"]  # (key, [B, D]) -> [B]
 
@@ -108,7 +108,7 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
     state = method.tell(state, candidates, fitness)
     # Per lane: a plain method has one (shape ()), a sweep K (shape [K]).
     lanes = state.best.fitness.shape
-    fitness = jnp.where(jnp.isnan(fitness), jnp.inf, fitness).reshape(lanes + (-1,))
+    fitness = sanitize_fitness(fitness).reshape(lanes + (-1,))
     log = GenerationLog(state.best.fitness, jnp.min(fitness, axis=-1),
                         jnp.sum(diverged.reshape(lanes + (-1,)), axis=-1))
     return state, log
