@@ -84,7 +84,9 @@ def _cli(*argv):
 @pytest.mark.slow
 def test_killed_search_resumes_to_the_uninterrupted_result(tmp_path):
   """A real SIGINT to a real process, a resume, and the same answer as a run never stopped."""
-  args = ["--generations", "6", "--seed", "3"]
+  # 40 one-generation chunks, each checkpointed (~0.1 s apiece): long enough that the signal, sent once
+  # generation 2 is saved, lands mid-run even with a warm compilation cache (6 raced to the end).
+  args = ["--generations", "40", "--seed", "3"]
   reference, interrupted = tmp_path / "reference", tmp_path / "interrupted"
   subprocess.run(_cli(*args, "--out", str(reference)), check=True, capture_output=True)
 
@@ -96,7 +98,7 @@ def test_killed_search_resumes_to_the_uninterrupted_result(tmp_path):
   process.send_signal(signal.SIGINT)
   assert process.wait(timeout=300) == 130
   partial = json.loads((interrupted / "result.json").read_text())
-  assert partial["status"] == "interrupted" and len(partial["history"]["best_fitness"]) < 6
+  assert partial["status"] == "interrupted" and len(partial["history"]["best_fitness"]) < 40
 
   subprocess.run(_cli(*args, "--out", str(interrupted), "--resume"), check=True, capture_output=True)
   resumed = json.loads((interrupted / "result.json").read_text())

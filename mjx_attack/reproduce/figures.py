@@ -44,7 +44,8 @@ def boxplots(result: dict, folder: Path) -> Path:
   labels = ["none"] + [f"de_eps_{eps}" for eps in result["epsilons"]]
   data = [result["rescored"][label]["returns"] for label in labels]
   fig, axis = plt.subplots(figsize=(6.5, 4))
-  axis.boxplot(data, showfliers=True, flierprops={"markersize": 2})
+  axis.boxplot(data, showfliers=True, flierprops={"markersize": 2}, showmeans=True,
+              meanprops={"marker": "^", "markerfacecolor": "tab:green", "markeredgecolor": "tab:green"})
   axis.set_xticks(range(1, len(labels) + 1), ["0.0"] + [f"{eps:.1f}" for eps in result["epsilons"]])
   axis.set_xlabel("attack strength ε")
   axis.set_ylabel("cumulative reward")
