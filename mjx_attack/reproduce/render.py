@@ -65,7 +65,7 @@ def locomotion_figure(env, policy, delta: np.ndarray, path: Path, *, horizon: in
   rows = {"normal (no attack)": trajectory(env, policy, np.zeros_like(delta), key, horizon),
           "adversarial joint attack": trajectory(env, policy, delta, key, horizon)}
   times = np.linspace(0, horizon, columns).astype(int).tolist()
-  distance = 4.0 if env.action_size <= 8 else 5.0
+  distance = 4.0 if env.action_size <= 8 else 3.0  # Ant is wide and low, Humanoid tall and thin
   fig, axes = plt.subplots(2, columns, figsize=(2.2 * columns, 4.2))
   for row, (label, (qpos, survived)) in zip(axes, rows.items()):
     for axis, t, image in zip(row, times, frames(env.sys.mj_model, qpos, times, distance=distance)):
