@@ -14,10 +14,13 @@ COLORS = {"random": "tab:purple", "de": "tab:green", "fd": "tab:cyan"}  # the pa
 LABELS = {"random": "random search", "de": "differential evolution", "fd": "gradient descent (FD)"}
 
 
-def _save(fig, path: Path) -> Path:
+def save(fig, path: Path, dpi: int = 120) -> Path:
+  """Writes ``fig`` to ``path`` atomically (a temp file, then a rename) and closes it."""
   fig.tight_layout()
-  fig.savefig(path, dpi=120)
+  temp = path.with_name(f".{path.name}.tmp.png")
+  fig.savefig(temp, dpi=dpi)
   plt.close(fig)
+  temp.replace(path)
   return path
 
 
@@ -36,7 +39,7 @@ def comparison(result: dict, folder: Path) -> Path:
   axes[1].set_xscale("log")
   axes[0].legend(fontsize=8)
   fig.suptitle(f"{result['env']}: search methods at ε = {result['compare_epsilon']} (equal wall-clock)")
-  return _save(fig, folder / f"{result['env']}_comparison.png")
+  return save(fig, folder / f"{result['env']}_comparison.png")
 
 
 def boxplots(result: dict, folder: Path) -> Path:
@@ -51,7 +54,7 @@ def boxplots(result: dict, folder: Path) -> Path:
   axis.set_ylabel("cumulative reward")
   count = len(data[0])
   axis.set_title(f"{result['env']}: DE's best δ, {count} fresh rollouts each")
-  return _save(fig, folder / f"{result['env']}_epsilon_boxplot.png")
+  return save(fig, folder / f"{result['env']}_epsilon_boxplot.png")
 
 
 def population(result: dict, folder: Path) -> Path:
@@ -76,7 +79,7 @@ def population(result: dict, folder: Path) -> Path:
   axis.set_ylabel("mean |δ_i| / ε")
   axis.set_title("attack strength per actuator over the last generation", fontsize=10)
   fig.suptitle(f"{result['env']}: last DE generation at ε = {eps} ({len(members)} individuals)")
-  return _save(fig, folder / f"{result['env']}_population.png")
+  return save(fig, folder / f"{result['env']}_population.png")
 
 
 def attack_strength(members: np.ndarray, epsilon: float) -> np.ndarray:

@@ -19,6 +19,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjx_attack.perturb import perturb_action  # noqa: E402
+from mjx_attack.reproduce.figures import save  # noqa: E402
 
 
 def trajectory(env, policy, delta: np.ndarray, key: jax.Array, horizon: int) -> tuple[np.ndarray, int]:
@@ -74,7 +75,5 @@ def locomotion_figure(env, policy, delta: np.ndarray, path: Path, *, horizon: in
       axis.set_title(f"t = {t}" + (" (fallen)" if t > survived else ""), fontsize=8)
     row[0].set_ylabel(f"{label}\nsurvived {survived} steps", fontsize=8)
   fig.suptitle(title)
-  fig.tight_layout()
-  fig.savefig(path, dpi=110)
-  plt.close(fig)
+  save(fig, path, dpi=110)
   return {label: survived for label, (_, survived) in rows.items()}
