@@ -1,8 +1,6 @@
 """The reproduction: report from the committed GPU JSON (fast), the whole pipeline at toy sizes (slow)."""
 
 import json
-import shutil
-from pathlib import Path
 
 import pytest
 
