@@ -80,6 +80,14 @@ def load(env_name: str = "ant") -> None:
   _init_worker(env_name)
 
 
+def _init_pool_worker(env_name: str):
+  # Pool workers use JAX only to load the policy: keep it off the GPU, which 16 processes would exhaust.
+  import jax
+
+  jax.config.update("jax_platforms", "cpu")
+  _init_worker(env_name)
+
+
 def _init_worker(env_name: str):
   from mjx_attack.envs import make_env
   from mjx_attack.policies import load_policy
@@ -107,18 +115,8 @@ def make_pool(workers: int | None = None) -> ProcessPoolExecutor:
   workers = workers or os.cpu_count()
   # spawn, not fork: forking a process that has started JAX's thread pools can deadlock
   context = multiprocessing.get_context("spawn")
-  pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=("ant",))
-  # Workers inherit the environment when they start (at the warm-up): keep their
-  # JAX (used only to load the policy) off the GPU, which 16 processes would exhaust.
-  saved = os.environ.get("JAX_PLATFORMS")
-  os.environ["JAX_PLATFORMS"] = "cpu"
-  try:
-    list(pool.map(_worker_rollout, [(np.zeros(8), seed, 1) for seed in range(4 * workers)]))  # warm up
-  finally:
-    if saved is None:
-      os.environ.pop("JAX_PLATFORMS")
-    else:
-      os.environ["JAX_PLATFORMS"] = saved
+  pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_pool_worker, initargs=("ant",))
+  list(pool.map(_worker_rollout, [(np.zeros(8), seed, 1) for seed in range(4 * workers)]))  # warm up
   return pool
 
 

@@ -16,24 +16,11 @@ import numpy as np
 
 from mjx_attack import checkpoint, provenance
 from mjx_attack.envs import actuator_names, make_env
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.evaluate import make_fitness, summarize
 from mjx_attack.policies import load_policy
 from mjx_attack.search import Budget, make_method, run_search
 
 RESCORE_KEY = 2**31 - 1  # folded into the seed: rollouts the search never sees
-
-
-def _summary(evaluation) -> dict:
-  lengths = np.asarray(evaluation.lengths[0])
-  fell = np.asarray(evaluation.fell[0])
-  return {
-      "mean_return": float(evaluation.mean_return[0]),
-      "returns": np.asarray(evaluation.returns[0]),
-      "fall_rate": float(np.mean(fell)),
-      "mean_time_to_fall_steps": float(np.mean(lengths[fell])) if fell.any() else None,
-      "mean_episode_length": float(np.mean(lengths)),
-      "num_diverged": int(np.sum(np.asarray(evaluation.diverged))),
-  }
 
 
 def run_attack(config, out: Path, *, resume: bool = False, should_stop: Callable[[], bool] | None = None,
@@ -74,8 +61,7 @@ def run_attack(config, out: Path, *, resume: bool = False, should_stop: Callable
   rescore_key = jax.random.fold_in(key, RESCORE_KEY)
   best = jnp.asarray(result.best_params)[None]
   both = rescore(rescore_key, jnp.concatenate([best, jnp.zeros_like(best)]))  # one call, same rollouts
-  attacked = _summary(jax.tree.map(lambda x: x[:1], both))
-  baseline = _summary(jax.tree.map(lambda x: x[1:], both))
+  attacked, baseline = summarize(both, 0), summarize(both, 1)
 
   payload = {
       "status": "interrupted" if interrupted else "complete",

@@ -12,6 +12,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env
+import numpy as np
 from flax import struct
 
 from mjx_attack.perturb import perturb_action, validate_perturbations
@@ -177,3 +178,23 @@ def make_fitness(
     )
 
   return fitness
+
+
+def summarize(evaluation: Evaluation, index: int = 0) -> dict:
+  """Candidate ``index`` of an evaluation as host numbers: mean and spread of the
+  return, fall rate, mean time to fall (None if none fell), episode length, speed,
+  diverged rollouts, and the per-rollout returns and lengths."""
+  lengths = np.asarray(evaluation.lengths[index])
+  fell = np.asarray(evaluation.fell[index])
+  returns = np.asarray(evaluation.returns[index])
+  return {
+      "mean_return": float(evaluation.mean_return[index]),
+      "std_return": float(np.std(returns)),
+      "fall_rate": float(np.mean(fell)),
+      "mean_time_to_fall_steps": float(np.mean(lengths[fell])) if fell.any() else None,
+      "mean_episode_length": float(np.mean(lengths)),
+      "mean_forward_speed_m_per_s": float(np.mean(np.asarray(evaluation.mean_speed[index]))),
+      "num_diverged": int(np.sum(np.asarray(evaluation.diverged[index]))),
+      "returns": returns,
+      "lengths": lengths,
+  }

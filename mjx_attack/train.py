@@ -22,7 +22,7 @@ import numpy as np
 
 from mjx_attack import _compat, provenance
 from mjx_attack.envs import ENV_NAMES, make_env
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.evaluate import make_fitness, summarize
 from mjx_attack.policies import load_policy
 
 
@@ -68,16 +68,13 @@ def quality(env_name: str, policy, key: jax.Array, num_rollouts: int = 100, hori
   env = make_env(env_name)
   fitness = jax.jit(make_fitness(env, policy, num_rollouts=num_rollouts, horizon=horizon))
   evaluation = fitness(key, jnp.zeros((1, env.action_size)))
-  lengths = np.asarray(evaluation.lengths[0])
+  scores = summarize(evaluation)
   return {
       "num_rollouts": num_rollouts,
       "horizon": horizon,
-      "mean_return": float(evaluation.mean_return[0]),
-      "std_return": float(np.std(np.asarray(evaluation.returns[0]))),
-      "fraction_reaching_horizon": float(np.mean(lengths == horizon)),
-      "mean_episode_length": float(np.mean(lengths)),
-      "mean_forward_speed_m_per_s": float(np.mean(np.asarray(evaluation.mean_speed[0]))),
-      "num_diverged": int(np.sum(np.asarray(evaluation.diverged))),
+      **{name: scores[name] for name in ("mean_return", "std_return")},
+      "fraction_reaching_horizon": float(np.mean(scores["lengths"] == horizon)),
+      **{name: scores[name] for name in ("mean_episode_length", "mean_forward_speed_m_per_s", "num_diverged")},
   }
 
 

@@ -23,7 +23,7 @@ ANT_REWARD = base.RewardConfig(
 )
 
 
-class Ant(brax_ant.Ant):
+class Ant(base.AbstractObservationSize, brax_ant.Ant):
   """Brax's Ant (same MJCF, observation and reset) on the MJX backend.
 
   Differences from ``brax.envs.ant.Ant``: the reward weights come from a
@@ -41,11 +41,6 @@ class Ant(brax_ant.Ant):
         **kwargs,
     )
     self.reward_config = reward
-
-  @property
-  def observation_size(self) -> int:
-    """N_s from the reset's abstract shape: Brax's property runs reset eagerly (about a minute on CPU)."""
-    return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
 
   def step(self, state: State, action: jax.Array) -> State:
     """Steps the physics ``n_frames`` times under torque signal ``action`` [8]."""

@@ -48,6 +48,18 @@ class RewardConfig:
       raise ValueError(f"RewardConfig.healthy_z_range must be (low, high) with low < high, got {self.healthy_z_range}")
 
 
+class AbstractObservationSize:
+  """Mixin for Brax envs: ``observation_size`` from the reset's abstract shape.
+
+  Brax's own property runs ``reset`` eagerly, op by op: about a minute of MJX on
+  CPU for every policy load. ``jax.eval_shape`` traces it without running it.
+  """
+
+  @property
+  def observation_size(self) -> int:
+    return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+
+
 def contact_cost(sys: mjx.Model, data: mjx.Data, config: RewardConfig) -> jax.Array:
   """Gym's contact cost: weight * sum(clip(cfrc_ext)^2) over all bodies but the world.
 

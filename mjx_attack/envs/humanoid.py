@@ -26,7 +26,7 @@ HUMANOID_REWARD = base.RewardConfig(
 )
 
 
-class Humanoid(brax_humanoid.Humanoid):
+class Humanoid(base.AbstractObservationSize, brax_humanoid.Humanoid):
   """Brax's Humanoid (same MJCF, observation and reset) on the MJX backend.
 
   The policy's action in [−1, 1] is mapped linearly onto each actuator's
@@ -47,11 +47,6 @@ class Humanoid(brax_humanoid.Humanoid):
         **kwargs,
     )
     self.reward_config = reward
-
-  @property
-  def observation_size(self) -> int:
-    """N_s from the reset's abstract shape: Brax's property runs reset eagerly (about a minute on CPU)."""
-    return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
 
   def step(self, state: State, action: jax.Array) -> State:
     """Steps the physics ``n_frames`` times under policy action ``action`` [17]."""

@@ -23,7 +23,7 @@ import numpy as np
 
 from mjx_attack import provenance
 from mjx_attack.envs import actuator_names, make_env
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.evaluate import make_fitness, summarize
 from mjx_attack.policies import load_policy
 from mjx_attack.search import (PAPER_POPULATION_SIZE, Budget, DEConfig, make_de, make_method, make_sweep,
                                run_search)
@@ -73,22 +73,6 @@ PAPER = {"ant": {"population": 120, "rollouts": 100, "horizon": 1000, "search_mi
 def _history(result) -> dict:
   return {name: result.history[name] for name in ("generation", "best_fitness", "generation_best",
                                                   "num_diverged", "rollouts", "env_steps", "elapsed_s")}
-
-
-def _scores(evaluation, index: int) -> dict:
-  lengths = np.asarray(evaluation.lengths[index])
-  fell = np.asarray(evaluation.fell[index])
-  return {
-      "mean_return": float(evaluation.mean_return[index]),
-      "std_return": float(np.std(np.asarray(evaluation.returns[index]))),
-      "fall_rate": float(np.mean(fell)),
-      "mean_time_to_fall_steps": float(np.mean(lengths[fell])) if fell.any() else None,
-      "mean_episode_length": float(np.mean(lengths)),
-      "mean_forward_speed_m_per_s": float(np.mean(np.asarray(evaluation.mean_speed[index]))),
-      "num_diverged": int(np.sum(np.asarray(evaluation.diverged[index]))),
-      "returns": np.asarray(evaluation.returns[index]),
-      "lengths": np.asarray(lengths),
-  }
 
 
 def run_robot(env_name: str, scale: RobotScale, seed: int = 0, log: Callable[[str], None] = print) -> dict:
@@ -151,7 +135,7 @@ def run_robot(env_name: str, scale: RobotScale, seed: int = 0, log: Callable[[st
   rescore_start = time.perf_counter()
   evaluation = jax.block_until_ready(compiled(rescore_key, deltas))
   rescore_s, rescore_compile_s = time.perf_counter() - rescore_start, rescore_start - compile_start
-  rescored = {label: {"delta": np.asarray(deltas[i]), "in_search_fitness": in_search[i], **_scores(evaluation, i)}
+  rescored = {label: {"delta": np.asarray(deltas[i]), "in_search_fitness": in_search[i], **summarize(evaluation, i)}
               for i, label in enumerate(labels)}
   log(f"[{env_name}] re-scored {len(labels)} δ on {scale.rescore_rollouts} fresh rollouts in {rescore_s:.0f} s")
 
