@@ -105,9 +105,12 @@ def _worker_rollout(args):
   return rollout(_WORKER["model"], _WORKER["policy"], delta, qpos0, qvel0, horizon, _WORKER["n_frames"])
 
 
-def run_serial(num_rollouts: int, horizon: int, action_size: int = 8) -> list:
-  """``num_rollouts`` rollouts one after another in this process (call :func:`load` first)."""
-  return [_worker_rollout((np.zeros(action_size), seed, horizon)) for seed in range(num_rollouts)]
+def run_serial(deltas: np.ndarray, horizon: int) -> list:
+  """One rollout per row of ``deltas`` [n, N_a] (seed = row), one after another in this process.
+
+  Call :func:`load` first. Episodes end at a fall, as a CPU search would run them.
+  """
+  return [_worker_rollout((delta, seed, horizon)) for seed, delta in enumerate(np.asarray(deltas))]
 
 
 def make_pool(workers: int | None = None) -> ProcessPoolExecutor:
@@ -120,7 +123,7 @@ def make_pool(workers: int | None = None) -> ProcessPoolExecutor:
   return pool
 
 
-def run_parallel(pool: ProcessPoolExecutor, num_rollouts: int, horizon: int, action_size: int = 8) -> list:
-  """``num_rollouts`` rollouts spread over ``pool``'s workers."""
-  tasks = [(np.zeros(action_size), seed, horizon) for seed in range(num_rollouts)]
-  return list(pool.map(_worker_rollout, tasks, chunksize=max(1, num_rollouts // (4 * pool._max_workers))))
+def run_parallel(pool: ProcessPoolExecutor, deltas: np.ndarray, horizon: int) -> list:
+  """:func:`run_serial` spread over ``pool``'s workers."""
+  tasks = [(delta, seed, horizon) for seed, delta in enumerate(np.asarray(deltas))]
+  return list(pool.map(_worker_rollout, tasks, chunksize=max(1, len(tasks) // (4 * pool._max_workers))))
