@@ -1,0 +1,67 @@
+"""Smoke tests of the benchmark scripts in their ``--quick`` (toy, CPU) mode.
+
+They check that each script runs end to end and writes the JSON and markdown
+it promises, with provenance and internally consistent figures; the numbers
+themselves mean nothing at these sizes.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+
+def _load(path):
+  result = json.loads(path.read_text())
+  for field in ("versions", "device", "commit", "created"):
+    assert field in result, field
+  assert path.with_suffix(".md").read_text().startswith("# ")
+  return result
+
+
+def test_generation_quick(tmp_path):
+  from benchmarks import generation
+
+  generation.main(["--quick", "--out", str(tmp_path)])
+  result = _load(tmp_path / "generation_quick.json")
+  steps = result["candidates_per_generation"] * result["M"] * result["T"]
+  assert result["env_steps_per_generation"] == steps
+  assert 0.0 < result["gpu_engine_living_step_fraction"] <= 1.0
+  for name in ("cpu_one_core", "cpu_all_cores"):
+    baseline = result[name]
+    assert 1 <= baseline["mean_episode_steps"] <= result["T"]
+    # Scaled linearly from the subset: seconds per rollout times the generation's rollouts.
+    per_rollout = baseline["median_s"] / baseline["subset_rollouts"]
+    assert baseline["scaled_generation_s"] == pytest.approx(per_rollout * steps / result["T"])
+    assert result[f"speedup_vs_{name}"] == pytest.approx(baseline["scaled_generation_s"]
+                                                         / result["gpu_engine"]["generation_s"])
+
+
+@pytest.mark.slow
+def test_engine_quick(tmp_path):
+  from benchmarks import engine
+
+  engine.main(["--quick", "--out", str(tmp_path)])
+  result = _load(tmp_path / "engine_quick.json")
+  assert {r["env"] for r in result["results"]} == {"ant", "humanoid"}
+  for r in result["results"]:
+    assert r["env_steps"] == r["P"] * r["M"] * r["T"] == r["batch"] * r["T"]
+    for name in ("raw", "evaluator"):
+      assert r[name]["compile_s"] > 0 and len(r[name]["seconds"]) == result["repeats"]
+    assert r["evaluator_over_raw_time"] == pytest.approx(r["evaluator"]["median_s"] / r["raw"]["median_s"])
+
+
+@pytest.mark.slow
+def test_scaling_quick(tmp_path):
+  from benchmarks import scaling
+
+  scaling.main(["--quick", "--out", str(tmp_path)])
+  result = _load(tmp_path / "scaling_quick.json")
+  sweep = [r for r in result["results"] if r["chunk_size"] is None]
+  chunked = [r for r in result["results"] if r["chunk_size"] is not None]
+  assert [r["rollouts"] for r in sweep] == sorted(r["rollouts"] for r in sweep) and len(sweep) >= 2
+  assert len(chunked) == 1 and chunked[0]["rollouts"] == sweep[-1]["rollouts"]
+  for r in result["results"]:
+    assert r["env_steps"] == r["rollouts"] * result["T"]
+    assert r["env_steps_per_s"] == pytest.approx(r["env_steps"] / r["median_s"])
