@@ -47,13 +47,17 @@ def time_host(fn: Callable, repeats: int) -> dict:
   return {"seconds": seconds, "median_s": statistics.median(seconds)}
 
 
-def write_results(out: Path, name: str, payload: dict, table: list[list[str]], header: list[str]) -> Path:
-  """Writes ``<name>.json`` (payload + provenance) and ``<name>.md`` (the table) atomically."""
+def write_results(out: Path, name: str, payload: dict, table: list[list[str]], header: list[str],
+                  notes: list[str] = ()) -> Path:
+  """Writes ``<name>.json`` (payload + provenance) and ``<name>.md`` (the table, then ``notes``
+  as bullets) atomically."""
   out.mkdir(parents=True, exist_ok=True)
   provenance.write_json(out / f"{name}.json", {**payload, **provenance.provenance()})
   info = provenance.device_info()
   lines = [f"# {name}", "", f"Device: {info['kind']} ({info['backend']}); commit {provenance.git_commit()}.", "",
            "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
   lines += ["| " + " | ".join(row) + " |" for row in table]
+  if notes:
+    lines += [""] + [f"- {note}" for note in notes]
   provenance.write_atomic(out / f"{name}.md", "\n".join(lines) + "\n")
   return out / f"{name}.json"

@@ -105,7 +105,20 @@ def main(argv=None) -> None:
            [f"CPU all {os.cpu_count()} cores (MuJoCo C)", f"{parallel_s:.4g}", f"{parallel_s / gpu_s:.0f}×"],
            ["CPU one core (MuJoCo C, paper-style)", f"{serial_s:.4g}", f"{serial_s / gpu_s:.0f}×"]]
   name = "generation_quick" if args.quick else "generation"
-  path = common.write_results(args.out, name, result, table, ["implementation", "seconds per generation", "vs engine"])
+  notes = [
+      f"One generation: {candidates} candidates (NP = {population} trials + {population} re-scored targets) × "
+      f"M = {rollouts} × T = {horizon} = {total_rollouts * horizon / 1e6:.3g}M env steps, DE at ε = 0.3, {description}.",
+      f"Engine: compile {generation['compile_s']:.1f} s (once per search, not in the figure above); "
+      f"{total_rollouts * horizon / gpu_s / 1e6:.3g}M env-steps/s; {100 * useful_fraction:.0f} % of its env steps "
+      "belong to a living episode (the rest step fallen robots, masked).",
+      f"CPU baselines run the generation's own candidates and stop at a fall: mean episode "
+      f"{np.mean(serial_lengths):.0f} steps (one core, {cpu_subset} rollouts timed, "
+      f"{result['cpu_one_core']['env_steps_per_s']:.0f} env-steps/s) and {np.mean(parallel_lengths):.0f} steps "
+      f"(all cores, {parallel_subset} rollouts, {result['cpu_all_cores']['env_steps_per_s']:.0f} env-steps/s); "
+      "their times scale linearly to the generation's rollouts.",
+  ]
+  path = common.write_results(args.out, name, result, table, ["implementation", "seconds per generation", "vs engine"],
+                              notes)
   print(path.with_suffix(".md").read_text())
 
 
