@@ -15,6 +15,7 @@ from brax.envs.base import Env
 import numpy as np
 from flax import struct
 
+from mjx_attack.compaction import Compaction, Rollout, run_compacted
 from mjx_attack.perturb import perturb_action, validate_perturbations
 
 Policy = Callable[[jax.Array], jax.Array]  # observation [N_s] -> action [N_a]
@@ -73,27 +74,62 @@ def _validate_sizes(num_rollouts: int, horizon: int, chunk_size: int | None) -> 
     raise ValueError(f"chunk_size must be an integer >= 1 or None, got {chunk_size!r}")
 
 
-def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key: jax.Array):
-  """One perturbed episode; returns (return, length, diverged, summed x-velocity)."""
-  state = env.reset(reset_key)
+def _step(env: Env, policy: Policy, rollout: Rollout, delta: jax.Array) -> Rollout:
+  """One perturbed env step of one rollout; a fallen or diverged rollout's results stop changing."""
+  action = policy(rollout.state.obs)
+  state = env.step(rollout.state, perturb_action(action, delta))
+  finite = jnp.isfinite(state.reward) & jnp.all(jnp.isfinite(state.obs))
+  counted = rollout.alive & finite
+  return Rollout(
+      state=state,
+      alive=counted & (state.done == 0),
+      total=rollout.total + jnp.where(counted, state.reward, 0.0),
+      length=rollout.length + counted.astype(jnp.int32),
+      diverged=rollout.diverged | (rollout.alive & ~finite),
+      speed=rollout.speed + jnp.where(counted, state.metrics["x_velocity"], 0.0),
+  )
 
-  def step(carry, _):
-    state, alive, total, length, diverged, speed = carry
-    action = policy(state.obs)
-    state = env.step(state, perturb_action(action, delta))
-    finite = jnp.isfinite(state.reward) & jnp.all(jnp.isfinite(state.obs))
-    counted = alive & finite
-    total = total + jnp.where(counted, state.reward, 0.0)
-    length = length + counted.astype(jnp.int32)
-    speed = speed + jnp.where(counted, state.metrics["x_velocity"], 0.0)
-    diverged = diverged | (alive & ~finite)
-    alive = counted & (state.done == 0)
-    return (state, alive, total, length, diverged, speed), None
 
+def _start(env: Env, reset_key: jax.Array) -> Rollout:
   zero = jnp.float32(0)
-  init = (state, jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero)
-  (_, _, total, length, diverged, speed), _ = jax.lax.scan(step, init, None, length=horizon)
-  return total, length, diverged, speed
+  return Rollout(env.reset(reset_key), jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero)
+
+
+def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key: jax.Array) -> Rollout:
+  """One perturbed episode, stepped to the horizon (fallen steps masked)."""
+  rollout, _ = jax.lax.scan(lambda r, _: (_step(env, policy, r, delta), None), _start(env, reset_key), None,
+                            length=horizon)
+  return rollout
+
+
+def _results(rollout: Rollout) -> tuple[jax.Array, ...]:
+  """What leaves the loop: (return, length, diverged, summed x-velocity); never the state."""
+  return rollout.total, rollout.length, rollout.diverged, rollout.speed
+
+
+def _rollouts_compacted(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
+                        compaction: Compaction) -> tuple[jax.Array, ...]:
+  """The batch's episode results with the physics of fallen robots skipped (see :mod:`mjx_attack.compaction`)."""
+  init = jax.vmap(lambda key: _start(env, key))(reset_keys)
+  return _results(run_compacted(lambda r, d: _step(env, policy, r, d), init, deltas, horizon, compaction))
+
+
+def _compacted_in_chunks(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
+                         compaction: Compaction, chunk_size: int | None) -> tuple[jax.Array, ...]:
+  """Compacted rollouts, at most ``chunk_size`` at once (the last chunk padded with repeats, then dropped)."""
+  count = deltas.shape[0]
+  if chunk_size is None or chunk_size >= count:
+    return _rollouts_compacted(env, policy, horizon, deltas, reset_keys, compaction)
+  chunks = -(-count // chunk_size)
+  pad = chunks * chunk_size - count
+
+  def split(x):
+    x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+    return x.reshape((chunks, chunk_size) + x.shape[1:])
+
+  out = jax.lax.map(lambda args: _rollouts_compacted(env, policy, horizon, *args, compaction),
+                    (split(deltas), split(reset_keys)))
+  return jax.tree.map(lambda x: x.reshape((chunks * chunk_size,) + x.shape[2:])[:count], out)
 
 
 def evaluate_perturbations(
@@ -106,6 +142,7 @@ def evaluate_perturbations(
     horizon: int,
     common_random_numbers: bool = True,
     chunk_size: int | None = None,
+    compaction: Compaction | None = None,
 ) -> Evaluation:
   """Scores candidate perturbations by their mean cumulative perturbed reward.
 
@@ -125,6 +162,11 @@ def evaluate_perturbations(
       noise; if False each of the P×M rollouts draws its own initial state.
     chunk_size: if set, at most this many rollouts are stepped at once (a
       ``lax.map`` over chunks), bounding device memory for very large P×M.
+    compaction: if set, the physics of fallen robots is skipped: every
+      ``compaction.segment`` steps the living rollouts move to the front and
+      only the smallest halved prefix holding them is stepped (see
+      :mod:`mjx_attack.compaction`). Same results; pays off when most robots
+      fall early (strong attacks), costs ``levels + 1`` times the compile.
 
   Returns:
     An :class:`Evaluation` with [P] means and [P, M] per-rollout results.
@@ -139,13 +181,13 @@ def evaluate_perturbations(
     reset_keys = jax.random.split(key, flat_count)
   flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)  # [P*M, N_a], candidate-major
 
-  def rollout(args):
-    return _rollout(env, policy, horizon, *args)
-
-  if chunk_size is None or chunk_size >= flat_count:
-    flat = jax.vmap(rollout)((flat_deltas, reset_keys))
+  if compaction is not None:
+    flat = _compacted_in_chunks(env, policy, horizon, flat_deltas, reset_keys, compaction, chunk_size)
+  elif chunk_size is None or chunk_size >= flat_count:
+    flat = jax.vmap(lambda d, k: _results(_rollout(env, policy, horizon, d, k)))(flat_deltas, reset_keys)
   else:
-    flat = jax.lax.map(rollout, (flat_deltas, reset_keys), batch_size=chunk_size)
+    flat = jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
+                       batch_size=chunk_size)
 
   returns, lengths, diverged, speed_sum = (x.reshape(num_candidates, num_rollouts) for x in flat)
   mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
@@ -161,6 +203,7 @@ def make_fitness(
     horizon: int,
     common_random_numbers: bool = True,
     chunk_size: int | None = None,
+    compaction: Compaction | None = None,
 ) -> Callable[[jax.Array, jax.Array], Evaluation]:
   """Closes the evaluator over a robot, a policy and sizes: ``fitness(key, deltas)``.
 
@@ -174,7 +217,7 @@ def make_fitness(
     return evaluate_perturbations(
         key, env, policy, deltas,
         num_rollouts=num_rollouts, horizon=horizon,
-        common_random_numbers=common_random_numbers, chunk_size=chunk_size,
+        common_random_numbers=common_random_numbers, chunk_size=chunk_size, compaction=compaction,
     )
 
   return fitness

@@ -1,0 +1,131 @@
+"""Compaction: step the physics of living rollouts only.
+
+The plain evaluator steps every rollout to the horizon and masks the fallen
+ones, so a strong attack (most robots down by step 200) pays for a thousand
+physics steps of each fallen robot. With compaction the horizon is cut into
+segments. Before each segment the living rollouts are moved to the front of the
+batch and only the smallest prefix among N, ⌈N/2⌉, ⌈N/4⌉, … (``levels`` halvings)
+that holds all of them is stepped; a segment with no rollout alive is skipped.
+Each prefix size is one compiled branch of a ``lax.switch``, so compilation
+costs about ``levels + 1`` times the plain loop's.
+
+Per rollout the arithmetic is the plain loop's, so the results agree with it up
+to floating-point reassociation in the batched policy (tested). The saving is
+the dead fraction of the batch, rounded down to halves: none while more than
+half the robots stand, up to ``1 − 2^-levels`` once nearly all have fallen.
+
+The step function must keep a fallen rollout's results unchanged (the
+evaluator's masking does), since a fallen rollout outside the stepped prefix is
+simply not stepped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Rollout(NamedTuple):
+  """One rollout's loop carry (batched: every field has a leading rollout axis)."""
+
+  state: Any  # the env's brax State
+  alive: jax.Array  # bool: neither fallen nor diverged nor past the horizon
+  total: jax.Array  # cumulative reward
+  length: jax.Array  # int32 steps survived
+  diverged: jax.Array  # bool
+  speed: jax.Array  # summed forward velocity
+
+
+@dataclasses.dataclass(frozen=True)
+class Compaction:
+  """How the evaluator skips fallen rollouts.
+
+  Attributes:
+    segment: steps between re-sorts of the batch (smaller follows the deaths
+      more closely; each re-sort gathers the whole batch state once).
+    levels: halvings of the stepped batch available (0 keeps the full batch
+      but still skips segments in which every rollout is down).
+  """
+
+  segment: int = 50
+  levels: int = 3
+
+  def __post_init__(self):
+    if not isinstance(self.segment, int) or self.segment < 1:
+      raise ValueError(f"compaction segment must be an integer >= 1 step, got {self.segment!r}")
+    if not isinstance(self.levels, int) or self.levels < 0:
+      raise ValueError(f"compaction levels must be an integer >= 0, got {self.levels!r}")
+
+
+def prefix_sizes(count: int, levels: int) -> tuple[int, ...]:
+  """The stepped-prefix sizes for a batch of ``count``: count, ⌈count/2⌉, … (distinct, descending)."""
+  sizes = []
+  for level in range(levels + 1):
+    size = -(-count // 2**level)
+    if not sizes or size < sizes[-1]:
+      sizes.append(size)
+  return tuple(sizes)
+
+
+def run_compacted(
+    step: Callable[[Rollout, jax.Array], Rollout],
+    init: Rollout,
+    deltas: jax.Array,
+    horizon: int,
+    config: Compaction,
+) -> Rollout:
+  """Runs ``step`` (one rollout, one env step) ``horizon`` times over a batch, living rollouts only.
+
+  Args:
+    step: ``(rollout, delta) -> rollout`` for one rollout; a rollout that is not
+      ``alive`` must come out with its results unchanged.
+    init: the batch's initial carry, leading axis N.
+    deltas: [N, N_a] each rollout's perturbation.
+    horizon: T, steps per rollout.
+    config: segment length and halvings.
+
+  Returns:
+    The final carry in the original rollout order.
+  """
+  count = deltas.shape[0]
+  sizes = prefix_sizes(count, config.levels)
+  batched_step = jax.vmap(step)
+  num_segments = -(-horizon // config.segment)
+
+  def stepped_prefix(size: int):
+    def run(carry: Rollout, deltas: jax.Array, first_step: jax.Array) -> Rollout:
+      head = jax.tree.map(lambda x: x[:size], carry)
+
+      def body(rollout, t):
+        # The last segment may run past the horizon: those steps count for nobody.
+        return batched_step(rollout._replace(alive=rollout.alive & (t < horizon)), deltas[:size]), None
+
+      head, _ = jax.lax.scan(body, head, first_step + jnp.arange(config.segment))
+      return jax.tree.map(lambda x, h: x.at[:size].set(h), carry, head)
+
+    return run
+
+  def skip(carry: Rollout, deltas: jax.Array, first_step: jax.Array) -> Rollout:
+    del deltas, first_step
+    return carry
+
+  branches = [stepped_prefix(size) for size in sizes] + [skip]
+  smaller = jnp.asarray(sizes[1:], jnp.int32)
+
+  def segment(loop, index):
+    carry, deltas, origin = loop
+    order = jnp.argsort(~carry.alive, stable=True)  # living rollouts first
+    carry, deltas, origin = jax.tree.map(lambda x: x[order], (carry, deltas, origin))
+    living = jnp.sum(carry.alive, dtype=jnp.int32)
+    # Branch k steps sizes[k]: the number of smaller prefixes that still hold every living rollout.
+    branch = jnp.where(living == 0, len(sizes), jnp.sum(living <= smaller, dtype=jnp.int32))
+    carry = jax.lax.switch(branch, branches, carry, deltas, index * config.segment)
+    return (carry, deltas, origin), None
+
+  origin = jnp.arange(count, dtype=jnp.int32)
+  (carry, _, origin), _ = jax.lax.scan(segment, (init, deltas, origin), jnp.arange(num_segments))
+  return jax.tree.map(lambda x: x[jnp.argsort(origin)], carry)
