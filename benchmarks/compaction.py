@@ -1,0 +1,109 @@
+"""Compaction: evaluator time with and without skipping fallen robots, early and late in a DE search.
+
+    python -m benchmarks.compaction [--quick] [--repeats N]
+
+Two populations of 2·NP Ant candidates are scored (M rollouts, T steps each),
+by the plain evaluator and by the compacted one (``Compaction(segment=50,
+levels=3)``), compiled once each (timed apart):
+
+* first generation: δ uniform in [−0.3, 0.3]⁸, what a DE search at ε = 0.3
+  starts from; most robots keep walking, so compaction should save ~nothing;
+* late generation: the final DE population at ε = 0.5 of the committed Ant
+  reproduction (``benchmarks/results/reproduction/ant.json``), each member
+  twice (trials ≈ targets once DE has converged); most robots fall early.
+
+The JSON records, per population, the living-step fraction (the physics a
+perfect compaction would keep), both times, the speedup, and whether the two
+evaluators agree (episode lengths and mean returns).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks import common
+from benchmarks.victims import victim
+from mjx_attack.compaction import Compaction
+from mjx_attack.evaluate import make_fitness
+
+REPRODUCTION = common.RESULTS_DIR / "reproduction" / "ant.json"
+COMPACTION = Compaction(segment=50, levels=3)
+
+
+def populations(population: int, action_size: int) -> dict[str, np.ndarray]:
+  """The two candidate sets, 2·NP each."""
+  first = np.asarray(jax.random.uniform(jax.random.PRNGKey(0), (2 * population, action_size),
+                                        minval=-0.3, maxval=0.3))
+  final = np.asarray(json.loads(REPRODUCTION.read_text())["sweep"]["final_population_eps_0.5"], np.float32)
+  late = np.concatenate([final, final])[np.arange(2 * population) * (2 * len(final)) // (2 * population)]
+  return {"first_generation": first, "late_generation": late}
+
+
+def main(argv=None) -> None:
+  args = common.parser(__doc__.splitlines()[0]).parse_args(argv)
+  population, rollouts, horizon = (4, 8, 300) if args.quick else (120, 100, 1000)
+  repeats = args.repeats or 2
+  env, policy, description = victim("ant")
+  key = jax.random.PRNGKey(1)
+  plain = make_fitness(env, policy, num_rollouts=rollouts, horizon=horizon)
+  compacted = make_fitness(env, policy, num_rollouts=rollouts, horizon=horizon, compaction=COMPACTION)
+  sets = populations(population, env.action_size)
+
+  evaluators = {}
+  for label, fitness in (("plain", plain), ("compacted", compacted)):
+    start = time.perf_counter()
+    evaluators[label] = jax.jit(fitness).lower(key, jnp.asarray(sets["first_generation"])).compile()
+    evaluators[label + "_compile_s"] = time.perf_counter() - start
+
+  results = {}
+  for name, deltas in sets.items():
+    deltas = jnp.asarray(deltas)
+    timings, outputs = {}, {}
+    for label in ("plain", "compacted"):
+      seconds = []
+      for _ in range(repeats):
+        start = time.perf_counter()
+        outputs[label] = jax.block_until_ready(evaluators[label](key, deltas))
+        seconds.append(time.perf_counter() - start)
+      timings[label] = {"seconds": seconds, "median_s": statistics.median(seconds)}
+    lengths = np.asarray(outputs["plain"].lengths)
+    results[name] = {
+        "living_step_fraction": float(lengths.mean() / horizon),
+        "plain": timings["plain"], "compacted": timings["compacted"],
+        "speedup": timings["plain"]["median_s"] / timings["compacted"]["median_s"],
+        "lengths_equal_fraction": float(np.mean(lengths == np.asarray(outputs["compacted"].lengths))),
+        "max_abs_mean_return_difference": float(np.max(np.abs(
+            np.asarray(outputs["plain"].mean_return) - np.asarray(outputs["compacted"].mean_return)))),
+        "mean_return_plain": float(np.mean(np.asarray(outputs["plain"].mean_return))),
+    }
+    r = results[name]
+    print(f"{name}: living {100 * r['living_step_fraction']:.0f} %, plain {timings['plain']['median_s']:.2f} s, "
+          f"compacted {timings['compacted']['median_s']:.2f} s ({r['speedup']:.2f}×)", flush=True)
+
+  payload = {"benchmark": "compaction", "quick": args.quick, "env": "ant", "policy": description,
+             "candidates": 2 * population, "M": rollouts, "T": horizon, "repeats": repeats,
+             "compaction": {"segment": COMPACTION.segment, "levels": COMPACTION.levels},
+             "compile_s": {label: evaluators[label + "_compile_s"] for label in ("plain", "compacted")},
+             "late_generation_source": str(REPRODUCTION.relative_to(common.RESULTS_DIR.parent.parent)),
+             "results": results}
+  table = [[name, f"{100 * r['living_step_fraction']:.0f} %", f"{r['plain']['median_s']:.3g}",
+            f"{r['compacted']['median_s']:.3g}", f"{r['speedup']:.2f}×",
+            f"{100 * r['lengths_equal_fraction']:.1f} %"] for name, r in results.items()]
+  header = ["population", "living steps", "plain s", "compacted s", "speedup", "same episode lengths"]
+  notes = [f"{2 * population} candidates × M = {rollouts} × T = {horizon}, {description}; compaction re-sorts every "
+           f"{COMPACTION.segment} steps and halves the stepped batch up to {COMPACTION.levels} times.",
+           f"Compile (once per search): plain {evaluators['plain_compile_s']:.1f} s, compacted "
+           f"{evaluators['compacted_compile_s']:.1f} s."]
+  name = "compaction_quick" if args.quick else "compaction"
+  path = common.write_results(args.out, name, payload, table, header, notes)
+  print(path.with_suffix(".md").read_text())
+
+
+if __name__ == "__main__":
+  main()
