@@ -13,8 +13,9 @@ levels=3)``), compiled once each (timed apart):
   twice (trials ≈ targets once DE has converged); most robots fall early.
 
 The JSON records, per population, the living-step fraction (the physics a
-perfect compaction would keep), both times, the speedup, and whether the two
-evaluators agree (episode lengths and mean returns).
+perfect compaction would keep), both times, the speedup, and how far the
+compacted candidate means move from the plain ones, beside how far they move
+when the plain evaluator merely sees the candidates in reverse order.
 """
 
 from __future__ import annotations
@@ -72,15 +73,26 @@ def main(argv=None) -> None:
         outputs[label] = jax.block_until_ready(evaluators[label](key, deltas))
         seconds.append(time.perf_counter() - start)
       timings[label] = {"seconds": seconds, "median_s": statistics.median(seconds)}
+    # The layout baseline: the plain evaluator on the candidates in reverse order. XLA's code for a
+    # rollout depends on its position in the batch, and a falling robot amplifies last-bit
+    # differences, so any change of layout (compaction included) moves single episodes.
+    reversed_out = evaluators["plain"](key, deltas[::-1])
+    plain_mean = np.asarray(outputs["plain"].mean_return)
     lengths = np.asarray(outputs["plain"].lengths)
+
+    def rms(other):
+      return float(np.sqrt(np.mean((np.asarray(other) - plain_mean) ** 2)))
+
     results[name] = {
         "living_step_fraction": float(lengths.mean() / horizon),
         "plain": timings["plain"], "compacted": timings["compacted"],
         "speedup": timings["plain"]["median_s"] / timings["compacted"]["median_s"],
-        "lengths_equal_fraction": float(np.mean(lengths == np.asarray(outputs["compacted"].lengths))),
-        "max_abs_mean_return_difference": float(np.max(np.abs(
-            np.asarray(outputs["plain"].mean_return) - np.asarray(outputs["compacted"].mean_return)))),
-        "mean_return_plain": float(np.mean(np.asarray(outputs["plain"].mean_return))),
+        "mean_return": {"plain": float(plain_mean.mean()),
+                        "compacted": float(np.mean(np.asarray(outputs["compacted"].mean_return))),
+                        "plain_reversed_layout": float(np.mean(np.asarray(reversed_out.mean_return)))},
+        "rms_candidate_difference_vs_plain": {"compacted": rms(outputs["compacted"].mean_return),
+                                              "plain_reversed_layout": rms(np.asarray(reversed_out.mean_return)[::-1])},
+        "candidate_return_std_over_rollouts": float(np.mean(np.std(np.asarray(outputs["plain"].returns), axis=1))),
     }
     r = results[name]
     print(f"{name}: living {100 * r['living_step_fraction']:.0f} %, plain {timings['plain']['median_s']:.2f} s, "
@@ -94,10 +106,15 @@ def main(argv=None) -> None:
              "results": results}
   table = [[name, f"{100 * r['living_step_fraction']:.0f} %", f"{r['plain']['median_s']:.3g}",
             f"{r['compacted']['median_s']:.3g}", f"{r['speedup']:.2f}×",
-            f"{100 * r['lengths_equal_fraction']:.1f} %"] for name, r in results.items()]
-  header = ["population", "living steps", "plain s", "compacted s", "speedup", "same episode lengths"]
+            f"{r['rms_candidate_difference_vs_plain']['compacted']:.3g}",
+            f"{r['rms_candidate_difference_vs_plain']['plain_reversed_layout']:.3g}"] for name, r in results.items()]
+  header = ["population", "living steps", "plain s", "compacted s", "speedup",
+            "candidate mean return: RMS change, compacted", "same, plain in reverse order"]
   notes = [f"{2 * population} candidates × M = {rollouts} × T = {horizon}, {description}; compaction re-sorts every "
            f"{COMPACTION.segment} steps and halves the stepped batch up to {COMPACTION.levels} times.",
+           "A change of batch layout alone moves single episodes (XLA's code for a rollout depends on its position "
+           "in the batch; a falling robot amplifies the last bits), so the plain evaluator on the candidates in "
+           "reverse order is the yardstick for the compacted one's differences.",
            f"Compile (once per search): plain {evaluators['plain_compile_s']:.1f} s, compacted "
            f"{evaluators['compacted_compile_s']:.1f} s."]
   name = "compaction_quick" if args.quick else "compaction"
