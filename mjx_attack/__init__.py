@@ -3,6 +3,7 @@
 The public API, in data-flow order: robots → threat model → evaluator → searches.
 """
 
+from mjx_attack.compaction import Compaction
 from mjx_attack.envs import ENV_NAMES, RewardConfig, actuator_names, make_env
 from mjx_attack.evaluate import Evaluation, evaluate_perturbations, make_fitness
 from mjx_attack.perturb import perturb_action, project, sample_uniform, validate_epsilon
@@ -11,7 +12,7 @@ from mjx_attack.search import (METHODS, Budget, DEConfig, FDConfig, RandomSearch
                                SearchResult, make_de, make_fd, make_method, make_random_search, run_search)
 
 __all__ = [
-    "ENV_NAMES", "METHODS", "Budget", "DEConfig", "Evaluation", "FDConfig", "LoadedPolicy", "RandomSearchConfig",
+    "ENV_NAMES", "METHODS", "Budget", "Compaction", "DEConfig", "Evaluation", "FDConfig", "LoadedPolicy", "RandomSearchConfig",
     "RewardConfig", "SearchMethod", "SearchResult", "actuator_names", "evaluate_perturbations", "load_policy",
     "make_de", "make_env", "make_fd", "make_fitness", "make_method", "make_random_search", "perturb_action",
     "project", "run_search", "sample_uniform", "validate_epsilon",
