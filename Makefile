@@ -26,15 +26,17 @@ policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)
 	$(PY) -m mjx_attack.train --env ant
 	$(PY) -m mjx_attack.train --env humanoid
 
-bench:                 ## all benchmarks at paper sizes (GPU, ~6 min; scaling at T = 250 to fit one session)
+bench:                 ## all benchmarks at paper sizes (GPU, ~10 min; scaling at T = 250 to fit one session)
 	$(PY) -m benchmarks.engine --repeats 2
 	$(PY) -m benchmarks.generation
 	$(PY) -m benchmarks.scaling --horizon 250
+	$(PY) -m benchmarks.compaction
 
 bench-quick:           ## the same at toy sizes (CPU smoke test)
 	$(PY) -m benchmarks.engine --quick
 	$(PY) -m benchmarks.generation --quick
 	$(PY) -m benchmarks.scaling --quick
+	$(PY) -m benchmarks.compaction --quick
 
 reproduce:             ## the paper's experiments for both robots (GPU, ~9 min), then the report
 	$(PY) -m mjx_attack.reproduce run
