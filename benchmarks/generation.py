@@ -58,8 +58,7 @@ def main(argv=None) -> None:
   lengths = np.asarray(jax.jit(fitness)(eval_key, scored).lengths)
   useful_fraction = float(lengths.mean() / horizon)
 
-  single = make_fitness(env, policy, num_rollouts=rollouts, horizon=horizon)
-  one = common.time_compiled(lambda k, d: single(k, d).mean_return, jax.random.PRNGKey(2),
+  one = common.time_compiled(lambda k, d: fitness(k, d).mean_return, jax.random.PRNGKey(2),
                              jnp.zeros((1, env.action_size)), repeats=naive_subset)
   naive_s = sum(one["seconds"]) / naive_subset * candidates
 

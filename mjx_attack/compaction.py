@@ -9,8 +9,11 @@ that holds all of them is stepped; a segment with no rollout alive is skipped.
 Each prefix size is one compiled branch of a ``lax.switch``, so compilation
 costs about ``levels + 1`` times the plain loop's.
 
-Per rollout the arithmetic is the plain loop's, so the results agree with it up
-to floating-point reassociation in the batched policy (tested). The saving is
+Per rollout the arithmetic is the plain loop's. Like any change of batch
+layout (chunking, candidate order) it can still move single episodes: XLA's
+code for a row depends on its position in the batch and a robot near a fall
+amplifies last-bit differences; means over M rollouts agree within sampling
+noise (tested on a short horizon; ``benchmarks/compaction.py``). The saving is
 the dead fraction of the batch, rounded down to halves: none while more than
 half the robots stand, up to ``1 − 2^-levels`` once nearly all have fallen.
 

@@ -120,6 +120,8 @@ def _compacted_in_chunks(env: Env, policy: Policy, horizon: int, deltas: jax.Arr
   count = deltas.shape[0]
   if chunk_size is None or chunk_size >= count:
     return _rollouts_compacted(env, policy, horizon, deltas, reset_keys, compaction)
+  # Not lax.map(batch_size=...): that vmaps the function over a chunk, and a vmapped lax.switch
+  # would run every branch. Here each chunk is one unbatched call with its own switch.
   chunks = -(-count // chunk_size)
   pad = chunks * chunk_size - count
 
@@ -165,8 +167,10 @@ def evaluate_perturbations(
     compaction: if set, the physics of fallen robots is skipped: every
       ``compaction.segment`` steps the living rollouts move to the front and
       only the smallest halved prefix holding them is stepped (see
-      :mod:`mjx_attack.compaction`). Same results; pays off when most robots
-      fall early (strong attacks), costs ``levels + 1`` times the compile.
+      :mod:`mjx_attack.compaction`). Same arithmetic per rollout (single
+      episodes move only as with any change of batch layout); pays off when
+      most robots fall early (strong attacks), costs ``levels + 1`` times the
+      compile.
 
   Returns:
     An :class:`Evaluation` with [P] means and [P, M] per-rollout results.
