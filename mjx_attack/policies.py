@@ -2,7 +2,7 @@
 
 A checkpoint is the folder Brax's ``ppo.checkpoint.save`` writes: orbax-saved
 params (normalizer statistics, policy and value MLPs) beside
-``ppo_network_config.json``. The shipped policies live in ``policies/<name>/``,
+``ppo_network_config.json``. The shipped policies live in ``policies/<env>/seed<k>/``,
 each with a ``metadata.json`` (training run) and ``quality.json`` (δ = 0 check).
 """
 
@@ -24,7 +24,23 @@ from mjx_attack.evaluate import Policy
 
 SHIPPED_POLICIES_DIR = Path(__file__).resolve().parents[1] / "policies"
 CONFIG_FILE = "ppo_network_config.json"
-SHIPPED_NAMES = ("ant", "humanoid")
+DEFAULT_SEED = 0
+
+
+def shipped_policy_names() -> tuple[str, ...]:
+  """Every shipped policy by name: '<env>/seed<k>' for each folder under ``policies/``."""
+  return tuple(sorted(f"{p.parent.name}/{p.name}" for p in SHIPPED_POLICIES_DIR.glob("*/seed*")
+                      if (p / "metadata.json").is_file()))
+
+
+def _shipped_folder(name: str) -> Path | None:
+  """'ant' (the default seed) or 'ant/seed1' -> its folder under ``policies/``; None for anything else."""
+  parts = name.split("/")
+  if len(parts) == 1 and parts[0].isidentifier():
+    parts.append(f"seed{DEFAULT_SEED}")
+  if len(parts) == 2 and parts[0].isidentifier() and parts[1].startswith("seed") and parts[1][4:].isdigit():
+    return SHIPPED_POLICIES_DIR / parts[0] / parts[1]
+  return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,16 +77,21 @@ def _checkpoint_dir(path: Path) -> Path:
 
 
 def resolve_policy_path(name_or_path: str | Path) -> Path:
-  """A shipped policy's folder by name ('ant', 'humanoid'), or the given path."""
-  if str(name_or_path) in SHIPPED_NAMES:
-    path = SHIPPED_POLICIES_DIR / str(name_or_path)
-    if not path.is_dir():
-      raise FileNotFoundError(f"shipped policy {name_or_path!r} is missing: expected {path}")
-    return path
+  """A shipped policy's folder by name ('ant' = 'ant/seed0', 'ant/seed1', ...), or the given path.
+
+  A name is looked up under ``policies/`` only when no such path exists here.
+  """
   path = Path(name_or_path)
+  shipped = _shipped_folder(str(name_or_path)) if not path.exists() else None
+  if shipped is not None:
+    if not shipped.is_dir():
+      raise FileNotFoundError(
+          f"no shipped policy {str(name_or_path)!r} (expected {shipped}); shipped: {', '.join(shipped_policy_names())}")
+    return shipped
   if not path.exists():
     raise FileNotFoundError(
-        f"policy checkpoint not found: {path} (give 'ant', 'humanoid' or a Brax PPO checkpoint folder)"
+        f"policy checkpoint not found: {path} (give a shipped name such as 'ant' or 'ant/seed1', "
+        "or a Brax PPO checkpoint folder)"
     )
   if not path.is_dir():
     raise ValueError(f"policy checkpoint must be a folder, got the file {path}")
@@ -93,8 +114,13 @@ def _network_config(network_config: dict) -> ppo_checkpoint.config_dict.ConfigDi
 
 
 def make_policy_fn(network_config: dict, params: Any) -> Policy:
-  """The deterministic ``obs -> action`` function of a Brax PPO network config and params."""
+  """The deterministic ``obs -> action`` function of a Brax PPO network config (as saved) and params."""
   network = ppo_checkpoint._get_ppo_network(_network_config(network_config), ppo_networks.make_ppo_networks)
+  return deterministic_policy(network, params)
+
+
+def deterministic_policy(network: ppo_networks.PPONetworks, params: Any) -> Policy:
+  """The mode of a Brax PPO network's tanh-Gaussian as an ``obs -> action`` function."""
   inference = ppo_networks.make_inference_fn(network)(params, deterministic=True)
   unused_key = jax.random.PRNGKey(0)  # the deterministic mode draws nothing
 
@@ -108,8 +134,9 @@ def load_policy(name_or_path: str | Path, env: Env | None = None) -> LoadedPolic
   """Loads a shipped policy by name or a Brax PPO checkpoint folder.
 
   Args:
-    name_or_path: 'ant', 'humanoid', or a checkpoint folder (the step folder
-      Brax writes, or its parent, in which case the newest step is taken).
+    name_or_path: a shipped policy ('ant' or 'humanoid' for the default seed,
+      'ant/seed1', ...), or a checkpoint folder (the step folder Brax writes,
+      or its parent, in which case the newest step is taken).
     env: if given, the checkpoint's observation and action sizes must match it.
 
   Raises:

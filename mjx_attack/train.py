@@ -1,29 +1,32 @@
-"""Trains the victim policies with Brax PPO on the project's own MJX robots.
+"""Trains a victim policy with Brax PPO on the project's own MJX robots, and chooses its checkpoint honestly.
 
-    python -m mjx_attack.train --env ant [--steps N --seed S --out DIR]
+    python -m mjx_attack.train --env ant --seed 1 --out policies/ant/seed1
+    python -m mjx_attack.train --from-metadata policies/ant/seed0/metadata.json --out /tmp/again
 
-Writes a Brax PPO checkpoint (orbax params + network config) into DIR, a
-``metadata.json`` describing the run, and ``quality.json``: the policy scored by
-the project's evaluator at δ = 0 (M = 100 rollouts, T = 1000).
+Every evaluation's params are kept; each is scored on the same selection
+rollouts (one key), the checkpoint with the highest reach-T fraction among those
+fast enough is chosen, and only the pick is re-scored on fresh rollouts. The
+folder gets the Brax PPO checkpoint, ``metadata.json`` (the whole recipe: PPO
+config, physics, training-only reward changes, seed, wall-clock, device,
+commit) and ``quality.json`` (selection table and the fresh score).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import shutil
 import sys
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from mjx_attack import _compat, provenance
+from mjx_attack import _compat, provenance, quality
 from mjx_attack.envs import ENV_NAMES, make_env
-from mjx_attack.evaluate import make_fitness, summarize
-from mjx_attack.policies import load_policy
+from mjx_attack.physics import DEFAULT_PHYSICS, PHYSICS_NAMES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,109 +65,241 @@ PPO_CONFIGS: dict[str, PPOConfig] = {
 # component is clipped: at most 0.04 per step for Ant, 0.004 for Humanoid).
 TRAIN_REWARD_OVERRIDES = {"contact_cost_weight": 0.0}
 
-
-def quality(env_name: str, policy, key: jax.Array, num_rollouts: int = 100, horizon: int = 1000) -> dict:
-  """The δ = 0 check of a policy on the paper's reward (contact term included)."""
-  env = make_env(env_name)
-  fitness = jax.jit(make_fitness(env, policy, num_rollouts=num_rollouts, horizon=horizon))
-  evaluation = fitness(key, jnp.zeros((1, env.action_size)))
-  scores = summarize(evaluation)
-  return {
-      "num_rollouts": num_rollouts,
-      "horizon": horizon,
-      **{name: scores[name] for name in ("mean_return", "std_return")},
-      "fraction_reaching_horizon": float(np.mean(scores["lengths"] == horizon)),
-      **{name: scores[name] for name in ("mean_episode_length", "mean_forward_speed_m_per_s", "num_diverged")},
-  }
+# The victims' targets (issue "Victims worth attacking"): a checkpoint slower than this is not chosen.
+SPEED_FLOORS = {"ant": 1.5, "humanoid": 1.0}
 
 
-def train(env_name: str, out: Path, *, steps: int | None = None, seed: int = 0,
-          num_envs: int | None = None, episode_length: int | None = None, num_evals: int | None = None,
-          discounting: float | None = None,
-          quality_rollouts: int = 100, quality_horizon: int = 1000) -> dict:
-  """Trains, saves and scores one policy; returns the metadata written beside it."""
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+  """Everything that determines a trained policy, as stored in its ``metadata.json``.
+
+  Attributes:
+    env: robot name.
+    seed: PPO's seed (network init, training rollouts).
+    ppo: the PPO hyperparameters.
+    physics: named physics setting of training and of the training-physics score.
+    train_reward_overrides: reward fields changed for training only (evaluation
+      always uses the paper's reward and Gym's termination).
+    init_from: a policy (name or folder) to fine-tune instead of starting from
+      scratch, or None.
+  """
+
+  env: str
+  seed: int
+  ppo: PPOConfig
+  physics: str = DEFAULT_PHYSICS
+  train_reward_overrides: dict = dataclasses.field(default_factory=lambda: dict(TRAIN_REWARD_OVERRIDES))
+  init_from: str | None = None
+
+  def to_json(self) -> dict:
+    return {"env": self.env, "seed": self.seed, "ppo_config": dataclasses.asdict(self.ppo), "physics": self.physics,
+            "train_reward_overrides": self.train_reward_overrides, "init_from": self.init_from}
+
+  @classmethod
+  def from_metadata(cls, metadata: dict) -> "Recipe":
+    """The recipe of a shipped policy's ``metadata.json`` (older files: Brax physics, from scratch)."""
+    overrides = dict(metadata.get("train_reward_overrides", TRAIN_REWARD_OVERRIDES))
+    if "healthy_z_range" in overrides:
+      overrides["healthy_z_range"] = tuple(overrides["healthy_z_range"])
+    return cls(env=metadata["env"], seed=int(metadata["seed"]), ppo=PPOConfig(**metadata["ppo_config"]),
+               physics=metadata.get("physics", DEFAULT_PHYSICS), train_reward_overrides=overrides,
+               init_from=metadata.get("init_from"))
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoringConfig:
+  """Sizes of the checkpoint selection and of the fresh re-score (rollouts = batches × M)."""
+
+  rollouts_per_batch: int = 250
+  selection_batches: int = 1
+  fresh_batches: int = 4
+  horizon: int = 1000
+
+
+def default_recipe(env_name: str, seed: int = 0) -> Recipe:
+  return Recipe(env=env_name, seed=seed, ppo=PPO_CONFIGS[env_name])
+
+
+def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *,
+          candidates_dir: Path | None = None, log=lambda line: None) -> dict:
+  """Trains, chooses a checkpoint, scores and saves one policy into ``out``; returns its metadata.
+
+  Nothing is written to ``out`` until everything is done (a ``.partial`` folder is renamed).
+  ``candidates_dir``, if given, also receives every candidate checkpoint (for later study).
+  """
   from brax.training.agents.ppo import checkpoint as ppo_checkpoint
   from brax.training.agents.ppo import networks as ppo_networks
   from brax.training.agents.ppo import train as ppo
 
+  from brax.training.acme import running_statistics
+
+  from mjx_attack.policies import deterministic_policy, load_policy
+
   _compat.install_brax_compat()
-  config = PPO_CONFIGS[env_name]
-  if steps is not None:
-    config = dataclasses.replace(config, num_timesteps=steps)
-  if num_envs is not None:
-    config = dataclasses.replace(config, num_envs=num_envs, batch_size=min(config.batch_size, num_envs))
-  if episode_length is not None:
-    config = dataclasses.replace(config, episode_length=episode_length)
-  if num_evals is not None:
-    config = dataclasses.replace(config, num_evals=num_evals)
-  if discounting is not None:
-    config = dataclasses.replace(config, discounting=discounting)
-  env = make_env(env_name, **TRAIN_REWARD_OVERRIDES)
-  evaluations = []
+  config = recipe.ppo
+  train_env = make_env(recipe.env, physics=recipe.physics, **recipe.train_reward_overrides)
+  restore = None
+  if recipe.init_from is not None:
+    restore = load_policy(recipe.init_from, train_env).params
+  evaluations, candidates = [], []
   start = time.perf_counter()
 
   def progress(step, metrics):
     reward = float(metrics.get("eval/episode_reward", float("nan")))
     elapsed = time.perf_counter() - start
     evaluations.append({"step": int(step), "eval_episode_reward": reward, "elapsed_s": elapsed})
-    print(f"[{env_name}] step {int(step):>11,}  eval reward {reward:9.1f}  {elapsed:7.1f} s", flush=True)
+    log(f"[{recipe.env} seed {recipe.seed}] step {int(step):>11,}  eval reward {reward:9.1f}  {elapsed:7.1f} s")
 
-  make_inference, params, _ = ppo.train(
-      environment=env, seed=seed, progress_fn=progress, **dataclasses.asdict(config)
-  )
+  def keep(step, make_policy, params):
+    candidates.append((int(step), jax.device_get(params)))
+
+  ppo.train(environment=train_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
+            restore_params=restore, **dataclasses.asdict(config))
   wall_clock = time.perf_counter() - start
   network_config = ppo_checkpoint.network_config(
-      env.observation_size, env.action_size, config.normalize_observations, ppo_networks.make_ppo_networks
-  )
+      train_env.observation_size, train_env.action_size, config.normalize_observations,
+      ppo_networks.make_ppo_networks)
+
+  # Score on the paper's reward and Gym's termination, in the training physics.
+  env = make_env(recipe.env, physics=recipe.physics)
+  candidates = [c for c in candidates if c[0] > 0 or restore is not None]
+  # The network exactly as ppo.train builds it (default factory, normalized observations).
+  network = ppo_networks.make_ppo_networks(train_env.observation_size, train_env.action_size,
+                                           preprocess_observations_fn=running_statistics.normalize)
+  scorer = quality.make_scorer(env, lambda params: deterministic_policy(network, params),
+                               num_rollouts=scoring.rollouts_per_batch, horizon=scoring.horizon)
+  selection = quality.select_checkpoint(
+      scorer, [params for _, params in candidates], quality.stream_key(recipe.seed, quality.SELECTION_STREAM),
+      speed_floor=SPEED_FLOORS[recipe.env], repeats=scoring.selection_batches)
+  step, params = candidates[selection.index]
+  if candidates_dir is not None:
+    for candidate_step, candidate_params in candidates:  # normalizer and policy: all a victim needs
+      ppo_checkpoint.save(candidates_dir, candidate_step, candidate_params[:2], network_config)
+  fresh = quality.score_policy(scorer, params, quality.stream_key(recipe.seed, quality.FRESH_STREAM),
+                               repeats=scoring.fresh_batches)
+  log(f"[{recipe.env} seed {recipe.seed}] chose step {step:,}: fresh reach-T "
+      f"{fresh['fraction_reaching_horizon']:.3f}, {fresh['mean_forward_speed_m_per_s']:.2f} m/s")
+
   staging = out.with_name(out.name + ".partial")
   shutil.rmtree(staging, ignore_errors=True)
   staging.mkdir(parents=True)
-  ppo_checkpoint.save(staging, config.num_timesteps, params, network_config)
-  loaded = load_policy(staging, env)
+  ppo_checkpoint.save(staging, step, params, network_config)
+  load_policy(staging, env)  # the saved checkpoint loads and fits the env
+  steady = _steady_rate(evaluations)
   metadata = {
-      "env": env_name,
-      "seed": seed,
-      "ppo_config": dataclasses.asdict(config),
-      "train_reward_overrides": TRAIN_REWARD_OVERRIDES,
+      **recipe.to_json(),
+      "chosen_step": step,
       "train_wall_clock_s": wall_clock,
       "train_env_steps_per_s": config.num_timesteps / wall_clock,
+      "train_env_steps_per_s_after_first_eval": steady,
       "evaluations": evaluations,
       **provenance.provenance(),
   }
   provenance.write_json(staging / "metadata.json", metadata)
-  scores = quality(env_name, loaded.policy, jax.random.PRNGKey(seed + 1), quality_rollouts, quality_horizon)
-  provenance.write_json(staging / "quality.json", {**scores, **provenance.provenance()})
+  quality_json = {
+      "physics": recipe.physics,
+      "selection": {
+          "rule": "highest reach-T fraction among checkpoints with mean forward speed >= "
+                  f"{SPEED_FLOORS[recipe.env]} m/s (mean return breaks ties)",
+          "key_stream": quality.SELECTION_STREAM,
+          "steps": [s for s, _ in candidates],
+          "scores": selection.scores,
+          "chosen_step": step,
+      },
+      "training_physics": {**fresh, "key_stream": quality.FRESH_STREAM},
+      **provenance.provenance(),
+  }
+  provenance.write_json(staging / "quality.json", quality_json)
   if out.exists():
     shutil.rmtree(out)
   staging.rename(out)
-  return {**metadata, "quality": scores}
+  return {**metadata, "quality": quality_json}
+
+
+def _steady_rate(evaluations: list[dict]) -> float | None:
+  """Env-steps/s between the second and the last evaluation (compilation and warm-up left out)."""
+  if len(evaluations) < 3:
+    return None
+  first, last = evaluations[1], evaluations[-1]
+  return (last["step"] - first["step"]) / max(last["elapsed_s"] - first["elapsed_s"], 1e-9)
+
+
+def build_parser() -> argparse.ArgumentParser:
+  p = argparse.ArgumentParser(prog="python -m mjx_attack.train", description=__doc__.splitlines()[0])
+  p.add_argument("--env", choices=ENV_NAMES, help="robot (required unless --from-metadata)")
+  p.add_argument("--from-metadata", type=Path, help="retrain the recipe of this metadata.json (other flags override)")
+  p.add_argument("--seed", type=int)
+  p.add_argument("--steps", type=int, help="environment steps (default: the robot's PPO config)")
+  p.add_argument("--num-evals", type=int, help="evaluations (candidate checkpoints) during training")
+  p.add_argument("--discounting", type=float, help="PPO's γ")
+  p.add_argument("--physics", choices=PHYSICS_NAMES, help=f"training physics (default {DEFAULT_PHYSICS})")
+  p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                 help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
+  p.add_argument("--init-from", help="fine-tune this policy (name or folder) instead of training from scratch")
+  p.add_argument("--out", type=Path, help="policy folder (default: policies/<env>/seed<seed>)")
+  p.add_argument("--candidates-dir", type=Path, help="also save every candidate checkpoint here")
+  p.add_argument("--rollouts-per-batch", type=int, default=ScoringConfig.rollouts_per_batch)
+  p.add_argument("--fresh-batches", type=int, default=ScoringConfig.fresh_batches)
+  p.add_argument("--horizon", type=int, default=ScoringConfig.horizon, help="T of the quality scoring")
+  return p
+
+
+def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Recipe:
+  if args.from_metadata is not None:
+    if not args.from_metadata.is_file():
+      parser.error(f"--from-metadata: no such file {args.from_metadata}")
+    try:
+      recipe = Recipe.from_metadata(json.loads(args.from_metadata.read_text()))
+    except (json.JSONDecodeError, KeyError, TypeError) as error:
+      parser.error(f"--from-metadata: {args.from_metadata} is not a policy metadata.json ({error})")
+  elif args.env is None:
+    parser.error("give --env or --from-metadata")
+  else:
+    recipe = default_recipe(args.env)
+  ppo_changes = {}
+  if args.steps is not None:
+    if args.steps < 1:
+      parser.error(f"--steps must be >= 1, got {args.steps}")
+    ppo_changes["num_timesteps"] = args.steps
+  if args.num_evals is not None:
+    if args.num_evals < 2:
+      parser.error(f"--num-evals must be >= 2 (candidate checkpoints), got {args.num_evals}")
+    ppo_changes["num_evals"] = args.num_evals
+  if args.discounting is not None:
+    if not 0 < args.discounting <= 1:
+      parser.error(f"--discounting must be in (0, 1], got {args.discounting}")
+    ppo_changes["discounting"] = args.discounting
+  changes = {"ppo": dataclasses.replace(recipe.ppo, **ppo_changes)}
+  if args.seed is not None:
+    changes["seed"] = args.seed
+  if args.physics is not None:
+    changes["physics"] = args.physics
+  if args.init_from is not None:
+    changes["init_from"] = args.init_from
+  if args.train_healthy_z is not None:
+    low, high = args.train_healthy_z
+    if not low < high:
+      parser.error(f"--train-healthy-z needs LOW < HIGH, got {low} {high}")
+    changes["train_reward_overrides"] = {**recipe.train_reward_overrides, "healthy_z_range": (low, high)}
+  return dataclasses.replace(recipe, **changes)
 
 
 def main(argv: list[str] | None = None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m mjx_attack.train", description=__doc__.splitlines()[0])
-  parser.add_argument("--env", required=True, choices=ENV_NAMES)
-  parser.add_argument("--steps", type=int, help="environment steps (default: the robot's PPO config)")
-  parser.add_argument("--seed", type=int, default=0)
-  parser.add_argument("--num-envs", type=int, help="parallel training envs (default: the robot's PPO config)")
-  parser.add_argument("--episode-length", type=int, help="training episode length (default 1000)")
-  parser.add_argument("--num-evals", type=int, help="evaluations during training (default: the robot's PPO config)")
-  parser.add_argument("--discounting", type=float, help="PPO's γ (default: the robot's PPO config)")
-  parser.add_argument("--out", type=Path, help="checkpoint folder (default: policies/<env>)")
-  parser.add_argument("--quality-rollouts", type=int, default=100)
-  parser.add_argument("--quality-horizon", type=int, default=1000)
+  parser = build_parser()
   args = parser.parse_args(argv)
-  if args.steps is not None and args.steps < 1:
-    parser.error(f"--steps must be >= 1, got {args.steps}")
-  if args.discounting is not None and not 0 < args.discounting <= 1:
-    parser.error(f"--discounting must be in (0, 1], got {args.discounting}")
-  out = args.out or Path(__file__).resolve().parents[1] / "policies" / args.env
-  result = train(args.env, out, steps=args.steps, seed=args.seed, num_envs=args.num_envs,
-                 episode_length=args.episode_length, num_evals=args.num_evals, discounting=args.discounting,
-                 quality_rollouts=args.quality_rollouts, quality_horizon=args.quality_horizon)
-  q = result["quality"]
-  print(f"[{args.env}] saved {out}: {result['train_wall_clock_s']:.0f} s, "
-        f"return {q['mean_return']:.1f}, reached T {q['fraction_reaching_horizon']:.0%}, "
-        f"speed {q['mean_forward_speed_m_per_s']:.2f} m/s")
+  recipe = recipe_from_args(args, parser)
+  for name in ("rollouts_per_batch", "fresh_batches", "horizon"):
+    if getattr(args, name) < 1:
+      parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+  scoring = ScoringConfig(rollouts_per_batch=args.rollouts_per_batch, fresh_batches=args.fresh_batches,
+                          horizon=args.horizon)
+  out = args.out or Path(__file__).resolve().parents[1] / "policies" / recipe.env / f"seed{recipe.seed}"
+  result = train(recipe, out, scoring, candidates_dir=args.candidates_dir, log=lambda line: print(line, flush=True))
+  q = result["quality"]["training_physics"]
+  low, high = q["fraction_reaching_horizon_wilson95"]
+  print(f"[{recipe.env} seed {recipe.seed}] saved {out}: {result['train_wall_clock_s']:.0f} s, return "
+        f"{q['mean_return']:.1f}, reached T {q['fraction_reaching_horizon']:.1%} [{low:.1%}, {high:.1%}] of "
+        f"{q['num_rollouts']}, speed {q['mean_forward_speed_m_per_s']:.2f} m/s")
   return 0
 
 

@@ -50,7 +50,7 @@ from mjx_attack.attack import RESCORE_KEY
 from mjx_attack.envs import make_env
 from mjx_attack.evaluate import Evaluation, make_fitness
 from mjx_attack.perturb import validate_epsilon, validate_perturbations
-from mjx_attack.policies import SHIPPED_POLICIES_DIR, load_policy
+from mjx_attack.policies import SHIPPED_POLICIES_DIR, _checkpoint_dir, load_policy, resolve_policy_path
 from mjx_attack.run import build_parser, main, resolve_config
 from mjx_attack.search import (Budget, DEConfig, FDConfig, RandomSearchConfig, make_de, make_method,
                                run_search, sanitize_fitness)
@@ -59,7 +59,7 @@ from mjx_attack.search.base import BestSoFar
 POPULATION, ROLLOUTS, HORIZON, GENERATIONS = 3, 2, 10, 3
 TINY = ["--population", str(POPULATION), "--rollouts", str(ROLLOUTS), "--horizon", str(HORIZON), "--chunk", "1"]
 HUGE_EPSILON = 1e25  # (1 + δ)·a overflows the squared-torque control cost: every rollout diverges
-SHIPPED_ANT = SHIPPED_POLICIES_DIR / "ant" / "000050000000"
+SHIPPED_ANT = _checkpoint_dir(resolve_policy_path("ant"))
 
 
 # --------------------------------------------------------------------------- fixtures

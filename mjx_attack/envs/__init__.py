@@ -9,6 +9,7 @@ from brax.envs.base import PipelineEnv
 
 from mjx_attack.envs import ant, humanoid
 from mjx_attack.envs.base import RewardConfig
+from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting, get_physics
 
 _FACTORIES: dict[str, Callable[..., PipelineEnv]] = {
     "ant": ant.make,
@@ -18,15 +19,19 @@ _FACTORIES: dict[str, Callable[..., PipelineEnv]] = {
 ENV_NAMES: tuple[str, ...] = tuple(_FACTORIES)
 
 
-def make_env(name: str, **reward_overrides) -> PipelineEnv:
+def make_env(name: str, physics: str | PhysicsSetting = DEFAULT_PHYSICS, **reward_overrides) -> PipelineEnv:
   """Builds robot ``name`` ('ant' or 'humanoid') with the paper's reward.
 
-  Keyword arguments override fields of its :class:`RewardConfig`, e.g.
-  ``make_env('humanoid', forward_weight=1.25)`` for Gym's weight.
+  Args:
+    name: the robot.
+    physics: a named solver setting (see :mod:`mjx_attack.physics`); the env
+      keeps it as ``env.physics``.
+    **reward_overrides: fields of its :class:`RewardConfig`, e.g.
+      ``make_env('humanoid', forward_weight=1.25)`` for Gym's weight.
   """
   if name not in _FACTORIES:
     raise ValueError(f"unknown env {name!r}; choose one of {', '.join(ENV_NAMES)}")
-  return _FACTORIES[name](**reward_overrides)
+  return _FACTORIES[name](physics=get_physics(physics), **reward_overrides)
 
 
 def actuator_names(env: PipelineEnv) -> tuple[str, ...]:

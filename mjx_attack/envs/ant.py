@@ -9,6 +9,7 @@ from brax.envs import ant as brax_ant
 from brax.envs.base import State
 
 from mjx_attack.envs import base
+from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting
 
 # Paper Eq. 12: R = v_fwd − 0.5‖a‖² − 0.5·10⁻³‖f‖² + 1; Gym Ant-v2 agrees on every
 # weight, clips each contact-force component to [−1, 1] and keeps z in [0.2, 1.0].
@@ -23,7 +24,7 @@ ANT_REWARD = base.RewardConfig(
 )
 
 
-class Ant(base.AbstractObservationSize, brax_ant.Ant):
+class Ant(base.PhysicsMixin, base.AbstractObservationSize, brax_ant.Ant):
   """Brax's Ant (same MJCF, observation and reset) on the MJX backend.
 
   Differences from ``brax.envs.ant.Ant``: the reward weights come from a
@@ -31,7 +32,8 @@ class Ant(base.AbstractObservationSize, brax_ant.Ant):
   from MJX's external contact forces instead of being left at zero.
   """
 
-  def __init__(self, reward: base.RewardConfig = ANT_REWARD, **kwargs):
+  def __init__(self, reward: base.RewardConfig = ANT_REWARD, physics: str | PhysicsSetting = DEFAULT_PHYSICS,
+               **kwargs):
     super().__init__(
         ctrl_cost_weight=reward.ctrl_cost_weight,
         healthy_reward=reward.healthy_reward,
@@ -41,6 +43,7 @@ class Ant(base.AbstractObservationSize, brax_ant.Ant):
         **kwargs,
     )
     self.reward_config = reward
+    self._set_physics(physics)
 
   def step(self, state: State, action: jax.Array) -> State:
     """Steps the physics ``n_frames`` times under torque signal ``action`` [8]."""
@@ -67,6 +70,6 @@ class Ant(base.AbstractObservationSize, brax_ant.Ant):
     )
 
 
-def make(**reward_overrides) -> Ant:
-  """Ant with the paper's reward, any field of it overridden by keyword."""
-  return Ant(dataclasses.replace(ANT_REWARD, **reward_overrides))
+def make(physics: str | PhysicsSetting = DEFAULT_PHYSICS, **reward_overrides) -> Ant:
+  """Ant with the paper's reward (any field overridden by keyword) in a named physics setting."""
+  return Ant(dataclasses.replace(ANT_REWARD, **reward_overrides), physics=physics)

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
+from mjx_attack.physics import PhysicsSetting, get_physics
+
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
@@ -46,6 +48,19 @@ class RewardConfig:
     low, high = self.healthy_z_range
     if not low < high:
       raise ValueError(f"RewardConfig.healthy_z_range must be (low, high) with low < high, got {self.healthy_z_range}")
+
+
+class PhysicsMixin:
+  """Mixin for Brax envs: replaces the solver options with a named physics setting.
+
+  Call :meth:`_set_physics` after ``super().__init__`` (which builds ``self.sys``).
+  """
+
+  physics: PhysicsSetting
+
+  def _set_physics(self, physics: str | PhysicsSetting) -> None:
+    self.physics = get_physics(physics)
+    self.sys = self.physics.apply_mjx(self.sys)
 
 
 class AbstractObservationSize:

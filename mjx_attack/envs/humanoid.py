@@ -10,6 +10,7 @@ from brax.envs import humanoid as brax_humanoid
 from brax.envs.base import State
 
 from mjx_attack.envs import base
+from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting
 
 # Paper Eq. 13: R = 3·v_fwd − 0.1‖a‖² − 0.5·10⁻⁶‖f‖² + 5.  Gym's Humanoid-v2 source
 # uses a forward weight of 1.25, not 3; we follow the paper (the spec we reproduce)
@@ -26,7 +27,7 @@ HUMANOID_REWARD = base.RewardConfig(
 )
 
 
-class Humanoid(base.AbstractObservationSize, brax_humanoid.Humanoid):
+class Humanoid(base.PhysicsMixin, base.AbstractObservationSize, brax_humanoid.Humanoid):
   """Brax's Humanoid (same MJCF, observation and reset) on the MJX backend.
 
   The policy's action in [−1, 1] is mapped linearly onto each actuator's
@@ -36,7 +37,8 @@ class Humanoid(base.AbstractObservationSize, brax_humanoid.Humanoid):
   as Gym does.
   """
 
-  def __init__(self, reward: base.RewardConfig = HUMANOID_REWARD, **kwargs):
+  def __init__(self, reward: base.RewardConfig = HUMANOID_REWARD, physics: str | PhysicsSetting = DEFAULT_PHYSICS,
+               **kwargs):
     super().__init__(
         forward_reward_weight=reward.forward_weight,
         ctrl_cost_weight=reward.ctrl_cost_weight,
@@ -47,6 +49,7 @@ class Humanoid(base.AbstractObservationSize, brax_humanoid.Humanoid):
         **kwargs,
     )
     self.reward_config = reward
+    self._set_physics(physics)
 
   def step(self, state: State, action: jax.Array) -> State:
     """Steps the physics ``n_frames`` times under policy action ``action`` [17]."""
@@ -77,6 +80,6 @@ class Humanoid(base.AbstractObservationSize, brax_humanoid.Humanoid):
     )
 
 
-def make(**reward_overrides) -> Humanoid:
-  """Humanoid with the paper's reward, any field of it overridden by keyword."""
-  return Humanoid(dataclasses.replace(HUMANOID_REWARD, **reward_overrides))
+def make(physics: str | PhysicsSetting = DEFAULT_PHYSICS, **reward_overrides) -> Humanoid:
+  """Humanoid with the paper's reward (any field overridden by keyword) in a named physics setting."""
+  return Humanoid(dataclasses.replace(HUMANOID_REWARD, **reward_overrides), physics=physics)

@@ -1,0 +1,130 @@
+"""A session's GPU work as one resumable plan, run in calls of at most ~9 minutes.
+
+    python -m benchmarks.gpu_session --plan victims --state .gpu_state --out $OUT --budget-s 500
+
+A plan is a list of stages; a stage is one or more commands run side by side
+(each its own process, the GPU's memory split between them). Stages run in
+order; one whose estimate no longer fits the call's budget waits for the next
+call. What a stage writes goes under the state folder, which is tarred into
+``$OUT/state.tgz`` at the end of every call (also after a failure) and carried
+into the next call (``tar xzf`` it into ``--state``): finished stages are
+skipped, so the plan resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import time
+from pathlib import Path
+
+PY = sys.executable
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+  """Commands run side by side (``{state}`` in an argument is the state folder), and a time estimate."""
+
+  name: str
+  commands: tuple[tuple[str, ...], ...]
+  estimate_s: float
+
+
+def _train(*args: str) -> tuple[str, ...]:
+  return (PY, "-m", "mjx_attack.train", *args)
+
+
+PLANS: dict[str, list[Stage]] = {
+    # Session 4: which recipe gives an Ant that also walks under a converged solve?
+    "victims-explore": [
+        Stage("ant-explore", (
+            _train("--env", "ant", "--seed", "0", "--discounting", "0.99", "--train-healthy-z", "0.2", "0.9",
+                   "--out", "{state}/ant-g99z09", "--candidates-dir", "{state}/cand-ant-g99z09"),
+            _train("--env", "ant", "--seed", "0", "--discounting", "0.99", "--physics", "newton4",
+                   "--out", "{state}/ant-n4", "--candidates-dir", "{state}/cand-ant-n4"),
+            _train("--env", "ant", "--seed", "0", "--physics", "newton4", "--init-from", "ant",
+                   "--steps", "20000000", "--num-evals", "5",
+                   "--out", "{state}/ant-ft-n4", "--candidates-dir", "{state}/cand-ant-ft-n4"),
+        ), estimate_s=480),
+        Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=120),
+    ],
+}
+
+
+def _done_file(state: Path) -> Path:
+  return state / "done.json"
+
+
+def run_stage(stage: Stage, state: Path, log_dir: Path, deadline: float) -> dict:
+  """Runs a stage's commands side by side until ``deadline`` (perf_counter); returns exit codes
+  (None for a command killed at the deadline) and wall-clock."""
+  env = dict(os.environ, PYTHONUNBUFFERED="1")
+  if len(stage.commands) > 1:  # JAX takes 75 % of the GPU per process by default
+    env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{0.9 / len(stage.commands):.2f}"
+  start = time.perf_counter()
+  procs = []
+  for i, command in enumerate(stage.commands):
+    argv = [arg.replace("{state}", str(state)) for arg in command]
+    log = open(log_dir / f"{stage.name}-{i}.log", "w")
+    procs.append((subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env), log, argv))
+  codes = []
+  for proc, log, argv in procs:
+    try:
+      codes.append(proc.wait(timeout=max(1.0, deadline - time.perf_counter())))
+    except subprocess.TimeoutExpired:
+      proc.kill()
+      proc.wait()
+      codes.append(None)
+    log.close()
+  return {"codes": codes, "wall_s": time.perf_counter() - start,
+          "commands": [" ".join(argv) for _, _, argv in procs]}
+
+
+def main(argv: list[str] | None = None) -> int:
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--plan", required=True, choices=sorted(PLANS))
+  p.add_argument("--state", type=Path, required=True, help="folder carried from call to call")
+  p.add_argument("--out", type=Path, required=True, help="where state.tgz goes ($OUT)")
+  p.add_argument("--budget-s", type=float, default=500, help="start no stage that would end after this")
+  p.add_argument("--deadline-s", type=float, default=560, help="kill what still runs after this (state is saved)")
+  args = p.parse_args(argv)
+  start = time.perf_counter()
+  args.state.mkdir(parents=True, exist_ok=True)
+  log_dir = args.state / "logs"
+  log_dir.mkdir(exist_ok=True)
+  done = json.loads(_done_file(args.state).read_text()) if _done_file(args.state).is_file() else {}
+  status = 0
+  try:
+    for stage in PLANS[args.plan]:
+      if stage.name in done and all(code == 0 for code in done[stage.name]["codes"]):
+        print(f"[session] {stage.name}: done in an earlier call", flush=True)
+        continue
+      elapsed = time.perf_counter() - start
+      if elapsed + stage.estimate_s > args.budget_s:
+        print(f"[session] {stage.name}: ~{stage.estimate_s:.0f} s does not fit ({elapsed:.0f} s used); next call",
+              flush=True)
+        break
+      print(f"[session] {stage.name}: starting ({len(stage.commands)} side by side)", flush=True)
+      done[stage.name] = run_stage(stage, args.state, log_dir, start + args.deadline_s)
+      _done_file(args.state).write_text(json.dumps(done, indent=2))
+      print(f"[session] {stage.name}: exit codes {done[stage.name]['codes']} in {done[stage.name]['wall_s']:.0f} s",
+            flush=True)
+      for log in sorted(log_dir.glob(f"{stage.name}-*.log")):
+        print(f"--- {log.name} (tail)\n" + "".join(log.read_text().splitlines(keepends=True)[-6:]), flush=True)
+      if any(code != 0 for code in done[stage.name]["codes"]):
+        status = 1
+  finally:
+    args.out.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(args.out / "state.tgz", "w:gz") as tar:
+      tar.add(args.state, arcname=".")
+    print(f"[session] state -> {args.out / 'state.tgz'} ({(args.out / 'state.tgz').stat().st_size / 1e6:.1f} MB)")
+  return status
+
+
+if __name__ == "__main__":
+  sys.exit(main())
