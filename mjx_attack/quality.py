@@ -104,3 +104,88 @@ def select_checkpoint(scorer: Callable, candidates: Sequence[Any], key: jax.Arra
 def stream_key(seed: int, stream: int) -> jax.Array:
   """The key of one scoring stream for a training seed (selection or fresh)."""
   return jax.random.fold_in(jax.random.PRNGKey(stream), seed)
+
+
+def _reference_chunk(args) -> tuple[np.ndarray, ...]:
+  env_name, policy_name, physics, seeds, horizon = args
+  import jax
+
+  jax.config.update("jax_platforms", "cpu")  # workers only load weights; keep them off any GPU
+  from mjx_attack import reference
+  from mjx_attack.policies import load_policy
+
+  robot = reference.make_reference(env_name, physics)
+  policy = reference.numpy_policy(load_policy(policy_name).params)
+  episodes = reference.run_episodes(robot, policy, np.zeros((len(seeds), robot.model.nu)), seeds, horizon)
+  return episodes.lengths, episodes.returns, episodes.mean_speed, episodes.diverged
+
+
+def score_in_mujoco(env_name: str, policy_name: str, physics: str, *, episodes: int, horizon: int = 1000,
+                    first_seed: int = 0, workers: int = 1, chunk: int = 50) -> dict:
+  """Unattacked quality in MuJoCo C (:mod:`mjx_attack.reference`): ``episodes`` episodes from numpy
+  seeds ``first_seed, first_seed + 1, …``, spread over ``workers`` processes."""
+  seeds = list(range(first_seed, first_seed + episodes))
+  tasks = [(env_name, str(policy_name), physics, seeds[i:i + chunk], horizon) for i in range(0, episodes, chunk)]
+  if workers > 1:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+      parts = list(pool.map(_reference_chunk, tasks))
+  else:
+    parts = [_reference_chunk(task) for task in tasks]
+  lengths, returns, speeds, diverged = (np.concatenate([p[i] for p in parts]) for i in range(4))
+  return {**summarize_unattacked(lengths, returns, speeds, diverged, horizon), "engine": "MuJoCo C",
+          "physics": physics, "seeds": [first_seed, first_seed + episodes - 1]}
+
+
+def main(argv: list[str] | None = None) -> int:
+  """``python -m mjx_attack.quality``: a policy's unattacked quality in MuJoCo C, optionally
+  recorded in its ``quality.json`` under ``mujoco_c``."""
+  import argparse
+  import json
+  import time
+  from pathlib import Path
+
+  from mjx_attack import provenance
+  from mjx_attack.physics import PHYSICS_NAMES
+  from mjx_attack.policies import resolve_policy_path
+
+  p = argparse.ArgumentParser(prog="python -m mjx_attack.quality", description=main.__doc__.splitlines()[0])
+  p.add_argument("--policy", required=True, help="shipped name (ant, ant/seed1, …) or checkpoint folder")
+  p.add_argument("--env", help="robot (default: the policy's metadata)")
+  p.add_argument("--physics", nargs="+", default=["converged"], choices=PHYSICS_NAMES)
+  p.add_argument("--episodes", type=int, default=1000)
+  p.add_argument("--first-seed", type=int, default=0, help="numpy seed of the first episode's initial state")
+  p.add_argument("--horizon", type=int, default=1000)
+  p.add_argument("--workers", type=int, default=1)
+  p.add_argument("--write", action="store_true", help="record the result in the policy folder's quality.json")
+  args = p.parse_args(argv)
+  for name in ("episodes", "horizon", "workers"):
+    if getattr(args, name) < 1:
+      p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+  folder = resolve_policy_path(args.policy)
+  metadata_file = folder / "metadata.json"
+  env_name = args.env or (json.loads(metadata_file.read_text())["env"] if metadata_file.is_file() else None)
+  if env_name is None:
+    p.error(f"{folder} has no metadata.json: give --env")
+  results = {}
+  for physics in args.physics:
+    start = time.perf_counter()
+    results[physics] = score_in_mujoco(env_name, str(folder), physics, episodes=args.episodes, horizon=args.horizon,
+                                       first_seed=args.first_seed, workers=args.workers)
+    r = results[physics]
+    low, high = r["fraction_reaching_horizon_wilson95"]
+    print(f"{args.policy} MuJoCo C {physics}: reached T {r['fraction_reaching_horizon']:.1%} [{low:.1%}, {high:.1%}] "
+          f"of {r['num_rollouts']}, return {r['mean_return']:.0f}, {r['mean_forward_speed_m_per_s']:.2f} m/s, "
+          f"{time.perf_counter() - start:.0f} s", flush=True)
+  if args.write:
+    quality_file = folder / "quality.json"
+    existing = json.loads(quality_file.read_text()) if quality_file.is_file() else {}
+    existing.setdefault("mujoco_c", {}).update({k: {**v, **provenance.provenance()} for k, v in results.items()})
+    provenance.write_json(quality_file, existing)
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())

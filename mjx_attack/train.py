@@ -141,7 +141,11 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   restore = None
   if recipe.init_from is not None:
     restore = load_policy(recipe.init_from, train_env).params
-  evaluations, candidates = [], []
+  network_config = ppo_checkpoint.network_config(
+      train_env.observation_size, train_env.action_size, config.normalize_observations,
+      ppo_networks.make_ppo_networks)
+  evaluations, candidates = [], []  # candidates: (step, params) of every evaluation; only their
+  # normalizer and policy are saved to candidates_dir (all a victim needs; the value net is 10x larger)
   start = time.perf_counter()
 
   def progress(step, metrics):
@@ -152,13 +156,12 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
 
   def keep(step, make_policy, params):
     candidates.append((int(step), jax.device_get(params)))
+    if candidates_dir is not None:  # at once: a run killed later still leaves its candidates
+      ppo_checkpoint.save(candidates_dir, int(step), candidates[-1][1][:2], network_config)
 
   ppo.train(environment=train_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
             restore_params=restore, **dataclasses.asdict(config))
   wall_clock = time.perf_counter() - start
-  network_config = ppo_checkpoint.network_config(
-      train_env.observation_size, train_env.action_size, config.normalize_observations,
-      ppo_networks.make_ppo_networks)
 
   # Score on the paper's reward and Gym's termination, in the training physics.
   env = make_env(recipe.env, physics=recipe.physics)
@@ -172,9 +175,6 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
       scorer, [params for _, params in candidates], quality.stream_key(recipe.seed, quality.SELECTION_STREAM),
       speed_floor=SPEED_FLOORS[recipe.env], repeats=scoring.selection_batches)
   step, params = candidates[selection.index]
-  if candidates_dir is not None:
-    for candidate_step, candidate_params in candidates:  # normalizer and policy: all a victim needs
-      ppo_checkpoint.save(candidates_dir, candidate_step, candidate_params[:2], network_config)
   fresh = quality.score_policy(scorer, params, quality.stream_key(recipe.seed, quality.FRESH_STREAM),
                                repeats=scoring.fresh_batches)
   log(f"[{recipe.env} seed {recipe.seed}] chose step {step:,}: fresh reach-T "

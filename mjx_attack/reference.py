@@ -1,0 +1,205 @@
+"""The independent reference: the paper's robots stepped by MuJoCo C, policy in numpy.
+
+Same MJCF, physics setting, frame skip, reset distribution, reward and
+termination as the MJX envs, computed here from MuJoCo C's own data (forward
+velocity from ``xpos`` / ``xipos``, contact cost from ``mj_rnePostConstraint``).
+Ant's observation (qpos[2:], qvel) is built in numpy; Humanoid's (which also
+holds the bodies' inertia and velocity about the centre of mass) is Brax's own
+observation function applied to MuJoCo C's kinematics, batched over episodes.
+
+Episodes of one call run in lockstep (every alive episode takes one step, then
+the next), so the policy is evaluated once per step for the whole batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+
+from mjx_attack.envs.base import RewardConfig
+from mjx_attack.physics import PhysicsSetting, get_physics
+
+
+def numpy_policy(params) -> Callable[[np.ndarray], np.ndarray]:
+  """Brax PPO's deterministic policy in numpy: normalize, silu MLP, tanh of the mean. Batched: [..., N_s]."""
+  normalizer, policy_params = params[0], params[1]["params"]
+  mean, std = np.asarray(normalizer.mean, np.float64), np.asarray(normalizer.std, np.float64)
+  layers = [(np.asarray(policy_params[f"hidden_{i}"]["kernel"], np.float64),
+             np.asarray(policy_params[f"hidden_{i}"]["bias"], np.float64)) for i in range(len(policy_params))]
+
+  def policy(obs: np.ndarray) -> np.ndarray:
+    x = (obs - mean) / std
+    for i, (kernel, bias) in enumerate(layers):
+      x = x @ kernel + bias
+      if i < len(layers) - 1:
+        x = x / (1.0 + np.exp(-x))  # silu
+    return np.tanh(x[..., : x.shape[-1] // 2])
+
+  return policy
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceRobot:
+  """One robot in MuJoCo C.
+
+  Attributes:
+    name: robot name.
+    model: the MjModel with the physics setting applied.
+    physics: the setting's name.
+    n_frames: physics steps per env step.
+    init_q: [nq] initial qpos before noise.
+    reward: the reward weights (paper Eq. 12 / 13).
+    observe: (datas, previous ctrl [n, N_a]) -> observations [n, N_s].
+    to_ctrl: policy action [n, N_a] (perturbed) -> MuJoCo ctrl [n, N_a].
+    forward_position: data -> x of the point whose velocity is rewarded.
+    reset: rng -> (qpos, qvel) initial state.
+  """
+
+  name: str
+  model: mujoco.MjModel
+  physics: str
+  n_frames: int
+  init_q: np.ndarray
+  reward: RewardConfig
+  observe: Callable
+  to_ctrl: Callable[[np.ndarray], np.ndarray]
+  forward_position: Callable[[mujoco.MjData], float]
+  reset: Callable[[np.random.Generator], tuple[np.ndarray, np.ndarray]]
+
+
+def _ant_observe(datas, previous_ctrl):
+  return np.stack([np.concatenate([d.qpos[2:], d.qvel]) for d in datas])
+
+
+def _humanoid_observer(env):
+  """Brax's Humanoid observation, jitted and batched, on MuJoCo C's kinematics."""
+  import jax
+  import jax.numpy as jnp
+  from brax.base import Motion, Transform
+  from flax import struct
+
+  @struct.dataclass
+  class Kinematics:  # the fields of Brax's pipeline state that the observation reads
+    q: jax.Array
+    qd: jax.Array
+    x: Transform
+    xd: Motion
+
+  body_rootid = np.asarray(env.sys.mj_model.body_rootid[1:])
+
+  def observe_one(qpos, qvel, xpos, xquat, cvel, subtree_com, ctrl):
+    # brax.mjx.pipeline: link frames and their velocities from MuJoCo's com-based cvel
+    x = Transform(pos=xpos[1:], rot=xquat[1:])
+    motion = Motion(vel=cvel[1:, 3:], ang=cvel[1:, :3])
+    offset = Transform.create(pos=xpos[1:] - subtree_com[body_rootid])
+    return env._get_obs(Kinematics(qpos, qvel, x, offset.vmap().do(motion)), ctrl)
+
+  batched = jax.jit(jax.vmap(observe_one))
+
+  def observe(datas, previous_ctrl):
+    fields = [np.stack([getattr(d, f) for d in datas]) for f in ("qpos", "qvel", "xpos", "xquat", "cvel", "subtree_com")]
+    return np.asarray(batched(*map(jnp.asarray, fields), jnp.asarray(previous_ctrl)), np.float64)
+
+  return observe
+
+
+REFERENCE_ROBOTS = ("ant", "humanoid")
+
+
+def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRobot:
+  """The MuJoCo C reference of robot ``env_name`` in a physics setting."""
+  from mjx_attack.envs import make_env
+
+  if env_name not in REFERENCE_ROBOTS:
+    raise ValueError(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(REFERENCE_ROBOTS)}")
+  setting = get_physics(physics)
+  env = make_env(env_name, physics=setting)
+  model = setting.apply_mujoco(env.sys.mj_model)
+  reward = env.reward_config
+  init_q = np.asarray(env.sys.init_q, np.float64)
+  noise = reward.reset_noise_scale
+  if env_name == "ant":
+    def reset(rng):  # Brax's Ant: uniform positions, normal velocities
+      return init_q + rng.uniform(-noise, noise, init_q.shape), noise * rng.standard_normal(model.nv)
+
+    return ReferenceRobot(env_name, model, setting.name, env._n_frames, init_q, reward, _ant_observe,
+                          to_ctrl=lambda action: action, forward_position=lambda d: d.xpos[1, 0], reset=reset)
+  if env_name == "humanoid":
+    low, high = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    mass = model.body_mass[1:]
+
+    def reset(rng):  # Brax's Humanoid: uniform positions and velocities
+      return init_q + rng.uniform(-noise, noise, init_q.shape), rng.uniform(-noise, noise, model.nv)
+
+    return ReferenceRobot(env_name, model, setting.name, env._n_frames, init_q, reward, _humanoid_observer(env),
+                          to_ctrl=lambda action: (action + 1) * (high - low) * 0.5 + low,
+                          forward_position=lambda d: float(mass @ d.xipos[1:, 0] / mass.sum()), reset=reset)
+  raise AssertionError(f"REFERENCE_ROBOTS lists {env_name!r} without a branch")
+
+
+@dataclasses.dataclass(frozen=True)
+class Episodes:
+  """Per-episode results [n] of a reference run."""
+
+  returns: np.ndarray
+  lengths: np.ndarray
+  mean_speed: np.ndarray
+  diverged: np.ndarray
+  horizon: int
+
+
+def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, seeds, horizon: int,
+                 initial_states=None) -> Episodes:
+  """Runs one perturbed episode per row of ``deltas`` [n, N_a], episode i from ``seeds[i]``.
+
+  ``initial_states``, if given, replaces the seeded reset: a (qpos, qvel) pair
+  per episode. Each episode ends at its fall (torso height out of range) or at
+  ``horizon``; a NaN/inf in the state ends it too and is flagged as diverged.
+  """
+  deltas = np.asarray(deltas, np.float64)
+  n = deltas.shape[0]
+  model, reward, dt = robot.model, robot.reward, robot.model.opt.timestep * robot.n_frames
+  if initial_states is None:
+    initial_states = [robot.reset(np.random.default_rng(seed)) for seed in seeds]
+  datas = []
+  for qpos, qvel in initial_states:
+    data = mujoco.MjData(model)
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    mujoco.mj_forward(model, data)
+    datas.append(data)
+  returns, lengths, speed, diverged = np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, bool)
+  alive = np.ones(n, bool)
+  ctrl = np.zeros_like(deltas)
+  low_z, high_z = reward.healthy_z_range
+  for _ in range(horizon):
+    index = np.flatnonzero(alive)
+    if index.size == 0:
+      break
+    live = [datas[i] for i in index]
+    action = policy(robot.observe(live, ctrl[index]))
+    ctrl[index] = robot.to_ctrl(action + deltas[index] * action)
+    for j, i in enumerate(index):
+      data = live[j]
+      data.ctrl[:] = ctrl[i]
+      x_before = robot.forward_position(data)
+      for _ in range(robot.n_frames):
+        mujoco.mj_step(model, data)
+      if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+        diverged[i], alive[i] = True, False
+        continue
+      velocity = (robot.forward_position(data) - x_before) / dt
+      contact = 0.0
+      if reward.contact_cost_weight > 0:
+        mujoco.mj_rnePostConstraint(model, data)
+        contact = reward.contact_cost_weight * np.sum(np.square(np.clip(data.cfrc_ext[1:], *reward.contact_force_range)))
+      returns[i] += (reward.forward_weight * velocity - reward.ctrl_cost_weight * np.sum(np.square(ctrl[i]))
+                     - contact + reward.healthy_reward)
+      speed[i] += velocity
+      lengths[i] += 1
+      z = data.xpos[1, 2]
+      if not low_z <= z <= high_z:
+        alive[i] = False
+  return Episodes(returns, lengths, speed / np.maximum(lengths, 1), diverged, horizon)
