@@ -41,6 +41,7 @@ class Rollout(NamedTuple):
   length: jax.Array  # int32 steps survived
   diverged: jax.Array  # bool
   speed: jax.Array  # summed forward velocity
+  fell: jax.Array  # bool: the episode terminated (torso out of range), the horizon's last step included
 
 
 @dataclasses.dataclass(frozen=True)

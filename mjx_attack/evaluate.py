@@ -33,6 +33,8 @@ class Evaluation:
     lengths: [P, M] steps survived (== horizon for a rollout that never fell).
     diverged: [P, M] True where the simulation produced NaN/inf while alive.
     mean_speed: [P, M] mean forward (+x) velocity in m/s over the steps survived.
+    fell: [P, M] True where the episode terminated (torso left the healthy
+      range), a fall on the horizon's last step included (its length is T).
     horizon: T, the steps each rollout was given (static).
   """
 
@@ -41,12 +43,13 @@ class Evaluation:
   lengths: jax.Array
   diverged: jax.Array
   mean_speed: jax.Array
+  fell: jax.Array
   horizon: int = struct.field(pytree_node=False, kw_only=True)
 
   @property
-  def fell(self) -> jax.Array:
-    """[P, M] True where the episode terminated (torso left the healthy range)."""
-    return (self.lengths < self.horizon) & ~self.diverged
+  def reached_horizon(self) -> jax.Array:
+    """[P, M] True where the robot stood through all T steps (neither fell nor diverged)."""
+    return ~self.fell & ~self.diverged
 
 
 def check_policy(env: Env, policy: Policy) -> None:
@@ -87,12 +90,13 @@ def _step(env: Env, policy: Policy, rollout: Rollout, delta: jax.Array) -> Rollo
       length=rollout.length + counted.astype(jnp.int32),
       diverged=rollout.diverged | (rollout.alive & ~finite),
       speed=rollout.speed + jnp.where(counted, state.metrics["x_velocity"], 0.0),
+      fell=rollout.fell | (counted & (state.done != 0)),
   )
 
 
 def _start(env: Env, reset_key: jax.Array) -> Rollout:
   zero = jnp.float32(0)
-  return Rollout(env.reset(reset_key), jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero)
+  return Rollout(env.reset(reset_key), jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero, jnp.bool_(False))
 
 
 def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key: jax.Array) -> Rollout:
@@ -103,8 +107,8 @@ def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key
 
 
 def _results(rollout: Rollout) -> tuple[jax.Array, ...]:
-  """What leaves the loop: (return, length, diverged, summed x-velocity); never the state."""
-  return rollout.total, rollout.length, rollout.diverged, rollout.speed
+  """What leaves the loop: (return, length, diverged, summed x-velocity, fell); never the state."""
+  return rollout.total, rollout.length, rollout.diverged, rollout.speed, rollout.fell
 
 
 def _rollouts_compacted(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
@@ -193,10 +197,10 @@ def evaluate_perturbations(
     flat = jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
                        batch_size=chunk_size)
 
-  returns, lengths, diverged, speed_sum = (x.reshape(num_candidates, num_rollouts) for x in flat)
+  returns, lengths, diverged, speed_sum, fell = (x.reshape(num_candidates, num_rollouts) for x in flat)
   mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
   mean_speed = speed_sum / jnp.maximum(lengths, 1)
-  return Evaluation(mean, returns, lengths, diverged, mean_speed, horizon=horizon)
+  return Evaluation(mean, returns, lengths, diverged, mean_speed, fell, horizon=horizon)
 
 
 def make_fitness(

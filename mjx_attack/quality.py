@@ -36,11 +36,10 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[f
 
 
 def summarize_unattacked(lengths: np.ndarray, returns: np.ndarray, speeds: np.ndarray, diverged: np.ndarray,
-                         horizon: int) -> dict:
-  """Quality numbers of a set of unattacked episodes (arrays [n])."""
-  lengths, returns, speeds, diverged = map(np.asarray, (lengths, returns, speeds, diverged))
-  reached = int(np.sum(lengths == horizon))
-  fell = (lengths < horizon) & ~diverged
+                         fell: np.ndarray, horizon: int) -> dict:
+  """Quality numbers of a set of unattacked episodes (arrays [n]); reaching T = neither fell nor diverged."""
+  lengths, returns, speeds, diverged, fell = map(np.asarray, (lengths, returns, speeds, diverged, fell))
+  reached = int(np.sum(~fell & ~diverged))
   low, high = wilson_interval(reached, lengths.size)
   return {
       "num_rollouts": int(lengths.size),
@@ -75,7 +74,7 @@ def score_policy(scorer: Callable, params: Any, key: jax.Array, repeats: int = 1
   """``repeats`` batches of the scorer's M rollouts (keys split from ``key``), summarized together."""
   parts = [scorer(params, k) for k in jax.random.split(key, repeats)]
   take = lambda field: np.concatenate([np.asarray(getattr(e, field))[0] for e in parts])
-  return summarize_unattacked(take("lengths"), take("returns"), take("mean_speed"), take("diverged"),
+  return summarize_unattacked(take("lengths"), take("returns"), take("mean_speed"), take("diverged"), take("fell"),
                               parts[0].horizon)
 
 
@@ -117,7 +116,7 @@ def _reference_chunk(args) -> tuple[np.ndarray, ...]:
   robot = reference.make_reference(env_name, physics)
   policy = reference.numpy_policy(load_policy(policy_name).params)
   episodes = reference.run_episodes(robot, policy, np.zeros((len(seeds), robot.model.nu)), seeds, horizon)
-  return episodes.lengths, episodes.returns, episodes.mean_speed, episodes.diverged
+  return episodes.lengths, episodes.returns, episodes.mean_speed, episodes.diverged, episodes.fell
 
 
 def score_in_mujoco(env_name: str, policy_name: str, physics: str, *, episodes: int, horizon: int = 1000,
@@ -134,8 +133,8 @@ def score_in_mujoco(env_name: str, policy_name: str, physics: str, *, episodes: 
       parts = list(pool.map(_reference_chunk, tasks))
   else:
     parts = [_reference_chunk(task) for task in tasks]
-  lengths, returns, speeds, diverged = (np.concatenate([p[i] for p in parts]) for i in range(4))
-  return {**summarize_unattacked(lengths, returns, speeds, diverged, horizon), "engine": "MuJoCo C",
+  lengths, returns, speeds, diverged, fell = (np.concatenate([p[i] for p in parts]) for i in range(5))
+  return {**summarize_unattacked(lengths, returns, speeds, diverged, fell, horizon), "engine": "MuJoCo C",
           "physics": physics, "seeds": [first_seed, first_seed + episodes - 1]}
 
 

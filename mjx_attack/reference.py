@@ -148,6 +148,7 @@ class Episodes:
   lengths: np.ndarray
   mean_speed: np.ndarray
   diverged: np.ndarray
+  fell: np.ndarray
   horizon: int
 
 
@@ -170,7 +171,8 @@ def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, se
     data.qpos[:], data.qvel[:] = qpos, qvel
     mujoco.mj_forward(model, data)
     datas.append(data)
-  returns, lengths, speed, diverged = np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, bool)
+  returns, lengths, speed = np.zeros(n), np.zeros(n, np.int64), np.zeros(n)
+  diverged, fell = np.zeros(n, bool), np.zeros(n, bool)
   alive = np.ones(n, bool)
   ctrl = np.zeros_like(deltas)
   low_z, high_z = reward.healthy_z_range
@@ -201,5 +203,5 @@ def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, se
       lengths[i] += 1
       z = data.xpos[1, 2]
       if not low_z <= z <= high_z:
-        alive[i] = False
-  return Episodes(returns, lengths, speed / np.maximum(lengths, 1), diverged, horizon)
+        alive[i], fell[i] = False, True
+  return Episodes(returns, lengths, speed / np.maximum(lengths, 1), diverged, fell, horizon)

@@ -27,6 +27,7 @@ def toy_step(rollout: Rollout, delta: jax.Array) -> Rollout:
       length=length,
       diverged=rollout.diverged,
       speed=rollout.speed,
+      fell=rollout.fell | (counted & (length >= state["die_at"])),
   )
 
 
@@ -34,7 +35,7 @@ def toy_start(die_at) -> Rollout:
   count = len(die_at)
   return Rollout({"calls": jnp.zeros(count, jnp.int32), "die_at": jnp.asarray(die_at, jnp.int32)},
                  jnp.ones(count, bool), jnp.zeros(count), jnp.zeros(count, jnp.int32), jnp.zeros(count, bool),
-                 jnp.zeros(count))
+                 jnp.zeros(count), jnp.zeros(count, bool))
 
 
 def run_toy(die_at, horizon, config):

@@ -188,7 +188,8 @@ def test_driver_counts_diverged_rollouts_from_an_evaluation():
     diverged = (jnp.arange(batch)[:, None] < 2) & (jnp.arange(2)[None, :] == 0)
     returns = jnp.where(diverged, 0.0, jnp.sum(x**2, axis=1, keepdims=True))
     mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
-    return Evaluation(mean, returns, jnp.full((batch, 2), 1), diverged, jnp.zeros((batch, 2)), horizon=1)
+    return Evaluation(mean, returns, jnp.full((batch, 2), 1), diverged, jnp.zeros((batch, 2)), jnp.zeros((batch, 2), bool),
+                      horizon=1)
 
   result = run_search(make_de(3, DEConfig(0.5, 4)), objective, jax.random.PRNGKey(0), Budget(max_generations=5),
                       generations_per_chunk=5, rollouts_per_candidate=2)
