@@ -39,19 +39,18 @@ def _train(*args: str) -> tuple[str, ...]:
   return (PY, "-m", "mjx_attack.train", *args)
 
 
+def _ant_victim(seed: int) -> tuple[str, ...]:
+  """The Ant victim recipe: Brax physics with γ = 0.99, then a 10M-step fine-tune in ``newton4``."""
+  return _train("--env", "ant", "--seed", str(seed), "--discounting", "0.99", "--finetune-physics", "newton4",
+                "--finetune-steps", "10000000", "--finetune-evals", "5",
+                "--out", f"{{state}}/ant-seed{seed}", "--candidates-dir", f"{{state}}/cand-ant-seed{seed}")
+
+
 PLANS: dict[str, list[Stage]] = {
-    # Session 4: which recipe gives an Ant that also walks under a converged solve?
-    "victims-explore": [
-        Stage("ant-explore", (
-            _train("--env", "ant", "--seed", "0", "--discounting", "0.99", "--train-healthy-z", "0.2", "0.9",
-                   "--out", "{state}/ant-g99z09", "--candidates-dir", "{state}/cand-ant-g99z09"),
-            _train("--env", "ant", "--seed", "0", "--discounting", "0.99", "--physics", "newton4",
-                   "--out", "{state}/ant-n4", "--candidates-dir", "{state}/cand-ant-n4"),
-            _train("--env", "ant", "--seed", "0", "--physics", "newton4", "--init-from", "ant",
-                   "--steps", "20000000", "--num-evals", "5",
-                   "--out", "{state}/ant-ft-n4", "--candidates-dir", "{state}/cand-ant-ft-n4"),
-        ), estimate_s=480),
-        Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=120),
+    # Session 4: Ant victims that also walk under a converged solve, three seeds side by side.
+    "victims-ant": [
+        Stage("ant-seeds", tuple(_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=480),
+        Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=150),
     ],
 }
 

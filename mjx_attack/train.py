@@ -70,6 +70,19 @@ SPEED_FLOORS = {"ant": 1.5, "humanoid": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
+class FineTune:
+  """A second PPO phase that continues from the first one's final params in another physics.
+
+  Its evaluations are the candidate checkpoints, scored in its physics (the
+  policy's training physics). PPO settings other than these are the recipe's.
+  """
+
+  num_timesteps: int
+  physics: str
+  num_evals: int = 5
+
+
+@dataclasses.dataclass(frozen=True)
 class Recipe:
   """Everything that determines a trained policy, as stored in its ``metadata.json``.
 
@@ -77,11 +90,12 @@ class Recipe:
     env: robot name.
     seed: PPO's seed (network init, training rollouts).
     ppo: the PPO hyperparameters.
-    physics: named physics setting of training and of the training-physics score.
+    physics: named physics setting of (the first phase of) training.
     train_reward_overrides: reward fields changed for training only (evaluation
       always uses the paper's reward and Gym's termination).
     init_from: a policy (name or folder) to fine-tune instead of starting from
       scratch, or None.
+    finetune: an optional second phase in another physics.
   """
 
   env: str
@@ -90,10 +104,18 @@ class Recipe:
   physics: str = DEFAULT_PHYSICS
   train_reward_overrides: dict = dataclasses.field(default_factory=lambda: dict(TRAIN_REWARD_OVERRIDES))
   init_from: str | None = None
+  finetune: FineTune | None = None
+
+  @property
+  def policy_physics(self) -> str:
+    """The physics the policy was trained in last: where it is scored and, by default, attacked."""
+    return self.finetune.physics if self.finetune is not None else self.physics
 
   def to_json(self) -> dict:
     return {"env": self.env, "seed": self.seed, "ppo_config": dataclasses.asdict(self.ppo), "physics": self.physics,
-            "train_reward_overrides": self.train_reward_overrides, "init_from": self.init_from}
+            "train_reward_overrides": self.train_reward_overrides, "init_from": self.init_from,
+            "finetune": dataclasses.asdict(self.finetune) if self.finetune is not None else None,
+            "policy_physics": self.policy_physics}
 
   @classmethod
   def from_metadata(cls, metadata: dict) -> "Recipe":
@@ -101,9 +123,10 @@ class Recipe:
     overrides = dict(metadata.get("train_reward_overrides", TRAIN_REWARD_OVERRIDES))
     if "healthy_z_range" in overrides:
       overrides["healthy_z_range"] = tuple(overrides["healthy_z_range"])
+    finetune = metadata.get("finetune")
     return cls(env=metadata["env"], seed=int(metadata["seed"]), ppo=PPOConfig(**metadata["ppo_config"]),
                physics=metadata.get("physics", DEFAULT_PHYSICS), train_reward_overrides=overrides,
-               init_from=metadata.get("init_from"))
+               init_from=metadata.get("init_from"), finetune=FineTune(**finetune) if finetune else None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,47 +148,60 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   """Trains, chooses a checkpoint, scores and saves one policy into ``out``; returns its metadata.
 
   Nothing is written to ``out`` until everything is done (a ``.partial`` folder is renamed).
-  ``candidates_dir``, if given, also receives every candidate checkpoint (for later study).
+  ``candidates_dir``, if given, also receives every candidate checkpoint as it comes.
   """
+  from brax.training.acme import running_statistics
   from brax.training.agents.ppo import checkpoint as ppo_checkpoint
   from brax.training.agents.ppo import networks as ppo_networks
   from brax.training.agents.ppo import train as ppo
-
-  from brax.training.acme import running_statistics
 
   from mjx_attack.policies import deterministic_policy, load_policy
 
   _compat.install_brax_compat()
   config = recipe.ppo
   train_env = make_env(recipe.env, physics=recipe.physics, **recipe.train_reward_overrides)
-  restore = None
-  if recipe.init_from is not None:
-    restore = load_policy(recipe.init_from, train_env).params
   network_config = ppo_checkpoint.network_config(
       train_env.observation_size, train_env.action_size, config.normalize_observations,
       ppo_networks.make_ppo_networks)
-  evaluations, candidates = [], []  # candidates: (step, params) of every evaluation; only their
-  # normalizer and policy are saved to candidates_dir (all a victim needs; the value net is 10x larger)
+  evaluations, candidates = [], []  # candidates: (step, params) of every evaluation of the last phase
   start = time.perf_counter()
 
-  def progress(step, metrics):
-    reward = float(metrics.get("eval/episode_reward", float("nan")))
-    elapsed = time.perf_counter() - start
-    evaluations.append({"step": int(step), "eval_episode_reward": reward, "elapsed_s": elapsed})
-    log(f"[{recipe.env} seed {recipe.seed}] step {int(step):>11,}  eval reward {reward:9.1f}  {elapsed:7.1f} s")
+  def run_phase(env, phase_config: PPOConfig, restore, step_offset: int, label: str, keep_candidates: bool):
+    def progress(step, metrics):
+      reward = float(metrics.get("eval/episode_reward", float("nan")))
+      elapsed = time.perf_counter() - start
+      evaluations.append({"phase": label, "step": step_offset + int(step), "eval_episode_reward": reward,
+                          "elapsed_s": elapsed})
+      log(f"[{recipe.env} seed {recipe.seed} {label}] step {step_offset + int(step):>11,}  eval reward "
+          f"{reward:9.1f}  {elapsed:7.1f} s")
 
-  def keep(step, make_policy, params):
-    candidates.append((int(step), jax.device_get(params)))
-    if candidates_dir is not None:  # at once: a run killed later still leaves its candidates
-      ppo_checkpoint.save(candidates_dir, int(step), candidates[-1][1][:2], network_config)
+    def keep(step, make_policy, params):
+      if not keep_candidates or (int(step) == 0 and restore is None):  # never the untrained network
+        return
+      candidates.append((step_offset + int(step), jax.device_get(params)))
+      if candidates_dir is not None:  # at once: a run killed later still leaves its candidates;
+        # normalizer and policy only: all a victim needs (the value net is 10x larger)
+        ppo_checkpoint.save(candidates_dir, candidates[-1][0], candidates[-1][1][:2], network_config)
 
-  ppo.train(environment=train_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
-            restore_params=restore, **dataclasses.asdict(config))
+    _, params, _ = ppo.train(environment=env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
+                             restore_params=restore, **dataclasses.asdict(phase_config))
+    return params
+
+  restore = load_policy(recipe.init_from, train_env).params if recipe.init_from is not None else None
+  params = run_phase(train_env, config, restore, 0, recipe.physics, keep_candidates=recipe.finetune is None)
+  total_steps = config.num_timesteps
+  if recipe.finetune is not None:
+    finetune_env = make_env(recipe.env, physics=recipe.finetune.physics, **recipe.train_reward_overrides)
+    finetune_config = dataclasses.replace(config, num_timesteps=recipe.finetune.num_timesteps,
+                                          num_evals=recipe.finetune.num_evals)
+    base_steps = evaluations[-1]["step"] if evaluations else config.num_timesteps  # PPO rounds steps up
+    run_phase(finetune_env, finetune_config, params, base_steps, f"finetune-{recipe.finetune.physics}",
+              keep_candidates=True)
+    total_steps += recipe.finetune.num_timesteps
   wall_clock = time.perf_counter() - start
 
-  # Score on the paper's reward and Gym's termination, in the training physics.
-  env = make_env(recipe.env, physics=recipe.physics)
-  candidates = [c for c in candidates if c[0] > 0 or restore is not None]
+  # Score on the paper's reward and Gym's termination, in the policy's training physics.
+  env = make_env(recipe.env, physics=recipe.policy_physics)
   # The network exactly as ppo.train builds it (default factory, normalized observations).
   network = ppo_networks.make_ppo_networks(train_env.observation_size, train_env.action_size,
                                            preprocess_observations_fn=running_statistics.normalize)
@@ -185,19 +221,18 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   staging.mkdir(parents=True)
   ppo_checkpoint.save(staging, step, params, network_config)
   load_policy(staging, env)  # the saved checkpoint loads and fits the env
-  steady = _steady_rate(evaluations)
   metadata = {
       **recipe.to_json(),
       "chosen_step": step,
       "train_wall_clock_s": wall_clock,
-      "train_env_steps_per_s": config.num_timesteps / wall_clock,
-      "train_env_steps_per_s_after_first_eval": steady,
+      "train_env_steps_per_s": total_steps / wall_clock,
+      "train_env_steps_per_s_after_first_eval": _steady_rate([e for e in evaluations if e["phase"] == recipe.physics]),
       "evaluations": evaluations,
       **provenance.provenance(),
   }
   provenance.write_json(staging / "metadata.json", metadata)
   quality_json = {
-      "physics": recipe.physics,
+      "physics": recipe.policy_physics,
       "selection": {
           "rule": "highest reach-T fraction among checkpoints with mean forward speed >= "
                   f"{SPEED_FLOORS[recipe.env]} m/s (mean return breaks ties)",
@@ -235,7 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--physics", choices=PHYSICS_NAMES, help=f"training physics (default {DEFAULT_PHYSICS})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
-  p.add_argument("--init-from", help="fine-tune this policy (name or folder) instead of training from scratch")
+  p.add_argument("--init-from", help="start from this policy (name or folder) instead of from scratch")
+  p.add_argument("--finetune-physics", choices=PHYSICS_NAMES, help="add a second PPO phase in this physics")
+  p.add_argument("--finetune-steps", type=int, help="environment steps of the second phase")
+  p.add_argument("--finetune-evals", type=int, default=FineTune.num_evals, help="candidates of the second phase")
   p.add_argument("--out", type=Path, help="policy folder (default: policies/<env>/seed<seed>)")
   p.add_argument("--candidates-dir", type=Path, help="also save every candidate checkpoint here")
   p.add_argument("--rollouts-per-batch", type=int, default=ScoringConfig.rollouts_per_batch)
@@ -281,6 +319,12 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if not low < high:
       parser.error(f"--train-healthy-z needs LOW < HIGH, got {low} {high}")
     changes["train_reward_overrides"] = {**recipe.train_reward_overrides, "healthy_z_range": (low, high)}
+  if (args.finetune_physics is None) != (args.finetune_steps is None):
+    parser.error("--finetune-physics and --finetune-steps go together")
+  if args.finetune_physics is not None:
+    if args.finetune_steps < 1 or args.finetune_evals < 2:
+      parser.error("--finetune-steps must be >= 1 and --finetune-evals >= 2")
+    changes["finetune"] = FineTune(args.finetune_steps, args.finetune_physics, args.finetune_evals)
   return dataclasses.replace(recipe, **changes)
 
 
