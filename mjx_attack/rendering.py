@@ -1,0 +1,133 @@
+"""Headless MuJoCo rendering: an OpenGL backend that works here, and frames from a camera tracking the torso.
+
+MuJoCo picks its GL backend from ``MUJOCO_GL`` when ``mujoco`` is first imported
+(which any ``import mjx_attack`` already does). :func:`select_gl_backend` keeps a
+``MUJOCO_GL`` that is set; when it is unset it tries ``egl``, then ``osmesa``,
+each in a fresh Python process (a failed try can leave PyOpenGL bound to a
+broken platform), sets ``MUJOCO_GL`` to the first that renders, and rebinds
+MuJoCo's GL context class to it, so renderers made afterwards use it. Nothing
+is chosen or set at import: only when a renderer is first opened.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import importlib
+import os
+import subprocess
+import sys
+from collections.abc import Iterable, Iterator
+
+import mujoco
+import numpy as np
+
+GL_BACKENDS = ("egl", "osmesa")  # headless backends, in the order they are tried
+CAMERA_DISTANCE = {"ant": 4.0, "humanoid": 3.0}  # m; Ant is wide and low, Humanoid tall and thin
+_GL_CONTEXT_MODULES = {"egl": "mujoco.egl", "osmesa": "mujoco.osmesa", "glfw": "mujoco.glfw"}
+_PROBE = """
+import mujoco
+model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='sphere' size='1'/></worldbody></mujoco>")
+with mujoco.Renderer(model, 16, 16) as renderer:
+  renderer.update_scene(mujoco.MjData(model))
+  renderer.render()
+"""
+
+
+@functools.cache
+def probe_gl_backend(backend: str) -> str | None:
+  """None if MuJoCo renders offscreen with ``MUJOCO_GL=backend`` in a fresh process, else why not (one line)."""
+  try:
+    # close_fds=False with an absolute path lets Python posix_spawn the child instead of forking
+    # this (multithreaded, if JAX is loaded) process; our descriptors are not inheritable anyway.
+    done = subprocess.run([sys.executable, "-c", _PROBE], env={**os.environ, "MUJOCO_GL": backend},
+                          capture_output=True, text=True, timeout=120, close_fds=False)
+  except (OSError, subprocess.TimeoutExpired) as error:
+    return f"{type(error).__name__}: {error}"
+  if done.returncode == 0:
+    return None
+  lines = done.stderr.strip().splitlines()
+  return lines[-1] if lines else f"exit status {done.returncode}"
+
+
+def _gl_context_module():
+  try:
+    from mujoco.rendering.classic import gl_context
+  except ImportError:  # mujoco < 4 keeps it at the top level
+    from mujoco import gl_context
+  return gl_context
+
+
+def select_gl_backend() -> str:
+  """The OpenGL backend of this process's MuJoCo renderers, chosen as the module docstring says.
+
+  Raises:
+    RuntimeError: ``MUJOCO_GL`` is unset and neither EGL nor OSMesa renders here.
+  """
+  backend = os.environ.get("MUJOCO_GL", "").strip().lower()
+  if not backend:
+    errors = {}
+    for candidate in GL_BACKENDS:
+      errors[candidate] = probe_gl_backend(candidate)
+      if errors[candidate] is None:
+        backend = candidate
+        break
+    else:
+      tried = "; ".join(f"MUJOCO_GL={name}: {error}" for name, error in errors.items())
+      raise RuntimeError(f"no headless OpenGL backend renders here ({tried}); install EGL (libegl1) or "
+                         "OSMesa (libosmesa6), or set MUJOCO_GL to one that works")
+    os.environ["MUJOCO_GL"] = backend
+  gl_context = _gl_context_module()
+  wanted = _GL_CONTEXT_MODULES.get(backend)
+  if wanted and getattr(getattr(gl_context, "GLContext", None), "__module__", None) != wanted:
+    importlib.reload(gl_context)  # mujoco read MUJOCO_GL at import, before it was set: read it again
+  return backend
+
+
+def open_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+  """A ``mujoco.Renderer`` on the selected GL backend; a larger offscreen buffer (on a copy) if needed."""
+  select_gl_backend()
+  buffer = model.vis.global_
+  if width > buffer.offwidth or height > buffer.offheight:
+    model = copy.deepcopy(model)  # the buffer's size is read from the model
+    model.vis.global_.offwidth = max(width, buffer.offwidth)
+    model.vis.global_.offheight = max(height, buffer.offheight)
+  return mujoco.Renderer(model, height, width)
+
+
+def extend_floor(model: mujoco.MjModel, reach: float) -> mujoco.MjModel:
+  """``model``, or a copy whose floor planes are drawn at least ``reach`` m out, checkers kept at their size."""
+  planes = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE
+            and model.geom_bodyid[g] == 0 and 0 < model.geom_size[g, :2].min() < reach]  # size 0: drawn endless
+  if not planes:
+    return model
+  model, scaled = copy.deepcopy(model), set()
+  for g in planes:
+    scale = reach / model.geom_size[g, :2].min()
+    model.geom_size[g, :2] *= scale
+    material = model.geom_matid[g]
+    if material >= 0 and material not in scaled and not model.mat_texuniform[material]:
+      model.mat_texrepeat[material] *= scale  # the texture spans the plane: repeat it more to keep its scale
+      scaled.add(material)
+  return model
+
+
+def tracking_camera(distance: float, body: int = 1) -> mujoco.MjvCamera:
+  """A camera that follows ``body`` (1: the torso) from the side, 20° above the horizon, ``distance`` m away."""
+  camera = mujoco.MjvCamera()
+  camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+  camera.trackbodyid, camera.distance, camera.elevation, camera.azimuth = body, distance, -20.0, 90.0
+  return camera
+
+
+def render_frames(model: mujoco.MjModel, qpos: Iterable[np.ndarray], *, height: int, width: int,
+                  distance: float) -> Iterator[np.ndarray]:
+  """RGB images [height, width, 3] (uint8) of each joint position [nq] of ``qpos``, the camera tracking the torso."""
+  data = mujoco.MjData(model)
+  camera = tracking_camera(distance)
+  with open_renderer(model, height, width) as renderer:
+    for q in qpos:
+      data.qpos[:] = q
+      mujoco.mj_forward(model, data)
+      renderer.update_scene(data, camera=camera)
+      yield renderer.render().copy()
