@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from mjx_attack.search import (Budget, DEConfig, FDConfig, RandomSearchConfig, make_de, make_fd,
-                               make_method, make_random_search, run_search)
+from mjx_attack.search import (BestSoFar, Budget, DEConfig, FDConfig, RandomSearchConfig, make_de, make_fd,
+                               make_method, make_random_search, make_sweep, run_search)
+from mjx_attack.search.de import BASES
 
 TARGET = jnp.array([0.3, -0.2, 0.1, 0.45])
 
@@ -15,6 +16,11 @@ TARGET = jnp.array([0.3, -0.2, 0.1, 0.45])
 def shifted_quadratic(key, x):
   del key
   return jnp.sum((x - TARGET) ** 2, axis=1)
+
+
+def noisy_sphere(key, x):
+  """Sphere plus N(0, 0.5²) per candidate: a lucky draw is a stale best."""
+  return jnp.sum(x**2, axis=1) + 0.5 * jax.random.normal(key, (x.shape[0],))
 
 
 def rastrigin(x):
@@ -133,3 +139,90 @@ def test_budgets_and_history():
     DEConfig(0.5, 2)
   with pytest.raises(ValueError, match="unknown method"):
     make_method("cma", 2, 0.5)
+
+
+@pytest.mark.parametrize("epsilon,step,params", [
+    (0.2, 0.3, [0.2, 0.0, -0.2, 0.1]),  # ε < h: δ₁ = 0 can step only ε = 2h/3 either way
+    (0.1, 0.3, [-0.1, 0.1, 0.0, 0.05]),  # h > 2ε: from δ₀ = −ε a −h probe would not move at all
+])
+def test_fd_divides_by_the_step_actually_taken_at_the_box_edge(epsilon, step, params):
+  weights = jnp.array([1.0, -2.0, 0.5, 3.0])
+  linear = lambda x: x @ weights  # a forward difference is exact on it for any step
+  method = make_fd(4, FDConfig(epsilon, step=step, learning_rate=0.01))
+  state = method.init(jax.random.PRNGKey(0)).replace(params=jnp.array(params))
+  candidates, state = method.ask(jax.random.PRNGKey(1), state)
+  assert float(jnp.max(jnp.abs(candidates))) <= epsilon + 1e-7
+  assert np.all(np.abs(np.diagonal(candidates[1:] - candidates[0])) >= min(epsilon, step) - 1e-7)
+  state = method.tell(state, candidates, linear(candidates))
+  np.testing.assert_allclose(state.gradient, weights / 3.0, atol=1e-5)
+
+
+def test_fd_in_a_zero_width_box_has_no_nan():
+  method = make_fd(3, FDConfig(0.0, step=0.05))
+  state = method.init(jax.random.PRNGKey(0))
+  candidates, state = method.ask(jax.random.PRNGKey(1), state)
+  state = method.tell(state, candidates, jnp.sum(candidates, axis=1))
+  np.testing.assert_array_equal(state.gradient, np.zeros(3))
+  np.testing.assert_array_equal(state.params, np.zeros(3))
+
+
+def test_de_default_base_reproduces_the_trajectory_recorded_before_the_option():
+  assert DEConfig(0.5).base == "best_ever"
+  result = run_search(make_de(3, DEConfig(0.5, 6)), noisy_sphere, jax.random.PRNGKey(4),
+                      Budget(max_generations=8), generations_per_chunk=8)
+  np.testing.assert_allclose(result.best_params, [0.11970841, 0.20501912, 0.15232573], rtol=1e-6)
+  np.testing.assert_allclose(result.history["best_fitness"],
+                             [-0.05762393, -0.23724888, -0.72273636, -0.72273636, -0.77575499, -0.77575499,
+                              -0.77575499, -1.41552341], rtol=1e-6)
+
+
+@pytest.mark.parametrize("base", BASES)
+def test_de_base_vector_is_the_best_ever_or_the_population_best(base):
+  # CR = 1 and F <= 1e-6: every trial is the base vector itself (to 4e-6).
+  method = make_de(2, DEConfig(1.0, 4, crossover_rate=1.0, f_low=0.0, f_high=1e-6, base=base))
+  population = jnp.array([[0.1, 0.1], [-0.3, 0.2], [0.4, -0.4], [0.0, 0.5]])
+  state = method.init(jax.random.PRNGKey(0)).replace(
+      population=population, fitness=jnp.array([3.0, 1.0, 2.0, 4.0]),  # member 1 leads by its latest score
+      best=BestSoFar(jnp.array([-0.9, -0.9]), jnp.array(-5.0)))  # a lucky draw, no longer in the population
+  trials = method.ask(jax.random.PRNGKey(1), state)[0][:4]
+  expected = [-0.9, -0.9] if base == "best_ever" else population[1]
+  np.testing.assert_allclose(trials, np.broadcast_to(expected, (4, 2)), atol=1e-5)
+
+
+def test_de_bases_coincide_without_noise_and_differ_under_noise():
+  def run(objective, base):
+    return run_search(make_de(3, DEConfig(0.5, 6, base=base)), objective, jax.random.PRNGKey(4),
+                      Budget(max_generations=8), generations_per_chunk=8)
+
+  # Deterministic: the best ever stays in the population with its score, so both pick it.
+  exact = [run(lambda key, x: jnp.sum((x - 0.1) ** 2, axis=1), base) for base in BASES]
+  np.testing.assert_array_equal(exact[0].state.population, exact[1].state.population)
+  noisy = [run(noisy_sphere, base) for base in BASES]
+  assert not np.array_equal(noisy[0].state.population, noisy[1].state.population)
+  with pytest.raises(ValueError, match="DE base must be one of 'best_ever', 'population_best', got 'mean'"):
+    DEConfig(0.5, base="mean")
+
+
+@pytest.mark.parametrize("name", ["de", "random-sweep"])
+def test_typed_keys_give_the_same_search_as_legacy_keys_with_the_same_bits(name):
+  if name == "de":
+    method = make_de(3, DEConfig(0.5, 5))
+  else:
+    method = make_sweep(lambda eps: make_random_search(3, RandomSearchConfig(eps, 4)), [0.1, 0.3])
+  typed_key = jax.random.key(0)
+  np.testing.assert_array_equal(jax.random.key_data(typed_key), jax.random.PRNGKey(0))
+
+  def run(key):
+    typed = []
+
+    def objective(key, x):
+      typed.append(jnp.issubdtype(key.dtype, jax.dtypes.prng_key))
+      return noisy_sphere(key, x)
+
+    result = run_search(method, objective, key, Budget(max_generations=3))
+    return result, set(typed)
+
+  (typed, typed_kinds), (legacy, legacy_kinds) = run(typed_key), run(jax.random.PRNGKey(0))
+  assert typed_kinds == {True} and legacy_kinds == {False}  # the driver passes the key type on
+  np.testing.assert_array_equal(typed.best_params, legacy.best_params)
+  np.testing.assert_array_equal(typed.history["best_fitness"], legacy.history["best_fitness"])

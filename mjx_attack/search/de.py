@@ -7,8 +7,12 @@ line 7: both are evaluated every generation). Choices the paper leaves open:
 * F is drawn per trial vector, F ~ U(0.5, 1] (``dither_per_individual``; False
   draws one F per generation, as scipy's ``mutation=(0.5, 1)`` dithering does).
 * r1 ≠ r2 are drawn from the population without the target i itself.
-* The first generation has no evaluated best yet, so its base vector is a random
-  population member; afterwards it is the best ever seen.
+* The base vector is the best ever seen, never re-scored (``base="best_ever"``, the
+  paper's reading). Under noise that best is often a lucky draw that later
+  rescoring would not confirm; ``base="population_best"`` takes instead the
+  current population's best member by its latest score (the two coincide
+  unless targets are re-scored on a noisy objective). Before anything is
+  scored (the first generation) the base is a random population member.
 * The best is kept over every candidate ever scored, trials and re-scored
   targets alike ("the best individual from all generation populations").
 
@@ -29,6 +33,7 @@ from mjx_attack.perturb import project, sample_uniform
 from mjx_attack.search.base import BestSoFar, SearchMethod, sanitize_fitness, validate_dimension, validate_epsilon
 
 PAPER_POPULATION_SIZE = {"ant": 120, "humanoid": 255}
+BASES = ("best_ever", "population_best")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +47,7 @@ class DEConfig:
   f_high: float = 1.0
   dither_per_individual: bool = True
   rescore_targets: bool = True  # Alg. 2 line 7; False for deterministic objectives
+  base: str = "best_ever"  # the best/1 base vector: one of BASES (see the module docstring)
 
   def __post_init__(self):
     validate_epsilon(self.epsilon)
@@ -53,6 +59,8 @@ class DEConfig:
       raise ValueError(f"crossover_rate (CR) must be in [0, 1], got {self.crossover_rate}")
     if not 0.0 <= self.f_low < self.f_high <= 2.0:
       raise ValueError(f"F range must satisfy 0 <= f_low < f_high <= 2, got ({self.f_low}, {self.f_high}]")
+    if self.base not in BASES:
+      raise ValueError(f"DE base must be one of {', '.join(map(repr, BASES))}, got {self.base!r}")
 
 
 @struct.dataclass
@@ -74,6 +82,18 @@ def _distinct_partners(key: jax.Array, population_size: int) -> jax.Array:
   return jax.vmap(pick)(keys, jnp.arange(population_size))
 
 
+def _base_vector(key: jax.Array, state: DEState, base: str) -> jax.Array:
+  """[D] the best/1 base: the best ever (``"best_ever"``) or the population's best by its
+  latest score (``"population_best"``); a random member while that one is unscored (+inf)."""
+  if base == "best_ever":
+    params, fitness = state.best.params, state.best.fitness
+  else:
+    index = jnp.argmin(state.fitness)
+    params, fitness = state.population[index], state.fitness[index]
+  random_member = state.population[jax.random.randint(key, (), 0, state.population.shape[0])]
+  return jnp.where(jnp.isfinite(fitness), params, random_member)
+
+
 def make_de(dimension: int, config: DEConfig) -> SearchMethod:
   """DE/best/1/bin with clipping to [−ε, ε] and greedy selection (≤ accepts the trial)."""
   validate_dimension(dimension)
@@ -92,8 +112,7 @@ def make_de(dimension: int, config: DEConfig) -> SearchMethod:
     f_shape = (size, 1) if config.dither_per_individual else (1, 1)
     # U(f_low, f_high]: 1 - U[0, 1) lies in (0, 1]
     scale = config.f_low + (config.f_high - config.f_low) * (1.0 - jax.random.uniform(f_key, f_shape))
-    random_base = state.population[jax.random.randint(base_key, (), 0, size)]
-    base = jnp.where(jnp.isfinite(state.best.fitness), state.best.params, random_base)
+    base = _base_vector(base_key, state, config.base)
     mutant = base + scale * (state.population[partners[:, 0]] - state.population[partners[:, 1]])
     forced = jax.random.randint(forced_key, (size,), 0, dimension)
     cross = (jax.random.uniform(cross_key, (size, dimension)) <= config.crossover_rate) | (

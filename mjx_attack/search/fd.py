@@ -2,9 +2,12 @@
 
 δ₀ = 0. Each iteration asks for the N_a + 1 candidates [δ, δ + s₁e₁, …, δ + s_D e_D]
 in one batch, estimates g_i = (C(δ + s_i e_i) − C(δ)) / s_i, normalizes
-g ← g / ‖g‖∞ and steps δ ← clip(δ − α g). The probe step s_i is +h, or −h where
-δ_i + h would leave the box, so every candidate ever scored satisfies ‖δ‖∞ ≤ ε.
-A probe whose fitness is not finite (a diverged simulation) contributes g_i = 0.
+g ← g / ‖g‖∞ and steps δ ← clip(δ − α g). The probe step s_i is +h where δ_i + h
+stays in the box; otherwise it points to the side of δ_i with more room and is
+cut to the box edge (|s_i| < h when ε < h or δ_i is near the edge), so every
+candidate ever scored satisfies ‖δ‖∞ ≤ ε and g_i is divided by the step actually
+taken, never by a nominal h. A probe with s_i = 0 (only when ε = 0) or whose
+fitness is not finite (a diverged simulation) contributes g_i = 0.
 """
 
 from __future__ import annotations
@@ -44,7 +47,16 @@ class FDState:
 
 
 def _probe_steps(params: jax.Array, config: FDConfig) -> jax.Array:
-  return jnp.where(params + config.step <= config.epsilon, config.step, -config.step)
+  """[D] signed steps s_i: +h if it fits, else toward the roomier side, cut to the box."""
+  room_up, room_down = config.epsilon - params, params + config.epsilon
+  edge_step = jnp.where(room_up > room_down, room_up, -jnp.minimum(config.step, room_down))
+  return jnp.where(params + config.step <= config.epsilon, config.step, edge_step)
+
+
+def _safe_divide(numerator: jax.Array, denominator: jax.Array) -> jax.Array:
+  """numerator / denominator, and 0 where the denominator is 0 (no NaN, no inf)."""
+  nonzero = denominator != 0
+  return jnp.where(nonzero, numerator / jnp.where(nonzero, denominator, 1.0), 0.0)
 
 
 def make_fd(dimension: int, config: FDConfig) -> SearchMethod:
@@ -59,16 +71,16 @@ def make_fd(dimension: int, config: FDConfig) -> SearchMethod:
   def ask(key: jax.Array, state: FDState):
     del key  # deterministic given the state
     steps = _probe_steps(state.params, config)
-    probes = project(state.params[None, :] + jnp.diag(steps), config.epsilon)
+    probes = project(state.params[None, :] + jnp.diag(steps), config.epsilon)  # the steps fit; this absorbs rounding
     return jnp.concatenate([state.params[None, :], probes]), state
 
   def tell(state: FDState, candidates: jax.Array, fitness: jax.Array) -> FDState:
     fitness = sanitize_fitness(fitness)
     center, probes = fitness[0], fitness[1:]
-    gradient = (probes - center) / _probe_steps(state.params, config)
+    gradient = _safe_divide(probes - center, _probe_steps(state.params, config))
     gradient = jnp.where(jnp.isfinite(gradient), gradient, 0.0)
     norm = jnp.max(jnp.abs(gradient))
-    gradient = jnp.where(norm > 0, gradient / jnp.where(norm > 0, norm, 1.0), 0.0)
+    gradient = _safe_divide(gradient, norm)
     return FDState(
         params=project(state.params - config.learning_rate * gradient, config.epsilon),
         gradient=gradient,
