@@ -63,8 +63,10 @@ def mujoco_rate(physics: str, episodes: int, horizon: int) -> dict:
 
 
 def main(argv=None) -> None:
-  args = common.parser(__doc__.splitlines()[0]).parse_args(argv)
-  sizes = QUICK_SIZES if args.quick else PAPER_SIZES
+  parser = common.parser(__doc__.splitlines()[0])
+  parser.add_argument("--robots", nargs="+", default=list(PAPER_SIZES), choices=list(PAPER_SIZES))
+  args = parser.parse_args(argv)
+  sizes = {name: size for name, size in (QUICK_SIZES if args.quick else PAPER_SIZES).items() if name in args.robots}
   repeats = args.repeats or (1 if args.quick else 2)
   episodes, c_horizon = (2, 50) if args.quick else (20, 1000)
   mjx = [mjx_rate(name, physics, size, repeats) for name, size in sizes.items() for physics in PHYSICS_NAMES]
