@@ -10,7 +10,7 @@ the loop structure alone), compiled once each (timed apart), timed interleaved:
 * first generation: δ uniform in [−0.3, 0.3]⁸, what a DE search at ε = 0.3
   starts from; most robots keep walking, so compaction should save ~nothing;
 * late generation: the final DE population at ε = 0.5 of the committed Ant
-  reproduction (``benchmarks/results/reproduction/ant.json``), each member
+  reproduction (``benchmarks/results/reproduction_v1/ant.json``), each member
   twice (trials ≈ targets once DE has converged); most robots fall early.
 
 The JSON records, per population, the living-step fraction (the physics a
@@ -34,7 +34,7 @@ from benchmarks.victims import victim
 from mjx_attack.compaction import Compaction
 from mjx_attack.evaluate import make_fitness
 
-REPRODUCTION = common.RESULTS_DIR / "reproduction" / "ant.json"
+REPRODUCTION = common.RESULTS_DIR / "reproduction_v1" / "ant.json"  # the first Ant policy's final population
 COMPACTION = Compaction(segment=50, levels=3)
 SEGMENTS_ONLY = Compaction(segment=50, levels=0)  # the same loop structure, never a smaller batch
 

@@ -1,11 +1,14 @@
-"""Regenerates the paper's evidence: experiments on the GPU, figures and report anywhere.
+"""Regenerates the paper's evidence: experiments on the GPU in resumable pieces, figures and report anywhere.
 
-    python -m mjx_attack.reproduce run [--env ant humanoid] [--scale gpu|cpu] [--out DIR]
+    python -m mjx_attack.reproduce run [--env ant humanoid] [--scale paper|cpu] [--deadline-s S] [--out DIR]
     python -m mjx_attack.reproduce report [--out DIR]
 
-``run`` writes ``DIR/<env>.json`` per robot (atomically, one robot at a time).
-``report`` reads them, renders Fig. 8 with MuJoCo offscreen (EGL), draws the
-figures and writes ``DIR/report.md``.
+``run`` executes the units of :mod:`mjx_attack.reproduce.plan` that are not in
+``DIR/<env>/`` yet, until the deadline (searches checkpoint and resume), and
+assembles ``DIR/<env>.json`` once a robot is complete; it exits 0 when every
+robot is complete and 3 when work is left (run it again). ``report`` reads the
+assembled JSON, renders Fig. 8 with MuJoCo offscreen (EGL), draws the figures
+and writes ``DIR/report.md``.
 """
 
 from __future__ import annotations
@@ -14,9 +17,11 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "reproduction"
+INCOMPLETE = 3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,8 +29,11 @@ def main(argv: list[str] | None = None) -> int:
   commands = parser.add_subparsers(dest="command", required=True)
   run = commands.add_parser("run", help="run the experiments (meant for a GPU)")
   run.add_argument("--env", nargs="+", default=["ant", "humanoid"], choices=["ant", "humanoid"])
-  run.add_argument("--scale", default="gpu", choices=["gpu", "cpu"], help="sizes (see experiment.SCALES)")
-  run.add_argument("--seed", type=int, default=0)
+  run.add_argument("--scale", default="paper", choices=["paper", "cpu"], help="sizes (see reproduce/scale.py)")
+  run.add_argument("--deadline-s", type=float, help="stop starting work after this many seconds (resume later)")
+  run.add_argument("--policy-seeds", type=int, nargs="+", help="only these policy seeds (default: the scale's)")
+  run.add_argument("--policy", action="append", default=[], metavar="SEED=POLICY",
+                   help="attack this policy (name or folder) as policy seed SEED (default: '<env>/seed<SEED>')")
   run.add_argument("--out", type=Path, default=DEFAULT_OUT)
   report = commands.add_parser("report", help="figures, Fig. 8 frames and report.md from the JSON")
   report.add_argument("--out", type=Path, default=DEFAULT_OUT)
@@ -33,15 +41,34 @@ def main(argv: list[str] | None = None) -> int:
   args = parser.parse_args(argv)
 
   if args.command == "run":
-    from mjx_attack import provenance
-    from mjx_attack.reproduce.experiment import SCALES, run_robot
+    import dataclasses
 
+    from mjx_attack.cache import enable_compilation_cache
+    from mjx_attack.reproduce.plan import run_robot
+    from mjx_attack.reproduce.scale import SCALES
+
+    enable_compilation_cache()
+
+    policies = {}
+    for item in args.policy:
+      seed, _, policy = item.partition("=")
+      if not seed.isdigit() or not policy:
+        parser.error(f"--policy takes SEED=POLICY, got {item!r}")
+      policies[int(seed)] = policy
+    if args.deadline_s is not None and args.deadline_s <= 0:
+      parser.error(f"--deadline-s must be > 0, got {args.deadline_s}")
+    deadline = time.time() + args.deadline_s if args.deadline_s else None
     args.out.mkdir(parents=True, exist_ok=True)
+    complete = True
     for env_name in args.env:
-      result = run_robot(env_name, SCALES[args.scale][env_name], args.seed, log=lambda line: print(line, flush=True))
-      provenance.write_json(args.out / f"{env_name}.json", result)
-      print(f"[{env_name}] wrote {args.out / f'{env_name}.json'} ({result['wall_clock_s']:.0f} s)", flush=True)
-    return 0
+      scale = SCALES[args.scale][env_name]
+      if args.policy_seeds:
+        scale = dataclasses.replace(scale, policy_seeds=tuple(args.policy_seeds))
+      complete &= run_robot(env_name, scale, args.out, policies=policies, deadline=deadline,
+                            log=lambda line: print(line, flush=True))
+      if not complete:
+        break
+    return 0 if complete else INCOMPLETE
 
   if not args.no_render and "MUJOCO_GL" not in os.environ:
     print("error: Fig. 8 renders offscreen: set MUJOCO_GL=egl (or osmesa) before Python starts, "
@@ -49,11 +76,17 @@ def main(argv: list[str] | None = None) -> int:
     return 2
   from mjx_attack.reproduce import report as report_module
 
+  from mjx_attack.reproduce.plan import SCHEMA_VERSION
+
   results = {}
   for env_name in ("ant", "humanoid"):
     path = args.out / f"{env_name}.json"
     if path.is_file():
       results[env_name] = json.loads(path.read_text())
+      if results[env_name].get("schema_version") != SCHEMA_VERSION:
+        print(f"error: {path} has schema version {results[env_name].get('schema_version', 1)}, this report reads "
+              f"{SCHEMA_VERSION}; rerun `python -m mjx_attack.reproduce run`", file=sys.stderr)
+        return 2
   if not results:
     print(f"error: no <env>.json in {args.out}; run `python -m mjx_attack.reproduce run` first", file=sys.stderr)
     return 2

@@ -1,7 +1,7 @@
-"""The reproduction report: figures, tables and one verdict per claim of the paper.
+"""The reproduction report: figures, tables and one verdict per claim, per policy seed, with intervals.
 
-Every number here is read from the experiment JSON; the verdict rules are
-stated next to each claim so a reader can check them.
+Every number is read from the assembled JSON (:func:`mjx_attack.reproduce.plan.assemble`); each
+verdict's rule is stated beside it. Intervals are 95 % Student-t intervals across search seeds.
 """
 
 from __future__ import annotations
@@ -9,182 +9,284 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 from mjx_attack import provenance
 from mjx_attack.reproduce import figures
+from mjx_attack.reproduce.stats import format_ci, paired_drop
 
 SIGNIFICANT_DROP = 0.20  # a "significant" reduction: ≥ 20 % of the unattacked mean, paired p < 0.01
 ROBUST_DROP = 0.10  # "robust": the strongest attack costs < 10 % of the unattacked mean
+SAME_STRENGTH = 0.05  # "comparable": two methods' fresh means within 5 % of the unattacked mean
+JOINT_MATTERS = 0.05  # leaving a joint out changes the attacked return by ≥ 5 % of the unattacked mean
+TERMS = ("reward_forward", "reward_ctrl", "reward_ctrl_applied", "reward_contact", "reward_survive")
 
 
-def _drop(result: dict, label: str) -> tuple[float, float]:
-  """(relative drop of the mean return vs no attack, paired Wilcoxon p-value) on the fresh rollouts."""
-  none = np.asarray(result["rescored"]["none"]["returns"], float)
-  attacked = np.asarray(result["rescored"][label]["returns"], float)
-  drop = 1.0 - attacked.mean() / none.mean()
-  p = stats.wilcoxon(none, attacked).pvalue if np.any(none != attacked) else 1.0
-  return float(drop), float(p)
+def _scores(entry: dict) -> dict:
+  return entry["rescore"]["scores"]
 
 
-def _fmt(value, spec=".1f") -> str:
-  return "–" if value is None else format(value, spec)
+def _labels(entry: dict, prefix: str) -> list[str]:
+  return [label for label in _scores(entry) if label.startswith(prefix)]
 
 
-def _scores_table(result: dict, labels: list[str], names: list[str]) -> list[str]:
-  lines = ["| δ | in-search mean return | fresh mean return ± std | fall rate | mean time to fall (steps) "
-           "| speed (m/s) | drop vs none | paired p |", "|---|---|---|---|---|---|---|---|"]
-  for label, name in zip(labels, names):
-    row = result["rescored"][label]
-    drop, p = _drop(result, label) if label != "none" else (None, None)
-    lines.append(
-        f"| {name} | {_fmt(row['in_search_fitness'])} | {row['mean_return']:.1f} ± {row['std_return']:.1f} "
-        f"| {row['fall_rate']:.0%} | {_fmt(row['mean_time_to_fall_steps'], '.0f')} "
-        f"| {row['mean_forward_speed_m_per_s']:.2f} | {_fmt(drop and 100 * drop, '+.1f')}{'' if drop is None else ' %'} "
-        f"| {_fmt(p, '.1e')} |")
+def _fresh(entry: dict, prefix: str) -> list[float]:
+  """Fresh mean returns of every search seed's δ whose label starts with ``prefix``."""
+  return [_scores(entry)[label]["mean_return"] for label in _labels(entry, prefix)]
+
+
+def _strongest(entry: dict, prefix: str) -> str:
+  return min(_labels(entry, prefix), key=lambda label: _scores(entry)[label]["mean_return"])
+
+
+def _drops(entry: dict, prefix: str) -> list[tuple[float, float]]:
+  none = _scores(entry)["none"]["returns"]
+  return [paired_drop(none, _scores(entry)[label]["returns"]) for label in _labels(entry, prefix)]
+
+
+def _sizes(result: dict) -> list[str]:
+  s, paper = result["scale"], result["paper"]
+  generations = [run["history"]["generation"][-1] for e in result["policies"].values() for run in e["sweeps"].values()]
+  stops = sorted({run["stopped_by"] for e in result["policies"].values() for run in e["sweeps"].values()})
+  return ["| | this run | paper |", "|---|---|---|",
+          f"| NP / M / T | {s['population']} / {s['rollouts']} / {s['horizon']} | {paper['population']} / "
+          f"{paper['rollouts']} / {paper['horizon']} |",
+          f"| ε sweep (DE) | {min(generations)}–{max(generations)} generations (stopped by: {', '.join(stops)}; "
+          f"rule: {next(iter(next(iter(result['policies'].values()))['sweeps'].values()))['stop_rule']}) | "
+          f"{paper['search_minutes']} min per ε |",
+          f"| method comparison | {s['compare_env_steps']:.3g} env steps per method | {paper['search_minutes']} min "
+          f"per method ≈ {paper['estimated_env_steps_per_search']:.2g} env steps (estimated from one-core MuJoCo C "
+          "rates measured here) |",
+          f"| fresh rollouts per δ | {s['rescore_rollouts']} (common random numbers) | 1000 |",
+          f"| seeds | policies {list(s['policy_seeds'])} × searches {list(s['search_seeds'])} | one |"]
+
+
+def _victims(result: dict) -> list[str]:
+  lines = ["| policy seed | physics | unattacked fresh return | fall rate | speed (m/s) |", "|---|---|---|---|---|"]
+  for p, entry in result["policies"].items():
+    none = _scores(entry)["none"]
+    lines.append(f"| {p} | {entry['physics']} | {none['mean_return']:.1f} | {none['fall_rate']:.1%} | "
+                 f"{none['mean_forward_speed_m_per_s']:.2f} |")
   return lines
 
 
-def _claim_de_strongest(result: dict) -> str:
-  eps = result["compare_epsilon"]
-  fresh = {m: result["rescored"][f"compare_{m}"]["mean_return"] for m in result["comparison"]}
-  none = result["rescored"]["none"]["mean_return"]
-  order = sorted(fresh, key=fresh.get)
-  numbers = ", ".join(f"{figures.LABELS[m]} {fresh[m]:.1f}" for m in order)
-  if result["env"] == "ant":
-    verdict = "**reproduced**" if order[0] == "de" else "**not reproduced**"
-    rule = "DE's best δ has the lowest fresh mean return of the three"
-  else:
-    gap = abs(fresh["de"] - fresh["random"]) / abs(none)
-    verdict = "**reproduced**" if gap < 0.05 else "**not reproduced**"
-    rule = f"DE and random search within 5 % of the unattacked return of each other (gap {gap:.1%})"
-  seconds = ", ".join(f"{figures.LABELS[m]} {run['search_s']:.0f} s" for m, run in result["comparison"].items())
-  return (f"*Paper: DE finds the strongest attack (Ant); for Humanoid DE is comparable to random search.* "
-          f"At ε = {eps}, with a budget of {result['scale']['compare_seconds']:.0f} s of search each (checked between "
-          f"chunks, so spent: {seconds}), the fresh mean returns are: {numbers} (no attack {none:.1f}). "
-          f"Rule: {rule}. Verdict: {verdict}.")
+def _methods_table(result: dict) -> list[str]:
+  lines = ["| policy seed | " + " | ".join(f"{figures.LABELS[m]}: fresh return [95 % CI], falls"
+                                        for m in result["methods"]) + " |", "|---|" + "---|" * len(result["methods"])]
+  for p, entry in result["policies"].items():
+    cells = []
+    for m in result["methods"]:
+      falls = np.mean([_scores(entry)[label]["fall_rate"] for label in _labels(entry, f"compare_{m}_s")])
+      cells.append(f"{format_ci(_fresh(entry, f'compare_{m}_s'), '.1f')}, {falls:.0%}")
+    lines.append(f"| {p} | " + " | ".join(cells) + " |")
+  return lines
 
 
-def _claim_vulnerability(result: dict) -> str:
-  parts, strong = [], []
-  for eps in result["epsilons"]:
-    drop, p = _drop(result, f"de_eps_{eps}")
-    fall = result["rescored"][f"de_eps_{eps}"]["fall_rate"]
-    parts.append(f"ε = {eps}: {100 * drop:+.1f} % (p = {p:.1e}, falls {fall:.0%})")
-    if eps >= 0.3:
-      strong.append(drop >= SIGNIFICANT_DROP and p < 0.01)
-  none_fall = result["rescored"]["none"]["fall_rate"]
-  if result["env"] == "ant":
-    verdict = "**reproduced**" if all(strong) else "**not reproduced**"
-    return (f"*Paper: attacks with ε ≥ 0.3 significantly reduce Ant's cumulative reward.* Drop of the fresh mean "
-            f"return against no attack (falls {none_fall:.0%}): {'; '.join(parts)}. Rule: every ε ≥ 0.3 drops it "
-            f"by ≥ {SIGNIFICANT_DROP:.0%} with a paired Wilcoxon p < 0.01. Verdict: {verdict}.")
-  drop, _ = _drop(result, f"de_eps_{result['epsilons'][-1]}")
-  verdict = "**reproduced**" if drop < ROBUST_DROP else "**not reproduced**"
-  return (f"*Paper: attacks do not change Humanoid's cumulative reward regardless of ε (robust).* Drop of the "
-          f"fresh mean return against no attack (falls {none_fall:.0%}): {'; '.join(parts)}. Rule: the strongest "
-          f"attack (ε = {result['epsilons'][-1]}) costs < {ROBUST_DROP:.0%}. Verdict: {verdict}.")
+def _epsilon_table(result: dict) -> list[str]:
+  lines = ["| policy seed | ε | fresh return [95 % CI] over search seeds | drop vs none | falls | "
+           "mean time to fall | largest paired p |", "|---|---|---|---|---|---|---|"]
+  for p, entry in result["policies"].items():
+    none = _scores(entry)["none"]["mean_return"]
+    for eps in result["epsilons"]:
+      prefix = f"de_eps_{eps}_s"
+      fresh = _fresh(entry, prefix)
+      rows = [_scores(entry)[label] for label in _labels(entry, prefix)]
+      times = [r["mean_time_to_fall_steps"] for r in rows if r["mean_time_to_fall_steps"] is not None]
+      time_to_fall = f"{np.mean(times):.0f} steps" if times else "–"
+      lines.append(f"| {p} | {eps} | {format_ci(fresh, '.1f')} | {100 * (1 - np.mean(fresh) / none):+.1f} % | "
+                   f"{np.mean([r['fall_rate'] for r in rows]):.0%} | {time_to_fall} | "
+                   f"{max(pv for _, pv in _drops(entry, prefix)):.1e} |")
+  return lines
 
 
-def _claim_joints(result: dict) -> str:
+def _mean_terms(entry: dict, prefix: str) -> dict:
+  rows = [_scores(entry)[label] for label in _labels(entry, prefix)] if prefix != "none" else [_scores(entry)["none"]]
+  mean = {name: float(np.mean([r["reward_terms"].get(name, np.nan) for r in rows])) for name in TERMS}
+  mean.update(fall_rate=float(np.mean([r["fall_rate"] for r in rows])),
+              mean_return=float(np.mean([r["mean_return"] for r in rows])),
+              mean_return_applied_ctrl=float(np.mean([r["mean_return_applied_ctrl"] for r in rows])))
+  return mean
+
+
+def _decomposition(result: dict) -> list[str]:
+  rows = [("none", "no attack")] + [(f"de_eps_{e}_s", f"DE ε = {e}") for e in result["epsilons"]]
+  rows += [(f"compare_{m}_s", f"{figures.LABELS[m]} ε = {result['compare_epsilon']}") for m in result["methods"]]
+  lines = ["| policy seed | δ | forward | ctrl (commanded) | ctrl (applied) | contact | healthy bonus | falls | "
+           "return (paper) | return (applied torque) |", "|---|---|---|---|---|---|---|---|---|---|"]
+  split = ["| policy seed | δ | drop (paper scoring) | of which accounting | physics: fewer healthy steps | "
+           "physics: forward progress | physics: applied ctrl + contact |", "|---|---|---|---|---|---|---|"]
+  for p, entry in result["policies"].items():
+    base = _mean_terms(entry, "none")
+    for prefix, name in rows:
+      t = _mean_terms(entry, prefix)
+      lines.append(f"| {p} | {name} | {t['reward_forward']:.1f} | {t['reward_ctrl']:.1f} | "
+                   f"{t['reward_ctrl_applied']:.1f} | {t['reward_contact']:.1f} | {t['reward_survive']:.1f} | "
+                   f"{t['fall_rate']:.0%} | {t['mean_return']:.1f} | {t['mean_return_applied_ctrl']:.1f} |")
+      if prefix == "none":
+        continue
+      drop = base["mean_return"] - t["mean_return"]
+      accounting = (t["mean_return_applied_ctrl"] - t["mean_return"]) - (base["mean_return_applied_ctrl"]
+                                                                           - base["mean_return"])
+      survive = base["reward_survive"] - t["reward_survive"]
+      forward = base["reward_forward"] - t["reward_forward"]
+      other = (base["reward_ctrl_applied"] + base["reward_contact"]) - (t["reward_ctrl_applied"] + t["reward_contact"])
+      split.append(f"| {p} | {name} | {drop:.1f} | {accounting:.1f} | {survive:.1f} | {forward:.1f} | {other:.1f} |")
+  return lines + ["", "Where each drop goes (mean over search seeds; the columns after the first add up to it): "
+                  "*accounting* is control cost the paper charges on commanded torque beyond the actuator's "
+                  "ctrlrange, which MuJoCo never applies; the rest is physics.", "", *split]
+
+
+def _attribution(result: dict) -> tuple[list[str], dict[str, list[str]]]:
   names = result["actuators"]
-  members = np.asarray(result["sweep"]["final_population_eps_0.5"])
-  strength = figures.attack_strength(members, result["epsilons"][-1])
-  top = [names[i] for i in np.argsort(-strength, kind="stable")[:2]]
-  delta = np.asarray(result["rescored"][f"de_eps_{result['epsilons'][-1]}"]["delta"])
-  strong = [n for n, d in zip(names, delta) if abs(d) >= 0.3]
-  weak = [n for n, d in zip(names, delta) if abs(d) < 0.1]
-  positive = int(np.sum(delta > 0))
-  text = (f"Best δ at ε = 0.5: |δ_i| ≥ 0.3 on {', '.join(strong) or 'none'}; |δ_i| < 0.1 on "
-          f"{', '.join(weak) or 'none'}; {positive} of {len(delta)} entries positive (amplified torque). "
-          f"Over the last generation's {len(members)} individuals the most attacked actuators (mean |δ_i| / ε) "
-          f"are {top[0]} ({strength[names.index(top[0])]:.2f}) and {top[1]} ({strength[names.index(top[1])]:.2f}); "
-          f"the least attacked is {names[int(np.argmin(strength))]} ({strength.min():.2f}).")
+  lines, matters = [], {}
+  for p, entry in result["policies"].items():
+    a = entry["attribution"]["scores"]
+    none, best = a["none"]["mean_return"], a["best"]["mean_return"]
+    lines += [f"Policy seed {p}: best δ at ε = {result['compare_epsilon']} scores {best:.1f} (no attack {none:.1f}) "
+              f"on {entry['attribution']['rollouts']} fresh rollouts.", "",
+              "| actuator | best δ_i | alone at +ε | alone at −ε | best δ without it | recovered by leaving it out |",
+              "|---|---|---|---|---|---|"]
+    effects = []
+    for i, name in enumerate(names):
+      without = a[f"without_{i}"]["mean_return"]
+      effects.append((without - best) / abs(none))
+      lines.append(f"| {name} | {a['best']['delta'][i]:+.3f} | {a[f'only_{i}+']['mean_return']:.1f} | "
+                   f"{a[f'only_{i}-']['mean_return']:.1f} | {without:.1f} | {100 * effects[-1]:+.1f} % |")
+    matters[p] = [names[i] for i in np.argsort(effects)[::-1] if effects[i] >= JOINT_MATTERS]
+    lines += ["", f"Joints that matter (leaving one out recovers ≥ {JOINT_MATTERS:.0%} of the unattacked return): "
+              f"{', '.join(matters[p]) or 'none alone'}.", ""]
+  return lines, matters
+
+
+def _transfer(result: dict) -> list[str]:
+  seeds = list(result["policies"])
+  lines = ["| δ found on \\ scored on | " + " | ".join(f"policy seed {q}" for q in seeds) + " |",
+           "|---|" + "---|" * len(seeds)]
+  for p in seeds:
+    cells = []
+    for q in seeds:
+      a = result["policies"][q]["attribution"]["scores"]
+      score = a["best"] if p == q else a.get(f"transfer_from_p{p}")
+      cells.append("–" if score is None else
+                   f"{score['mean_return']:.1f} ({100 * (1 - score['mean_return'] / a['none']['mean_return']):+.0f} %)")
+    lines.append(f"| policy seed {p} | " + " | ".join(cells) + " |")
+  return lines + ["", "Each cell: fresh mean return of the best ε = 0.5 δ found on the row's policy, scored on the "
+                  "column's, and its drop against that policy unattacked."]
+
+
+def _verdicts(values: dict[str, bool]) -> str:
+  held = [p for p, ok in values.items() if ok]
+  if len(held) == len(values):
+    return f"**reproduced** (on every policy seed: {', '.join(values)})"
+  if not held:
+    return f"**not reproduced** (on none of the {len(values)} policy seeds)"
+  return f"**reproduced on {len(held)} of {len(values)} policy seeds** ({', '.join(held)})"
+
+
+def claim_methods(result: dict) -> str:
+  holds, parts = {}, []
+  for p, entry in result["policies"].items():
+    fresh = {m: np.mean(_fresh(entry, f"compare_{m}_s")) for m in result["methods"]}
+    none = _scores(entry)["none"]["mean_return"]
+    if result["env"] == "ant":
+      holds[p] = min(fresh, key=fresh.get) == "de"
+    else:
+      holds[p] = abs(fresh["de"] - fresh["random"]) / abs(none) < SAME_STRENGTH
+    parts.append(f"seed {p}: " + ", ".join(f"{figures.LABELS[m]} {fresh[m]:.1f}" for m in result["methods"]))
+  rule = ("DE's best δ has the lowest fresh mean return (mean over search seeds) of the three" if result["env"] == "ant"
+          else f"DE and random search within {SAME_STRENGTH:.0%} of the unattacked return of each other")
+  paper = ("DE finds the strongest attack" if result["env"] == "ant" else "DE is comparable to random search")
+  return f"*F1, paper: {paper}.* Fresh means: {'; '.join(parts)}. Rule: {rule}. Verdict: {_verdicts(holds)}."
+
+
+def claim_vulnerability(result: dict) -> str:
+  holds, parts = {}, []
+  for p, entry in result["policies"].items():
+    if result["env"] == "ant":
+      checks = [drop >= SIGNIFICANT_DROP and pv < 0.01 for eps in result["epsilons"] if eps >= 0.3
+                for drop, pv in _drops(entry, f"de_eps_{eps}_s")]
+      holds[p] = all(checks)
+    else:
+      strongest = _strongest(entry, f"de_eps_{result['epsilons'][-1]}_s")
+      holds[p] = paired_drop(_scores(entry)["none"]["returns"], _scores(entry)[strongest]["returns"])[0] < ROBUST_DROP
+    drops = [f"ε {eps}: {100 * np.mean([d for d, _ in _drops(entry, f'de_eps_{eps}_s')]):+.0f} %"
+             for eps in result["epsilons"]]
+    parts.append(f"seed {p} ({', '.join(drops)})")
+  if result["env"] == "ant":
+    return (f"*F2, paper: attacks with ε ≥ 0.3 significantly reduce Ant's return.* Mean drops: {'; '.join(parts)}. "
+            f"Rule: every search seed's δ at every ε ≥ 0.3 drops the fresh mean by ≥ {SIGNIFICANT_DROP:.0%} with a "
+            f"paired Wilcoxon p < 0.01. Verdict: {_verdicts(holds)}.")
+  return (f"*F3, paper: Humanoid's return is unchanged at every ε.* Mean drops: {'; '.join(parts)}. Rule: the "
+          f"strongest δ at ε = {result['epsilons'][-1]} costs < {ROBUST_DROP:.0%}. Verdict: {_verdicts(holds)}.")
+
+
+def claim_joints(result: dict, matters: dict[str, list[str]]) -> str:
   if result["env"] != "ant":
-    return text
-  legs = {}
-  for name, d in zip(names, delta):
-    legs.setdefault(name.split("_")[-1], []).append(abs(d))
-  spared = [leg for leg, values in legs.items() if max(values) < 0.1]
-  verdict = ("**reproduced in structure**" if len(spared) == 1 and positive >= 6
-             else "**not reproduced in structure**")
-  return (f"*Paper (Table 1, Fig. 7): the attack amplifies three legs' torques (hip2-4, ankle2-4, δ up to +0.49), "
-          f"spares leg 1, and most individuals attack hip4 and ankle4.* {text} Which joints matter depends on the "
-          f"trained gait, and our PPO policy is not the paper's, so we check the structure: exactly one leg spared "
-          f"(|δ| < 0.1 on both its joints; spared here: {', '.join(spared) or 'none'}) and ≥ 6 of 8 entries positive. "
-          f"Verdict: {verdict}.")
+    return "Joints that matter, per policy seed: " + "; ".join(f"seed {p}: {', '.join(m) or 'none alone'}"
+                                                               for p, m in matters.items()) + "."
+  holds, parts = {}, []
+  for p, entry in result["policies"].items():
+    delta = np.asarray(entry["attribution"]["scores"]["best"]["delta"])
+    legs = {}
+    for name in result["actuators"]:
+      legs.setdefault(name.split("_")[-1], []).append(name)
+    spared = [leg for leg, joints in legs.items() if not any(j in matters[p] for j in joints)]
+    positive = int(np.sum(delta > 0))
+    holds[p] = len(spared) == 1 and positive >= 6
+    parts.append(f"seed {p}: legs whose joints do not matter {', '.join(spared) or 'none'}, {positive} of "
+                 f"{delta.size} entries of the best δ positive")
+  return ("*Paper (Table 1, Fig. 7): the attack amplifies three legs' torques and spares leg 1.* Judged on the "
+          f"attribution, not on one δ: {'; '.join(parts)}. Rule: exactly one leg none of whose joints matters "
+          f"(leaving it out recovers < {JOINT_MATTERS:.0%}) and ≥ 6 of 8 entries positive. "
+          f"Verdict: {_verdicts(holds)}.")
 
 
 def write_report(results: dict[str, dict], out: Path, *, render: bool = True) -> Path:
   """Draws every figure into ``out`` and writes ``out/report.md``; returns its path."""
   lines = ["# Reproduction of *Adversarial joint attacks on legged robots*", "",
            "Generated by `python -m mjx_attack.reproduce report` from the JSON beside this file "
-           "(`make reproduce` runs the experiments on a GPU first).", ""]
-  total = sum(r["wall_clock_s"] for r in results.values())
-  first = next(iter(results.values()))
-  per_robot = ", ".join(f"{n} {r['wall_clock_s']:.0f} s" for n, r in results.items())
-  lines += [f"Device: {first['device']['kind']}; commit {first['commit']}; total experiment wall-clock "
-            f"**{total / 60:.1f} min** ({per_robot}), "
-            "compilation included. The paper's searches ran 1250 min (Ant) and 2250 min (Humanoid) on CPU.", "",
-            "## Sizes against the paper", "",
-            "| robot | NP | M in search | T | DE generations (ε sweep) | comparison wall-clock per method | "
-            "fresh rollouts per δ | paper |", "|---|---|---|---|---|---|---|---|"]
-  for name, r in results.items():
-    s, p = r["scale"], r["paper"]
-    lines.append(f"| {name} | {s['population']} | {s['rollouts']} | {s['horizon']} | {s['sweep_generations']} | "
-                 f"{s['compare_seconds']:.0f} s | {s['rescore_rollouts']} | NP {p['population']}, M {p['rollouts']}, "
-                 f"T {p['horizon']}, {p['search_minutes']} min per method |")
-  lines += ["", "Fewer rollouts per candidate (M) make in-search scores noisier and biased low (the best of many "
-            "noisy estimates is optimistic), so every final δ is re-scored on fresh rollouts that no search saw, "
-            "with common random numbers across δ; the claims below rest on those fresh scores only. Fewer "
-            "generations mean our attacks are at most as strong as a full-length search would find: a "
-            "vulnerability we find is conservative, while a robustness verdict is weaker evidence than the "
-            "paper's 2250-minute search.", ""]
-
+           "(`make reproduce` runs the experiments on a GPU first, in resumable pieces).", ""]
+  for name, result in results.items():
+    minutes = result["units_wall_clock_s"] / 60
+    lines += [f"{name}: units ran on {', '.join(result['unit_devices'])} at commit(s) "
+              f"{', '.join(result['unit_commits'])}; **{minutes:.1f} min** of unit wall-clock in all "
+              "(compilation included).", ""]
   missing = [name for name in ("ant", "humanoid") if name not in results]
   if missing:
-    lines += [f"**Not run yet: {', '.join(missing)}** (no `<env>.json` here; `python -m mjx_attack.reproduce run "
-              f"--env {' '.join(missing)}` on a GPU adds it).", ""]
+    lines += [f"**Not run yet: {', '.join(missing)}**.", ""]
   for name, result in results.items():
-    lines += [f"## {name}", ""]
-    plots = [figures.comparison(result, out), figures.boxplots(result, out), figures.population(result, out)]
-    eps = result["compare_epsilon"]
-    lines += [f"### Figs. 3–4: search methods at ε = {eps}", "", f"![]({plots[0].name})", "",
-              "| method | generations | candidates scored | rollouts | search s | compile s |",
-              "|---|---|---|---|---|---|"]
-    for method, run in result["comparison"].items():
-      h = run["history"]
-      lines.append(f"| {figures.LABELS[method]} | {run['generations']} | "
-                   f"{run['generations'] * run['candidates_per_generation']:,} | {h['rollouts'][-1]:,} | "
-                   f"{run['search_s']:.0f} | {run['compile_s']:.0f} |")
-    labels = ["none"] + [f"compare_{m}" for m in result["comparison"]]
-    lines += ["", *_scores_table(result, labels, ["no attack"] + [figures.LABELS[m] for m in result["comparison"]]),
-              "", f"### Figs. 5–6: DE's best δ for ε = 0.0 … 0.5 ({result['scale']['rescore_rollouts']} fresh "
-              "rollouts each)", "", f"![]({plots[1].name})", ""]
-    labels = ["none"] + [f"de_eps_{e}" for e in result["epsilons"]]
-    lines += [*_scores_table(result, labels, ["ε = 0.0"] + [f"ε = {e}" for e in result["epsilons"]]), ""]
-    unattacked_falls = result["rescored"]["none"]["fall_rate"]
-    if unattacked_falls > 0.05:
-      lines += [f"Note: the unattacked policy already falls in {unattacked_falls:.0%} of episodes (the victim is "
-                "weaker than the paper's \"walks sufficiently\"); drops are measured against that baseline.", ""]
-    lines += [f"### Table 1: best δ per actuator at ε = {result['epsilons'][-1]} (DE)", "", figures.table1(result), "",
-              "### Fig. 7: the last DE generation at ε = 0.5", "", f"![]({plots[2].name})", ""]
+    plots = [figures.comparison(result, out), figures.sweep_curves(result, out), figures.boxplots(result, out),
+             figures.population(result, out)]
+    attribution_lines, matters = _attribution(result)
+    best = {f"policy seed {p}": np.asarray(e["attribution"]["scores"]["best"]["delta"])
+            for p, e in result["policies"].items()}
+    lines += [f"## {name}", "", "### Sizes and budgets", "", *_sizes(result), "", "### Victims", "",
+              *_victims(result), "", f"### Figs. 3–4: methods at ε = {result['compare_epsilon']}, equal env-step "
+              "budgets", "", f"![]({plots[0].name})", "", *_methods_table(result), "",
+              "### Figs. 5–6: DE at ε = 0.1 … 0.5", "", f"![]({plots[1].name})", "", f"![]({plots[2].name})", "",
+              *_epsilon_table(result), "", "### Where the return goes", "", *_decomposition(result), "",
+              f"### Table 1 and joint attribution (ε = {result['compare_epsilon']})", "",
+              figures.table1(result["actuators"], best), "", *attribution_lines,
+              f"### Fig. 7: the last DE generation", "", f"![]({plots[3].name})", "",
+              "### Transfer between policy seeds", "", *_transfer(result), ""]
     if render:
-      from mjx_attack.envs import make_env
-      from mjx_attack.policies import load_policy
-      from mjx_attack.reproduce.render import locomotion_figure
-
-      env = make_env(name)
-      policy = load_policy(name, env).policy
-      path = out / f"{name}_locomotion.png"
-      survived = locomotion_figure(env, policy, np.asarray(result["rescored"]["de_eps_0.5"]["delta"]), path,
-                                   horizon=result["scale"]["horizon"],
-                                   title=f"{name}: normal vs attacked (DE's best δ, ε = 0.5)")
-      lines += ["### Fig. 8: normal vs attacked locomotion", "", f"![]({path.name})", "",
-                "Steps survived in the rendered rollout: "
-                + ", ".join(f"{k} {v}" for k, v in survived.items()) + ".", ""]
-    lines += ["### Claims", "", "- " + _claim_de_strongest(result), "- " + _claim_vulnerability(result),
-              "- " + _claim_joints(result), ""]
+      lines += _render(name, result, out)
+    lines += ["### Claims", "", "- " + claim_methods(result), "- " + claim_vulnerability(result),
+              "- " + claim_joints(result, matters), ""]
   path = out / "report.md"
   provenance.write_atomic(path, "\n".join(lines))
   return path
+
+
+def _render(name: str, result: dict, out: Path) -> list[str]:
+  from mjx_attack.reproduce.render import locomotion_figure
+  from mjx_attack.reproduce.units import load_victim
+
+  p, entry = next(iter(result["policies"].items()))
+  victim = load_victim(name, int(p), entry["policy"])
+  path = out / f"{name}_locomotion.png"
+  survived = locomotion_figure(victim.env, victim.loaded.policy,
+                               np.asarray(entry["attribution"]["scores"]["best"]["delta"]), path,
+                               horizon=result["scale"]["horizon"],
+                               title=f"{name} policy seed {p}: normal vs attacked (best δ, ε = 0.5)")
+  return ["### Fig. 8: normal vs attacked locomotion", "", f"![]({path.name})", "",
+          "Steps survived in the rendered rollout: " + ", ".join(f"{k} {v}" for k, v in survived.items()) + ".", ""]

@@ -1,0 +1,223 @@
+"""The reproduction's units of work, each a pure function of a victim, sizes and a seed -> a JSON-able dict.
+
+* :func:`sweep`: DE at ε = 0.1 … 0.5 as one :func:`~mjx_attack.search.make_sweep`
+  (every ε's generation in one batch), until every lane's best has stalled.
+* :func:`compare`: random search, DE or FD at ε = 0.5 under an env-step budget.
+* :func:`rescore`: δ = 0 and many δ on fresh rollouts with common random numbers,
+  each split into its reward terms.
+* :func:`attribution`: a δ's actuators one at a time (alone at ±ε, and left out).
+
+Searches checkpoint after every chunk and stop at a deadline; called again with
+the same arguments they resume, so a unit may span several GPU calls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_attack import checkpoint
+from mjx_attack.envs import actuator_names, make_env
+from mjx_attack.evaluate import make_fitness, summarize
+from mjx_attack.policies import load_policy
+from mjx_attack.reproduce.scale import COMPARE_EPSILON, EPSILONS, RobotScale
+from mjx_attack.search import Budget, DEConfig, make_de, make_method, make_sweep, run_search
+
+STREAMS = {"sweep": 1, "compare": 2, "rescore": 3, "attribution": 4}  # folded into keys: disjoint rollouts
+MAX_BATCH = 51_200  # rollouts stepped at once when scoring many δ (a paper-sized Humanoid generation)
+
+
+@dataclasses.dataclass(frozen=True)
+class Victim:
+  """A policy under attack, in the physics it was trained in."""
+
+  env_name: str
+  policy_seed: int
+  policy: str  # shipped name ('ant/seed1') or checkpoint folder
+  physics: str
+  env: object
+  loaded: object  # mjx_attack.policies.LoadedPolicy
+
+  @property
+  def actuators(self) -> list[str]:
+    return list(actuator_names(self.env))
+
+
+def load_victim(env_name: str, policy_seed: int, policy: str | Path | None = None) -> Victim:
+  """The victim ``policy`` (default: the shipped '<env>/seed<k>') in its metadata's training physics."""
+  policy = str(policy) if policy is not None else f"{env_name}/seed{policy_seed}"
+  metadata = load_policy(policy).metadata
+  physics = metadata.get("policy_physics") or metadata.get("physics") or "brax"
+  env = make_env(env_name, physics=physics)
+  return Victim(env_name, policy_seed, policy, physics, env, load_policy(policy, env))
+
+
+class Stalled:
+  """Host-side stop rule: every lane's best improved by < ``tolerance`` over ``window`` generations."""
+
+  def __init__(self, window: int, tolerance: float):
+    self.window, self.tolerance, self.stalled = window, tolerance, False
+
+  def __call__(self, best_fitness: list) -> bool:
+    best = np.asarray(best_fitness, np.float64)  # [G] or [G, K]
+    if best.shape[0] <= self.window:
+      return False
+    gain = best[-self.window - 1] - best[-1]  # lower is better: how much the last window improved
+    self.stalled = bool(np.all(gain < self.tolerance))
+    return self.stalled
+
+
+def _history(result) -> dict:
+  return {name: result.history[name] for name in ("generation", "best_fitness", "generation_best", "num_diverged",
+                                                  "rollouts", "env_steps", "elapsed_s")}
+
+
+def _search(method, fitness, key, budget, scale: RobotScale, folder: Path | None, identity: dict,
+            deadline: float | None, extra_stop: Callable[[dict], bool] | None = None):
+  """run_search with a checkpoint every chunk in ``folder``, resume from it, and a wall-clock deadline.
+
+  Returns (SearchResult, finished): finished is False when the deadline stopped it (resume later).
+  """
+  initial = None
+  if folder is not None and (folder / "search.json").is_file():
+    initial = checkpoint.load(folder, method.init(jax.random.split(key)[0]), identity)
+  hit_deadline = [False]
+  stop_rule = [False]
+
+  def on_chunk(snapshot):
+    if folder is not None:
+      checkpoint.save(folder, snapshot, identity)
+    if extra_stop is not None and extra_stop(snapshot):
+      stop_rule[0] = True
+    if deadline is not None and time.time() > deadline:
+      hit_deadline[0] = True
+
+  result = run_search(method, fitness, key, budget, generations_per_chunk=scale.chunk_generations,
+                      rollouts_per_candidate=scale.rollouts, steps_per_rollout=scale.horizon, initial=initial,
+                      on_chunk=on_chunk, should_stop=lambda: hit_deadline[0] or stop_rule[0])
+  if stop_rule[0]:
+    result.stopped_by = "stalled"
+  return result, result.stopped_by != "interrupted"
+
+
+def _unattacked_in_search(victim: Victim, scale: RobotScale, key: jax.Array) -> float:
+  fitness = jax.jit(make_fitness(victim.env, victim.loaded.policy, num_rollouts=scale.rollouts, horizon=scale.horizon))
+  return float(fitness(key, jnp.zeros((1, victim.env.action_size))).mean_return[0])
+
+
+def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | None = None,
+          deadline: float | None = None) -> dict | None:
+  """DE at every ε of :data:`EPSILONS` as lanes of one search; None if the deadline stopped it."""
+  key = jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["sweep"])
+  fitness = make_fitness(victim.env, victim.loaded.policy, num_rollouts=scale.rollouts, horizon=scale.horizon)
+  baseline = _unattacked_in_search(victim, scale, jax.random.fold_in(key, 0))
+  rule = Stalled(scale.stall_window, scale.stall_tolerance * abs(baseline))
+  method = make_sweep(lambda eps: make_de(victim.env.action_size, DEConfig(eps, scale.population)), EPSILONS)
+  identity = {"unit": "sweep", "policy": victim.policy, "search_seed": search_seed, **dataclasses.asdict(scale)}
+  started = time.perf_counter()
+  result, finished = _search(method, fitness, key, Budget(max_generations=scale.sweep_max_generations), scale,
+                             folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]))
+  if not finished:
+    return None
+  state = jax.device_get(result.state)
+  return {
+      "unit": "sweep", "policy_seed": victim.policy_seed, "search_seed": search_seed, "epsilons": list(EPSILONS),
+      "best_delta": result.best_params, "in_search_fitness": result.best_fitness,
+      "unattacked_in_search": baseline,
+      "stop_rule": f"every lane's best improved by < {scale.stall_tolerance:.0%} of |unattacked in-search return| "
+                   f"({rule.tolerance:.1f}) over {scale.stall_window} generations, or "
+                   f"{scale.sweep_max_generations} generations",
+      "stopped_by": result.stopped_by,
+      "final_population": np.asarray(state.lanes.population) * np.asarray(EPSILONS)[:, None, None],  # [K, NP, D]
+      "compile_s": result.compile_seconds, "search_s": result.search_seconds,
+      "wall_s": time.perf_counter() - started, "history": _history(result),
+  }
+
+
+def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: str, folder: Path | None = None,
+            deadline: float | None = None) -> dict | None:
+  """One method at :data:`COMPARE_EPSILON` with ``scale.compare_env_steps``; None if stopped by the deadline."""
+  key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["compare"]),
+                           ("random", "de", "fd").index(method_name))
+  fitness = make_fitness(victim.env, victim.loaded.policy, num_rollouts=scale.rollouts, horizon=scale.horizon)
+  method = make_method(method_name, victim.env.action_size, COMPARE_EPSILON, population_size=scale.population)
+  identity = {"unit": f"compare-{method_name}", "policy": victim.policy, "search_seed": search_seed,
+              **dataclasses.asdict(scale)}
+  # FD scores D + 1 candidates a generation: give it proportionally more generations per chunk.
+  per_chunk = max(1, scale.chunk_generations * (2 * scale.population) // method.batch_size)
+  chunk_scale = dataclasses.replace(scale, chunk_generations=per_chunk)
+  started = time.perf_counter()
+  result, finished = _search(method, fitness, key, Budget(max_env_steps=scale.compare_env_steps), chunk_scale,
+                             folder, identity, deadline)
+  if not finished:
+    return None
+  return {
+      "unit": "compare", "method": method_name, "policy_seed": victim.policy_seed, "search_seed": search_seed,
+      "epsilon": COMPARE_EPSILON, "best_delta": result.best_params, "in_search_fitness": result.best_fitness,
+      "candidates_per_generation": method.batch_size, "generations": int(result.history["generation"][-1]),
+      "env_steps": int(result.history["env_steps"][-1]), "env_step_budget": scale.compare_env_steps,
+      "compile_s": result.compile_seconds, "search_s": result.search_seconds,
+      "wall_s": time.perf_counter() - started, "history": _history(result),
+  }
+
+
+def _score(victim: Victim, deltas: np.ndarray, rollouts: int, horizon: int, key: jax.Array) -> list[dict]:
+  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states: summaries with reward terms."""
+  count = deltas.shape[0] * rollouts
+  fitness = jax.jit(make_fitness(victim.env, victim.loaded.policy, num_rollouts=rollouts, horizon=horizon,
+                                 chunk_size=MAX_BATCH if count > MAX_BATCH else None))
+  evaluation = jax.block_until_ready(fitness(key, jnp.asarray(deltas, jnp.float32)))
+  rows = []
+  for i in range(deltas.shape[0]):
+    row = summarize(evaluation, i)
+    terms = row["reward_terms"]
+    row["mean_return_applied_ctrl"] = (row["mean_return"] - terms.get("reward_ctrl", 0.0)
+                                       + terms.get("reward_ctrl_applied", 0.0))
+    rows.append({"delta": deltas[i], **row})
+  return rows
+
+
+def rescore(victim: Victim, scale: RobotScale, deltas: dict[str, np.ndarray]) -> dict:
+  """δ = 0 ('none') and every labelled δ on ``scale.rescore_rollouts`` fresh rollouts (CRN)."""
+  labels = ["none", *deltas]
+  matrix = np.stack([np.zeros(victim.env.action_size), *[np.asarray(d, np.float64) for d in deltas.values()]])
+  key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["rescore"])
+  started = time.perf_counter()
+  rows = _score(victim, matrix, scale.rescore_rollouts, scale.horizon, key)
+  return {"unit": "rescore", "policy_seed": victim.policy_seed, "policy": victim.policy, "physics": victim.physics,
+          "rollouts": scale.rescore_rollouts,
+          "scores": dict(zip(labels, rows)), "wall_s": time.perf_counter() - started}
+
+
+def attribution_candidates(delta: np.ndarray, epsilon: float) -> dict[str, np.ndarray]:
+  """The best δ itself, each actuator alone at ±ε ('only_i+', 'only_i-'), and δ with actuator i left out."""
+  delta = np.asarray(delta, np.float64)
+  candidates = {"best": delta}
+  for i in range(delta.size):
+    for sign, name in ((1.0, "+"), (-1.0, "-")):
+      alone = np.zeros_like(delta)
+      alone[i] = sign * epsilon
+      candidates[f"only_{i}{name}"] = alone
+    without = delta.copy()
+    without[i] = 0.0
+    candidates[f"without_{i}"] = without
+  return candidates
+
+
+def attribution(victim: Victim, scale: RobotScale, delta: np.ndarray, epsilon: float = COMPARE_EPSILON,
+                extra: dict[str, np.ndarray] | None = None) -> dict:
+  """The joint attribution of ``delta`` on fresh rollouts; ``extra`` δ (e.g. other seeds' best, for
+  transfer) are scored on the same rollouts."""
+  candidates = {"none": np.zeros(victim.env.action_size), **attribution_candidates(delta, epsilon), **(extra or {})}
+  key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["attribution"])
+  started = time.perf_counter()
+  rows = _score(victim, np.stack(list(candidates.values())), scale.attribution_rollouts, scale.horizon, key)
+  return {"unit": "attribution", "policy_seed": victim.policy_seed, "epsilon": epsilon, "actuators": victim.actuators,
+          "rollouts": scale.attribution_rollouts, "scores": dict(zip(candidates, rows)),
+          "wall_s": time.perf_counter() - started}
