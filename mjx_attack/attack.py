@@ -1,11 +1,20 @@
 """One attack job, end to end: load the victim, search δ, re-score it, write the result.
 
 Used by ``python -m mjx_attack.run``; importable for notebooks and scripts.
+``result.json``'s keys are documented in :mod:`mjx_attack.results`.
+
+Resume: the checkpoint is keyed by the settings that shape the search (robot,
+policy, physics, method and its constants, ε, NP, M, T, seed, evaluator
+layout), not by the budget, so a run, finished or interrupted, resumes with a
+larger ``--generations`` or ``--seconds`` and continues from its last
+checkpoint; generation g's randomness is ``fold_in(key, g)``, so the extended
+run is the one a larger budget would have run from the start.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,39 +23,88 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_attack import checkpoint, provenance
+from mjx_attack import checkpoint, provenance, results
+from mjx_attack.compaction import Compaction
 from mjx_attack.envs import actuator_names, make_env
 from mjx_attack.evaluate import make_fitness, summarize
 from mjx_attack.policies import load_policy
-from mjx_attack.search import Budget, make_method, run_search
+from mjx_attack.search import (Budget, DEConfig, FDConfig, SearchMethod, make_de, make_fd, make_method,
+                               run_search)
 
 RESCORE_KEY = 2**31 - 1  # folded into the seed: rollouts the search never sees
+# Settings that change neither the search's trajectory nor its state: a resume may change them.
+RESUMABLE_FIELDS = ("generations", "seconds", "chunk", "rescore_rollouts", "video", "video_horizon", "video_seed")
+
+
+def search_identity(config_dict: dict) -> dict:
+  """The part of a run's config its checkpoint belongs to: everything but :data:`RESUMABLE_FIELDS`."""
+  return {name: value for name, value in config_dict.items() if name not in RESUMABLE_FIELDS}
+
+
+def build_method(config, dimension: int) -> SearchMethod:
+  """The search method of ``config`` (a :class:`mjx_attack.run.RunConfig`) over δ ∈ [−ε, ε]^dimension."""
+  if config.method == "de":
+    return make_de(dimension, DEConfig(config.epsilon, config.population, config.crossover_rate, config.f_low,
+                                       config.f_high, base=config.de_base))
+  if config.method == "fd":
+    return make_fd(dimension, FDConfig(config.epsilon, config.fd_step, config.fd_learning_rate))
+  return make_method(config.method, dimension, config.epsilon, population_size=config.population)
+
+
+def build_fitness(config, env, policy, num_rollouts: int):
+  """``make_fitness`` with ``config``'s horizon, rollout chunk and compaction, at ``num_rollouts`` per candidate."""
+  compaction = (None if config.compaction_segment is None
+                else Compaction(config.compaction_segment, config.compaction_levels))
+  return make_fitness(env, policy, num_rollouts=num_rollouts, horizon=config.horizon,
+                      chunk_size=config.rollout_chunk, compaction=compaction)
+
+
+def _restore(folder: Path, template, identity: dict, config) -> dict:
+  """The checkpoint's snapshot; ValueError naming what differs, or if the budget is below what it already ran."""
+  try:
+    saved = json.loads((folder / "search.json").read_text()).get("config")
+  except (OSError, json.JSONDecodeError, AttributeError):
+    saved = None  # checkpoint.load reports it
+  if isinstance(saved, dict) and saved != provenance.to_jsonable(identity):
+    here = provenance.to_jsonable(identity)
+    differ = ", ".join(f"{name}: {saved.get(name)!r} there, {here.get(name)!r} here"
+                       for name in sorted(set(saved) | set(here)) if saved.get(name) != here.get(name))
+    raise ValueError(f"checkpoint in {folder} belongs to a run with another config ({differ}); use a new --out "
+                     "folder or the same arguments (only the budget, --chunk, --rescore-rollouts and --video* may change)")
+  initial = checkpoint.load(folder, template, identity)
+  done = int(initial["generation"])
+  if config.generations is not None and config.generations < done:
+    raise ValueError(f"--generations {config.generations} is below the {done} generations the checkpoint in {folder} "
+                     f"already ran; pass --generations {done} or more to resume (more extends the search)")
+  return initial
 
 
 def run_attack(config, out: Path, *, resume: bool = False, should_stop: Callable[[], bool] | None = None,
                on_progress: Callable[[dict], None] | None = None) -> dict:
   """Runs the search described by ``config`` (a :class:`mjx_attack.run.RunConfig`).
 
-  Writes ``out/result.json`` (atomically) at the end, and after an interruption
-  a partial one with ``status: 'interrupted'``; checkpoints go to ``out/checkpoint``
-  after every chunk. Returns the result dict.
+  Writes ``out/result.json`` (atomically; keys in :mod:`mjx_attack.results`)
+  at the end, and after an interruption a partial one with ``status:
+  'interrupted'``; checkpoints go to ``out/checkpoint`` after every chunk. With
+  ``config.video`` a complete run also writes ``out/attack.mp4`` (a GIF without
+  ffmpeg) and records it, or why it failed, under ``video``. Returns the
+  result dict.
   """
-  env = make_env(config.env)
+  env = make_env(config.env, physics=config.physics)
   victim = load_policy(config.policy, env)
   names = actuator_names(env)
-  method = make_method(config.method, env.action_size, config.epsilon, population_size=config.population)
-  fitness = make_fitness(env, victim.policy, num_rollouts=config.rollouts, horizon=config.horizon)
+  method = build_method(config, env.action_size)
+  fitness = build_fitness(config, env, victim.policy, config.rollouts)
   budget = Budget(max_generations=config.generations, max_seconds=config.seconds)
   key = jax.random.PRNGKey(config.seed)
-  config_dict = dataclasses.asdict(config)
+  identity = search_identity(dataclasses.asdict(config))
 
   initial = None
   if resume:
-    template = method.init(jax.random.split(key)[0])
-    initial = checkpoint.load(out / "checkpoint", template, config_dict)
+    initial = _restore(out / "checkpoint", method.init(jax.random.split(key)[0]), identity, config)
 
   def on_chunk(snapshot):
-    checkpoint.save(out / "checkpoint", snapshot, config_dict)
+    checkpoint.save(out / "checkpoint", snapshot, identity)
     if on_progress is not None:
       on_progress(snapshot)
 
@@ -54,43 +112,37 @@ def run_attack(config, out: Path, *, resume: bool = False, should_stop: Callable
   result = run_search(method, fitness, key, budget, generations_per_chunk=config.chunk,
                       rollouts_per_candidate=config.rollouts, steps_per_rollout=config.horizon,
                       initial=initial, on_chunk=on_chunk, should_stop=should_stop)
-  interrupted = result.stopped_by == "interrupted"
 
   # Re-score on fresh rollouts and compare with δ = 0 on the same fresh rollouts.
-  rescore = jax.jit(make_fitness(env, victim.policy, num_rollouts=config.rescore_rollouts, horizon=config.horizon))
+  rescore = jax.jit(build_fitness(config, env, victim.policy, config.rescore_rollouts))
   rescore_key = jax.random.fold_in(key, RESCORE_KEY)
   best = jnp.asarray(result.best_params)[None]
   both = rescore(rescore_key, jnp.concatenate([best, jnp.zeros_like(best)]))  # one call, same rollouts
   attacked, baseline = summarize(both, 0), summarize(both, 1)
 
-  payload = {
-      "status": "interrupted" if interrupted else "complete",
-      "stopped_by": result.stopped_by,
-      "config": config_dict,
-      "seed": config.seed,
-      "policy": {"path": victim.path, "metadata": {k: victim.metadata.get(k) for k in ("env", "seed", "commit")}},
-      "actuators": list(names),
-      "best_delta": dict(zip(names, np.asarray(result.best_params).tolist())),
-      "divergence": {  # the rule: a candidate with any diverged rollout scores NaN and is never selected
-          "rule": "non-finite fitness counts as +inf",
-          "diverged_rollouts_in_search": int(np.sum(result.history["num_diverged"])),
-          "found_finite_candidate": bool(np.isfinite(result.best_fitness)),
-      },
-      "fitness": {
-          "search_best": result.best_fitness,
-          "rescored_attacked": attacked["mean_return"],
-          "rescored_baseline": baseline["mean_return"],
-      },
-      "rescore": {"num_rollouts": config.rescore_rollouts, "attacked": attacked, "baseline": baseline},
-      "history": result.history,
-      "final_population": np.asarray(getattr(result.state, "population", np.zeros((0, env.action_size)))),
-      "timing": {"compile_s": result.compile_seconds, "search_s": result.search_seconds,
-                 "total_s": time.perf_counter() - started},
-      **provenance.provenance(),
-  }
+  payload = results.attack_result(config, env.physics, victim, names, result, attacked, baseline,
+                                  time.perf_counter() - started)
   provenance.write_json(out / "result.json", payload)
   _plot_history(out / "history.png", result.history, baseline["mean_return"], config)
+  if config.video:
+    payload["video"] = _video(out, config, env, victim, result)
+    provenance.write_json(out / "result.json", payload)
   return provenance.to_jsonable(payload)
+
+
+def _video(out: Path, config, env, victim, result) -> dict:
+  """Writes ``out/attack.mp4`` of δ = 0 beside the best δ; its description, or why there is none."""
+  if result.stopped_by == "interrupted":
+    return {"skipped": "the search was interrupted; resume it to get the video"}
+  from mjx_attack.video import write_attack_video
+
+  batched = jax.jit(jax.vmap(victim.policy))  # the victim as searched (PPO, SAC or a function)
+  try:
+    return write_attack_video(out / "attack.mp4", config.env, lambda obs: np.asarray(batched(jnp.asarray(obs))),
+                              np.asarray(result.best_params), seed=config.video_seed, horizon=config.video_horizon,
+                              physics=env.physics)
+  except Exception as error:  # no OpenGL, no disk space, …: the attack's result stands, the video is reported
+    return {"error": f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"}
 
 
 def _plot_history(path: Path, history: dict, baseline: float, config) -> None:

@@ -3,6 +3,10 @@
 A checkpoint folder holds ``state/`` (orbax PyTree) and ``search.json`` (the run
 config it belongs to). Orbax finalizes its folder atomically; the JSON is written
 by rename; a resume refuses a checkpoint whose config differs from the run's.
+
+In a multi-host run (``jax.distributed``) only process 0 writes; every process
+reads the same folder on resume, so it must be on a shared file system. The
+state is saved as host arrays, so a run may resume on another device count.
 """
 
 from __future__ import annotations
@@ -15,11 +19,21 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_attack import provenance
+from mjx_attack import provenance, sharding
+
+
+def _writer() -> ocp.Checkpointer:
+  if jax.process_count() == 1:
+    return ocp.PyTreeCheckpointer()
+  # Only process 0 saves: orbax must not wait for the others at its barriers.
+  only_main = ocp.options.MultiprocessingOptions(primary_host=0, active_processes={0})
+  return ocp.Checkpointer(ocp.PyTreeCheckpointHandler(), multiprocessing_options=only_main)
 
 
 def save(folder: Path, snapshot: dict, config: dict) -> None:
-  """Writes ``snapshot`` (from :func:`mjx_attack.search.run_search`) under ``folder``."""
+  """Writes ``snapshot`` (from :func:`mjx_attack.search.run_search`) under ``folder`` (process 0 only)."""
+  if not sharding.is_main_process():
+    return
   folder.mkdir(parents=True, exist_ok=True)
   leaves = jax.tree.leaves(jax.device_get(snapshot["state"]))
   tree = {
@@ -30,7 +44,7 @@ def save(folder: Path, snapshot: dict, config: dict) -> None:
   }
   staging = folder / "state.partial"
   shutil.rmtree(staging, ignore_errors=True)
-  ocp.PyTreeCheckpointer().save(staging.resolve(), tree)
+  _writer().save(staging.resolve(), tree)
   final = folder / "state"
   old = folder / "state.old"
   if final.exists():

@@ -42,6 +42,7 @@ class Rollout(NamedTuple):
   diverged: jax.Array  # bool
   speed: jax.Array  # summed forward velocity
   fell: jax.Array  # bool: the episode terminated (torso out of range), the horizon's last step included
+  terms: dict = {}  # reward term name -> its sum over the counted steps (the terms the env reports)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,8 +14,11 @@ import jax.numpy as jnp
 from brax.envs.base import Env
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh
 
+from mjx_attack import sharding
 from mjx_attack.compaction import Compaction, Rollout, run_compacted
+from mjx_attack.envs.base import REWARD_TERMS
 from mjx_attack.perturb import perturb_action, validate_perturbations
 
 Policy = Callable[[jax.Array], jax.Array]  # observation [N_s] -> action [N_a]
@@ -32,9 +35,14 @@ class Evaluation:
       divergence or the horizon.
     lengths: [P, M] steps survived (== horizon for a rollout that never fell).
     diverged: [P, M] True where the simulation produced NaN/inf while alive.
-    mean_speed: [P, M] mean forward (+x) velocity in m/s over the steps survived.
+    mean_speed: [P, M] mean forward (+x) velocity in m/s over the steps survived
+      (NaN for an env that reports no ``x_velocity`` metric).
     fell: [P, M] True where the episode terminated (torso left the healthy
       range), a fall on the horizon's last step included (its length is T).
+    terms: reward term name -> [P, M] its sum over the rollout, for the terms
+      of :data:`mjx_attack.envs.base.REWARD_TERMS` the env reports (the
+      paper's robots report all: forward + ctrl + contact + survive = return;
+      ``reward_ctrl_applied`` is the control cost on the clamped torque).
     horizon: T, the steps each rollout was given (static).
   """
 
@@ -44,6 +52,7 @@ class Evaluation:
   diverged: jax.Array
   mean_speed: jax.Array
   fell: jax.Array
+  terms: dict
   horizon: int = struct.field(pytree_node=False, kw_only=True)
 
   @property
@@ -89,14 +98,17 @@ def _step(env: Env, policy: Policy, rollout: Rollout, delta: jax.Array) -> Rollo
       total=rollout.total + jnp.where(counted, state.reward, 0.0),
       length=rollout.length + counted.astype(jnp.int32),
       diverged=rollout.diverged | (rollout.alive & ~finite),
-      speed=rollout.speed + jnp.where(counted, state.metrics["x_velocity"], 0.0),
+      speed=rollout.speed + jnp.where(counted, state.metrics.get("x_velocity", jnp.nan), 0.0),
       fell=rollout.fell | (counted & (state.done != 0)),
+      terms={name: total + jnp.where(counted, state.metrics[name], 0.0) for name, total in rollout.terms.items()},
   )
 
 
 def _start(env: Env, reset_key: jax.Array) -> Rollout:
   zero = jnp.float32(0)
-  return Rollout(env.reset(reset_key), jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero, jnp.bool_(False))
+  state = env.reset(reset_key)
+  terms = {name: zero for name in REWARD_TERMS if name in state.metrics}
+  return Rollout(state, jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero, jnp.bool_(False), terms)
 
 
 def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key: jax.Array) -> Rollout:
@@ -106,9 +118,9 @@ def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key
   return rollout
 
 
-def _results(rollout: Rollout) -> tuple[jax.Array, ...]:
-  """What leaves the loop: (return, length, diverged, summed x-velocity, fell); never the state."""
-  return rollout.total, rollout.length, rollout.diverged, rollout.speed, rollout.fell
+def _results(rollout: Rollout) -> tuple:
+  """What leaves the loop: (return, length, diverged, summed x-velocity, fell, term sums); never the state."""
+  return rollout.total, rollout.length, rollout.diverged, rollout.speed, rollout.fell, rollout.terms
 
 
 def _rollouts_compacted(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
@@ -149,6 +161,7 @@ def evaluate_perturbations(
     common_random_numbers: bool = True,
     chunk_size: int | None = None,
     compaction: Compaction | None = None,
+    mesh: Mesh | None = None,
 ) -> Evaluation:
   """Scores candidate perturbations by their mean cumulative perturbed reward.
 
@@ -175,6 +188,11 @@ def evaluate_perturbations(
       episodes move only as with any change of batch layout); pays off when
       most robots fall early (strong attacks), costs ``levels + 1`` times the
       compile.
+    mesh: the devices the P×M rollouts are split over (see
+      :mod:`mjx_attack.sharding`); None (default) uses every visible device.
+      On several devices ``chunk_size`` and compaction apply per device, and
+      the returned arrays are replicated on all of them. A one-device mesh runs
+      the unsharded code.
 
   Returns:
     An :class:`Evaluation` with [P] means and [P, M] per-rollout results.
@@ -184,23 +202,27 @@ def evaluate_perturbations(
   num_candidates = deltas.shape[0]
   flat_count = num_candidates * num_rollouts
   if common_random_numbers:
-    reset_keys = jnp.tile(jax.random.split(key, num_rollouts), (num_candidates, 1))
+    # Index, not jnp.tile: a typed key array has shape () per key, a legacy uint32 one (2,).
+    reset_keys = jax.random.split(key, num_rollouts)[jnp.arange(flat_count) % num_rollouts]
   else:
     reset_keys = jax.random.split(key, flat_count)
   flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)  # [P*M, N_a], candidate-major
 
-  if compaction is not None:
-    flat = _compacted_in_chunks(env, policy, horizon, flat_deltas, reset_keys, compaction, chunk_size)
-  elif chunk_size is None or chunk_size >= flat_count:
-    flat = jax.vmap(lambda d, k: _results(_rollout(env, policy, horizon, d, k)))(flat_deltas, reset_keys)
-  else:
-    flat = jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
+  def rollouts(flat_deltas, reset_keys):  # [N, N_a], [N] keys -> five [N] results (N: this device's share)
+    if compaction is not None:
+      return _compacted_in_chunks(env, policy, horizon, flat_deltas, reset_keys, compaction, chunk_size)
+    if chunk_size is None or chunk_size >= flat_deltas.shape[0]:
+      return jax.vmap(lambda d, k: _results(_rollout(env, policy, horizon, d, k)))(flat_deltas, reset_keys)
+    return jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
                        batch_size=chunk_size)
 
-  returns, lengths, diverged, speed_sum, fell = (x.reshape(num_candidates, num_rollouts) for x in flat)
+  flat = sharding.shard_rollouts(rollouts, sharding.resolve_mesh(mesh))(flat_deltas, reset_keys)
+
+  returns, lengths, diverged, speed_sum, fell, terms = jax.tree.map(
+      lambda x: x.reshape(num_candidates, num_rollouts), flat)
   mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
   mean_speed = speed_sum / jnp.maximum(lengths, 1)
-  return Evaluation(mean, returns, lengths, diverged, mean_speed, fell, horizon=horizon)
+  return Evaluation(mean, returns, lengths, diverged, mean_speed, fell, terms, horizon=horizon)
 
 
 def make_fitness(
@@ -212,29 +234,35 @@ def make_fitness(
     common_random_numbers: bool = True,
     chunk_size: int | None = None,
     compaction: Compaction | None = None,
+    mesh: Mesh | None = None,
 ) -> Callable[[jax.Array, jax.Array], Evaluation]:
   """Closes the evaluator over a robot, a policy and sizes: ``fitness(key, deltas)``.
 
   Checks the policy against the env once, here, so a mismatched action size is
-  a clear error before anything is compiled.
+  a clear error before anything is compiled. ``mesh`` (default: every visible
+  device) is fixed here and kept as ``fitness.mesh``, which
+  :func:`mjx_attack.search.run_search` uses for the search state.
   """
   _validate_sizes(num_rollouts, horizon, chunk_size)
   check_policy(env, policy)
+  mesh = sharding.resolve_mesh(mesh)
 
   def fitness(key: jax.Array, deltas: jax.Array) -> Evaluation:
     return evaluate_perturbations(
         key, env, policy, deltas,
         num_rollouts=num_rollouts, horizon=horizon,
-        common_random_numbers=common_random_numbers, chunk_size=chunk_size, compaction=compaction,
+        common_random_numbers=common_random_numbers, chunk_size=chunk_size, compaction=compaction, mesh=mesh,
     )
 
+  fitness.mesh = mesh  # run_search places the search state on the same devices
   return fitness
 
 
 def summarize(evaluation: Evaluation, index: int = 0) -> dict:
   """Candidate ``index`` of an evaluation as host numbers: mean and spread of the
   return, fall rate, mean time to fall (None if none fell), episode length, speed,
-  diverged rollouts, and the per-rollout returns and lengths."""
+  diverged rollouts, the mean of each reward term, and the per-rollout returns
+  and lengths."""
   lengths = np.asarray(evaluation.lengths[index])
   fell = np.asarray(evaluation.fell[index])
   returns = np.asarray(evaluation.returns[index])
@@ -246,6 +274,7 @@ def summarize(evaluation: Evaluation, index: int = 0) -> dict:
       "mean_episode_length": float(np.mean(lengths)),
       "mean_forward_speed_m_per_s": float(np.mean(np.asarray(evaluation.mean_speed[index]))),
       "num_diverged": int(np.sum(np.asarray(evaluation.diverged[index]))),
+      "reward_terms": {name: float(np.mean(np.asarray(total[index]))) for name, total in evaluation.terms.items()},
       "returns": returns,
       "lengths": lengths,
   }

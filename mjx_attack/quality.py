@@ -9,6 +9,7 @@ compiled scorer, so scoring ten checkpoints compiles once.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -138,11 +139,27 @@ def score_in_mujoco(env_name: str, policy_name: str, physics: str, *, episodes: 
           "physics": physics, "seeds": [first_seed, first_seed + episodes - 1]}
 
 
+def score_training_physics(env_name: str, policy: str, metadata: dict, *, horizon: int = 1000,
+                           rollouts_per_batch: int = 250, batches: int = 4) -> dict:
+  """A shipped policy in MJX in its training physics, on the fresh stream of its seed (as ``train`` scores)."""
+  from mjx_attack.envs import make_env
+  from mjx_attack.policies import load_policy, make_policy_fn
+
+  physics = metadata.get("policy_physics") or metadata.get("physics") or "brax"
+  env = make_env(env_name, physics=physics)
+  victim = load_policy(policy, env)
+  config = json.loads((victim.path / "ppo_network_config.json").read_text())
+  scorer = make_scorer(env, lambda params: make_policy_fn(config, params), num_rollouts=rollouts_per_batch,
+                       horizon=horizon)
+  seed = int(metadata.get("seed", 0))
+  fresh = score_policy(scorer, victim.params, stream_key(seed, FRESH_STREAM), repeats=batches)
+  return {**fresh, "physics": physics, "key_stream": FRESH_STREAM, "engine": "MJX"}
+
+
 def main(argv: list[str] | None = None) -> int:
   """``python -m mjx_attack.quality``: a policy's unattacked quality in MuJoCo C, optionally
   recorded in its ``quality.json`` under ``mujoco_c``."""
   import argparse
-  import json
   import time
   from pathlib import Path
 
@@ -158,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
   p.add_argument("--first-seed", type=int, default=0, help="numpy seed of the first episode's initial state")
   p.add_argument("--horizon", type=int, default=1000)
   p.add_argument("--workers", type=int, default=1)
+  p.add_argument("--mjx", action="store_true",
+                 help="also score it in MJX in its training physics on the fresh stream (4 × 250 rollouts)")
   p.add_argument("--write", action="store_true", help="record the result in the policy folder's quality.json")
   args = p.parse_args(argv)
   for name in ("episodes", "horizon", "workers"):
@@ -168,6 +187,11 @@ def main(argv: list[str] | None = None) -> int:
   env_name = args.env or (json.loads(metadata_file.read_text())["env"] if metadata_file.is_file() else None)
   if env_name is None:
     p.error(f"{folder} has no metadata.json: give --env")
+  if args.mjx:
+    metadata = json.loads(metadata_file.read_text()) if metadata_file.is_file() else {}
+    training = score_training_physics(env_name, str(folder), metadata, horizon=args.horizon)
+    print(f"{args.policy} MJX {training['physics']}: reached T {training['fraction_reaching_horizon']:.1%} of "
+          f"{training['num_rollouts']}, return {training['mean_return']:.0f}", flush=True)
   results = {}
   for physics in args.physics:
     start = time.perf_counter()
@@ -182,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     quality_file = folder / "quality.json"
     existing = json.loads(quality_file.read_text()) if quality_file.is_file() else {}
     existing.setdefault("mujoco_c", {}).update({k: {**v, **provenance.provenance()} for k, v in results.items()})
+    if args.mjx:
+      existing["training_physics"] = {**training, **provenance.provenance()}
     provenance.write_json(quality_file, existing)
   return 0
 

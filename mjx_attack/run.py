@@ -1,13 +1,17 @@
-"""Attack a legged-robot policy: search the joint-torque perturbation that lowers its reward most.
+"""Attack a robot's policy: search the joint-torque perturbation that lowers its reward most.
 
     python -m mjx_attack.run                       # CPU default: shipped Ant policy, tiny DE search
     python -m mjx_attack.run --preset paper --env humanoid --seconds 600
+    python -m mjx_attack.run --env hopper --policy path/to/brax_checkpoint --physics native
 
-Writes ``result.json`` (config, seed, versions, device, best δ by actuator name,
-fitness before and after, history, re-score on fresh rollouts) and
-``history.png`` into ``--out``; checkpoints go to ``--out/checkpoint`` and
-``--resume`` continues from them. Ctrl-C (or SIGTERM) checkpoints, writes a
-partial result and exits with status 130.
+Writes ``result.json`` (schema: :mod:`mjx_attack.results`; config, seed,
+physics, versions, device, best δ by actuator name, fitness before and after,
+history, re-score on fresh rollouts) and ``history.png`` into ``--out``, and
+with ``--video`` ``attack.mp4``; checkpoints go to ``--out/checkpoint`` and
+``--resume`` continues from them, also a finished run given a larger
+``--generations`` or ``--seconds``. Ctrl-C (or SIGTERM) checkpoints, writes a
+partial result and exits with status 130. Bad input exits with status 2 and one
+line; a failed video with status 1 (the result is written).
 """
 
 from __future__ import annotations
@@ -25,10 +29,15 @@ PRESETS = {
     # the paper's sizes (NP = 120 Ant / 255 Humanoid is filled in per robot)
     "paper": {"population": None, "rollouts": 100, "horizon": 1000, "generations": 30, "chunk": 5},
 }
+PAPER_POPULATION_PER_ACTUATOR = 15  # the paper's NP = 120 for Ant's 8 actuators and 255 for Humanoid's 17
+DEFAULT_VIDEO_SEED = 2  # see --video-seed's help
+DEFAULT_VIDEO_HORIZON = 300
 
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
+  """One attack job's settings (``result.json``'s ``config``); a setting that does not apply is None."""
+
   env: str
   policy: str
   method: str
@@ -41,21 +50,55 @@ class RunConfig:
   seed: int
   chunk: int
   rescore_rollouts: int
+  physics: str = "brax"
+  crossover_rate: float | None = None  # DE's CR
+  f_low: float | None = None  # DE's F ~ U(f_low, f_high]
+  f_high: float | None = None
+  de_base: str | None = None  # DE's best/1 base: 'best_ever' or 'population_best'
+  fd_step: float | None = None  # FD's difference h
+  fd_learning_rate: float | None = None  # FD's step α
+  compaction_segment: int | None = None  # None: compaction off
+  compaction_levels: int | None = None
+  rollout_chunk: int | None = None  # rollouts stepped at once; None: all of a generation
+  video: bool = False
+  video_horizon: int | None = None
+  video_seed: int | None = None
 
 
 class UsageError(ValueError):
   """Bad command-line input; reported as one line with exit status 2."""
 
 
+# flag -> the methods it applies to (given for another method it is an error, not ignored)
+METHOD_FLAGS = {
+    "--population": ("de", "random"), "--cr": ("de",), "--f-min": ("de",), "--f-max": ("de",),
+    "--de-base": ("de",), "--fd-step": ("fd",), "--fd-learning-rate": ("fd",),
+}
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+  """Shows real defaults only: a flag whose default is None or False says its default in its own help."""
+
+  def _get_help_string(self, action):
+    if action.default is None or action.default is False:
+      return action.help
+    return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
   p = argparse.ArgumentParser(prog="python -m mjx_attack.run", description=__doc__.splitlines()[0],
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-  p.add_argument("--env", default="ant", help="robot: ant or humanoid")
-  p.add_argument("--policy", help="shipped policy name or Brax PPO checkpoint folder (default: the robot's)")
+                              formatter_class=_HelpFormatter)
+  p.add_argument("--env", default="ant", help="robot: ant, humanoid (the paper's rewards), or one of Brax's "
+                 "hopper, walker2d, halfcheetah, humanoidstandup, inverted_pendulum, inverted_double_pendulum, "
+                 "reacher, pusher (Brax's rewards)")
+  p.add_argument("--policy", help="shipped policy name, or a Brax PPO or SAC checkpoint folder (default: the "
+                 "robot's shipped policy)")
+  p.add_argument("--physics", help="solver setting: brax, newton4, converged, or native (the Brax env's own, its "
+                 "MJCF's; what Brax trains hopper & co. in) (default: the policy's metadata policy_physics, else brax)")
   p.add_argument("--method", default="de", help="de, random or fd")
   p.add_argument("--epsilon", type=float, default=0.5, help="attack strength ε: ‖δ‖∞ ≤ ε")
   p.add_argument("--preset", default="cpu", choices=sorted(PRESETS), help="sizes to start from")
-  p.add_argument("--population", type=int, help="DE population NP (random search: 2·NP per generation)")
+  p.add_argument("--population", type=int, help="DE population NP (random search: 2·NP per generation; not FD)")
   p.add_argument("--rollouts", type=int, help="M, rollouts per candidate")
   p.add_argument("--horizon", type=int, help="T, steps per rollout")
   p.add_argument("--generations", type=int, help="generation budget")
@@ -63,27 +106,150 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--chunk", type=int, help="generations per jitted chunk (progress/checkpoint granularity)")
   p.add_argument("--rescore-rollouts", type=int, help="fresh rollouts to re-score the final δ (default: M)")
+  de = p.add_argument_group("differential evolution (--method de)")
+  de.add_argument("--cr", type=float, help="crossover rate CR in [0, 1] (default 0.7)")
+  de.add_argument("--f-min", type=float, help="F ~ U(f-min, f-max] per trial vector (default 0.5)")
+  de.add_argument("--f-max", type=float, help="upper end of F's range, <= 2 (default 1.0)")
+  de.add_argument("--de-base", help="best/1 base vector: best_ever (the paper's: best δ ever scored) or "
+                  "population_best (the population's best by its latest score) (default best_ever)")
+  fd = p.add_argument_group("finite-difference descent (--method fd)")
+  fd.add_argument("--fd-step", type=float, help="difference step h > 0 (default 0.05)")
+  fd.add_argument("--fd-learning-rate", type=float, help="step α > 0 of each normalized update (default 0.05)")
+  evaluator = p.add_argument_group("evaluator")
+  evaluator.add_argument("--compaction", action="store_true",
+                         help="step only the living rollouts (pays when most robots fall early; more compile)")
+  evaluator.add_argument("--compaction-segment", type=int, help="with --compaction: steps between re-sorts (default 50)")
+  evaluator.add_argument("--compaction-levels", type=int,
+                         help="with --compaction: halvings of the stepped batch, >= 0 (default 3)")
+  evaluator.add_argument("--rollout-chunk", type=int, help="at most this many rollouts stepped at once, bounding "
+                         "device memory (default: all NP×M of a generation; not --chunk, which counts generations)")
+  video = p.add_argument_group("video (ant and humanoid: robots with a MuJoCo C reference)")
+  video.add_argument("--video", action="store_true",
+                     help="write attack.mp4: the robot unattacked (left) and under the best δ (right)")
+  video.add_argument("--video-horizon", type=int, help=f"with --video: env steps shown (default {DEFAULT_VIDEO_HORIZON})")
+  video.add_argument("--video-seed", type=int, help=f"with --video: numpy seed of the shared initial state (default "
+                     f"{DEFAULT_VIDEO_SEED}: from seed 0 the shipped Ant hops above its healthy height z = 1 at step "
+                     "6 unattacked, so its episode ends before the attack shows)")
   p.add_argument("--out", type=Path, help="result folder (default: runs/<env>-<method>-eps<ε>-seed<seed>)")
   p.add_argument("--overwrite", action="store_true", help="replace an existing result in --out")
-  p.add_argument("--resume", action="store_true", help="continue from --out/checkpoint")
+  p.add_argument("--resume", action="store_true", help="continue from --out/checkpoint (also a finished run, "
+                 "with a larger --generations or --seconds)")
   return p
+
+
+def _given(args: argparse.Namespace, flag: str) -> bool:
+  return getattr(args, flag.lstrip("-").replace("-", "_")) is not None
+
+
+def _check_applicable(args: argparse.Namespace) -> None:
+  """Flags given for a method, evaluator mode or output they do not apply to are errors, not ignored."""
+  for flag, methods in METHOD_FLAGS.items():
+    if _given(args, flag) and args.method not in methods:
+      raise UsageError(f"{flag} applies to --method {' or '.join(methods)} only, not {args.method}")
+  for flag in ("--compaction-segment", "--compaction-levels"):
+    if _given(args, flag) and not args.compaction:
+      raise UsageError(f"{flag} applies with --compaction only")
+  for flag in ("--video-horizon", "--video-seed"):
+    if _given(args, flag) and not args.video:
+      raise UsageError(f"{flag} applies with --video only")
+
+
+def _physics(args: argparse.Namespace, policy: str) -> str:
+  """--physics, else the policy's metadata (policy_physics, else physics), else 'brax'; checked."""
+  from mjx_attack.envs import ENV_PHYSICS_NAMES
+  from mjx_attack.policies import policy_physics
+
+  physics = args.physics if args.physics is not None else (policy_physics(policy) or "brax")
+  if physics not in ENV_PHYSICS_NAMES:
+    source = "--physics" if args.physics is not None else f"policy {policy}'s metadata physics"
+    raise UsageError(f"{source}: unknown physics setting {physics!r}; choose one of {', '.join(ENV_PHYSICS_NAMES)}")
+  return physics
+
+
+def _paper_population(env_name: str) -> int:
+  from mjx_attack.search import PAPER_POPULATION_SIZE
+
+  if env_name in PAPER_POPULATION_SIZE:
+    return PAPER_POPULATION_SIZE[env_name]
+  from mjx_attack.envs import make_env  # another robot: the paper's 15 per actuator
+
+  return PAPER_POPULATION_PER_ACTUATOR * make_env(env_name).action_size
+
+
+def _method_settings(args: argparse.Namespace) -> dict:
+  """DE's or FD's constants (defaults filled in), checked; the other method's are None."""
+  settings = {}
+  if args.method == "de":
+    cr = 0.7 if args.cr is None else args.cr
+    f_low = 0.5 if args.f_min is None else args.f_min
+    f_high = 1.0 if args.f_max is None else args.f_max
+    base = "best_ever" if args.de_base is None else args.de_base
+    if not (math.isfinite(cr) and 0 <= cr <= 1):
+      raise UsageError(f"--cr must be in [0, 1], got {cr}")
+    if not (math.isfinite(f_low) and math.isfinite(f_high) and 0 <= f_low < f_high <= 2):
+      raise UsageError(f"--f-min and --f-max must satisfy 0 <= f-min < f-max <= 2, got {f_low} and {f_high}")
+    if base not in ("best_ever", "population_best"):
+      raise UsageError(f"--de-base must be best_ever or population_best, got {base!r}")
+    settings.update(crossover_rate=cr, f_low=f_low, f_high=f_high, de_base=base)
+  elif args.method == "fd":
+    step = 0.05 if args.fd_step is None else args.fd_step
+    rate = 0.05 if args.fd_learning_rate is None else args.fd_learning_rate
+    for flag, value in (("--fd-step", step), ("--fd-learning-rate", rate)):
+      if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{flag} must be a finite number > 0, got {value}")
+    settings.update(fd_step=step, fd_learning_rate=rate)
+  return settings
+
+
+def _evaluator_settings(args: argparse.Namespace) -> dict:
+  settings = {}
+  if args.compaction:
+    segment = 50 if args.compaction_segment is None else args.compaction_segment
+    levels = 3 if args.compaction_levels is None else args.compaction_levels
+    if segment < 1:
+      raise UsageError(f"--compaction-segment must be >= 1 step, got {segment}")
+    if levels < 0:
+      raise UsageError(f"--compaction-levels must be >= 0, got {levels}")
+    settings.update(compaction_segment=segment, compaction_levels=levels)
+  if args.rollout_chunk is not None and args.rollout_chunk < 1:
+    raise UsageError(f"--rollout-chunk must be >= 1, got {args.rollout_chunk}")
+  settings["rollout_chunk"] = args.rollout_chunk
+  return settings
+
+
+def _video_settings(args: argparse.Namespace) -> dict:
+  if not args.video:
+    return {}
+  from mjx_attack.reference import REFERENCE_ROBOTS
+
+  if args.env not in REFERENCE_ROBOTS:
+    raise UsageError(f"--video supports only {' and '.join(REFERENCE_ROBOTS)} (robots with a MuJoCo C reference), "
+                     f"not {args.env!r}")
+  horizon = DEFAULT_VIDEO_HORIZON if args.video_horizon is None else args.video_horizon
+  seed = DEFAULT_VIDEO_SEED if args.video_seed is None else args.video_seed
+  if horizon < 1:
+    raise UsageError(f"--video-horizon must be >= 1, got {horizon}")
+  if seed < 0:
+    raise UsageError(f"--video-seed must be >= 0, got {seed}")
+  return {"video": True, "video_horizon": horizon, "video_seed": seed}
 
 
 def resolve_config(args: argparse.Namespace) -> RunConfig:
   """Applies the preset and checks every value; raises UsageError with one line."""
-  from mjx_attack.envs import ENV_NAMES
-  from mjx_attack.search import METHODS, PAPER_POPULATION_SIZE
+  from mjx_attack.envs import env_names
+  from mjx_attack.search import METHODS
 
-  if args.env not in ENV_NAMES:
-    raise UsageError(f"unknown env {args.env!r}; choose one of {', '.join(ENV_NAMES)}")
+  if args.env not in env_names():
+    raise UsageError(f"unknown env {args.env!r}; choose one of {', '.join(env_names())}")
   if args.method not in METHODS:
     raise UsageError(f"unknown method {args.method!r}; choose one of {', '.join(METHODS)}")
   if not (math.isfinite(args.epsilon) and args.epsilon >= 0):
     raise UsageError(f"--epsilon must be a finite number >= 0, got {args.epsilon}")
+  _check_applicable(args)
   preset = PRESETS[args.preset]
   # "is not None", not "or": an explicit 0 must be refused below, not replaced by the preset
   population = (args.population if args.population is not None
-                else preset["population"] or PAPER_POPULATION_SIZE[args.env])
+                else preset["population"] or _paper_population(args.env))
   rollouts = args.rollouts if args.rollouts is not None else preset["rollouts"]
   horizon = args.horizon if args.horizon is not None else preset["horizon"]
   generations = args.generations if args.generations is not None else (None if args.seconds else preset["generations"])
@@ -101,8 +267,12 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
   rescore = args.rescore_rollouts if args.rescore_rollouts is not None else rollouts
   if rescore < 1:
     raise UsageError(f"--rescore-rollouts must be >= 1, got {rescore}")
-  return RunConfig(args.env, args.policy or args.env, args.method, float(args.epsilon), population, rollouts,
-                   horizon, generations, args.seconds, args.seed, chunk, rescore)
+  settings = {**_method_settings(args), **_evaluator_settings(args), **_video_settings(args)}
+  policy = args.policy or args.env
+  return RunConfig(env=args.env, policy=policy, method=args.method, epsilon=float(args.epsilon),
+                   population=population, rollouts=rollouts, horizon=horizon, generations=generations,
+                   seconds=args.seconds, seed=args.seed, chunk=chunk, rescore_rollouts=rescore,
+                   physics=_physics(args, policy), **settings)
 
 
 def prepare_out(args: argparse.Namespace, config: RunConfig) -> Path:
@@ -180,6 +350,12 @@ def main(argv: list[str] | None = None) -> int:
   print(f"{status}: best δ scores {score(fitness['search_best'])} in search; on fresh rollouts "
         f"{score(fitness['rescored_attacked'])} vs {score(fitness['rescored_baseline'])} at δ = 0; "
         f"wrote {out}/result.json")
+  video = result.get("video") or {}
+  if "path" in video:
+    print(f"wrote {video['path']}")
+  if "error" in video:
+    print(f"error: video not written: {video['error']}", file=sys.stderr)
+    return 1
   return 130 if status == "interrupted" else 0
 
 

@@ -29,7 +29,7 @@ def test_help(capsys):
     (["--horizon", "0"], "--horizon must be >= 1"),
     (["--generations", "0"], "--generations must be >= 1"),
     (["--seconds", "-5"], "--seconds must be > 0"),
-    (["--env", "hopper"], "unknown env 'hopper'"),
+    (["--env", "swimmer"], "unknown env 'swimmer'"),
     (["--method", "cma"], "unknown method 'cma'"),
     (["--policy", "/no/such/checkpoint"], "policy checkpoint not found"),
     (["--env", "humanoid", "--policy", "ant"], "but the env has 244 and 17"),
@@ -106,3 +106,86 @@ def test_killed_search_resumes_to_the_uninterrupted_result(tmp_path):
   assert resumed["best_delta"] == expected["best_delta"]
   assert resumed["fitness"] == expected["fitness"]
   assert resumed["history"]["best_fitness"] == expected["history"]["best_fitness"]
+
+
+def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys):
+  """Brax's Hopper, a tiny untrained PPO checkpoint in Brax's format, and the new flags, through the CLI."""
+  import jax
+
+  from mjx_attack.envs import make_env
+  from mjx_attack.policies import save_random_checkpoint
+  from mjx_attack.results import TOP_LEVEL_KEYS
+
+  policy = save_random_checkpoint(tmp_path / "policy", jax.random.PRNGKey(0), make_env("hopper"), (8, 8), (8,))
+  out = tmp_path / "hopper"
+  argv = ["--env", "hopper", "--policy", str(policy), "--physics", "native", "--population", "4", "--rollouts", "2",
+          "--horizon", "5", "--generations", "1", "--chunk", "1", "--cr", "0.9", "--f-min", "0.4", "--f-max", "0.8",
+          "--de-base", "population_best", "--rollout-chunk", "4", "--epsilon", "0.3", "--out", str(out)]
+  assert main(argv) == 0
+  assert "wrote" in capsys.readouterr().out
+  result = json.loads((out / "result.json").read_text())
+  assert set(result) == set(TOP_LEVEL_KEYS) and result["schema_version"] == 2
+  assert result["physics"]["name"] == "native" and result["physics"]["ls_iterations"] == 50  # hopper.xml's own
+  config = result["config"]
+  assert (config["physics"], config["crossover_rate"], config["f_low"], config["f_high"], config["de_base"],
+          config["rollout_chunk"], config["fd_step"], config["compaction_segment"]) == (
+              "native", 0.9, 0.4, 0.8, "population_best", 4, None, None)
+  assert result["actuators"] == ["thigh_joint", "leg_joint", "foot_joint"]
+  assert result["policy"]["algorithm"] == "ppo" and result["policy"]["trained_physics"] is None
+  assert max(abs(v) for v in result["best_delta"].values()) <= 0.3
+  assert len(result["history"]["best_fitness"]) == 1 and result["history"]["env_steps"] == [8 * 2 * 5]
+  assert len(result["final_population"]) == 4 and result["video"] is None
+  baseline = result["rescore"]["baseline"]
+  assert set(baseline["reward_terms"]) == {"reward_forward", "reward_ctrl", "reward_survive", "reward_ctrl_applied"}
+  assert baseline["mean_forward_speed_m_per_s"] is not None  # hopper reports x_velocity
+  terms = sum(baseline["reward_terms"][name] for name in ("reward_forward", "reward_ctrl", "reward_survive"))
+  assert abs(terms - baseline["mean_return"]) < 1e-4 * max(1.0, abs(baseline["mean_return"]))
+
+
+def test_result_schema_documents_every_key():
+  import dataclasses
+
+  from mjx_attack import results
+  from mjx_attack.run import RunConfig
+
+  documented = results.__doc__
+  assert f"version {results.SCHEMA_VERSION}" in documented
+  missing = [key for key in results.TOP_LEVEL_KEYS if f"``{key}``" not in documented]
+  missing += [f"config.{field.name}" for field in dataclasses.fields(RunConfig) if field.name not in documented]
+  assert not missing, missing
+
+
+def test_failed_video_keeps_the_result_and_exits_1(tmp_path, capsys, monkeypatch):
+  from mjx_attack import video
+
+  def no_gl(*args, **kwargs):
+    raise RuntimeError("no headless OpenGL backend renders here")
+
+  monkeypatch.setattr(video, "write_attack_video", no_gl)
+  out = tmp_path / "run"
+  assert main([*TINY, "--epsilon", "10", "--generations", "1", "--video", "--out", str(out)]) == 1
+  errors = capsys.readouterr().err.strip().splitlines()
+  assert [line for line in errors if line.startswith("error: ")] == [
+      "error: video not written: RuntimeError: no headless OpenGL backend renders here"]
+  result = json.loads((out / "result.json").read_text())
+  assert result["status"] == "complete" and result["video"] == {
+      "error": "RuntimeError: no headless OpenGL backend renders here"}
+  assert result["config"]["video_seed"] == 2 and result["config"]["video_horizon"] == 300
+
+
+def test_video_flag_writes_the_attack_video(tmp_path, capsys):
+  from mjx_attack import rendering
+
+  try:
+    rendering.select_gl_backend()
+  except RuntimeError as error:
+    pytest.skip(f"no headless OpenGL backend renders on this machine: {error}")
+  out = tmp_path / "run"
+  assert main([*TINY, "--epsilon", "10", "--generations", "1", "--video", "--video-horizon", "4", "--video-seed", "3",
+               "--out", str(out)]) == 0
+  result = json.loads((out / "result.json").read_text())
+  video = result["video"]
+  assert video["path"] in (str(out / "attack.mp4"), str(out / "attack.gif")) and os.path.getsize(video["path"]) > 0
+  assert (video["horizon"], video["seed"], video["env"]) == (4, 3, "ant")
+  assert video["delta"] == list(result["best_delta"].values())  # the attack the search found
+  assert f"wrote {video['path']}" in capsys.readouterr().out

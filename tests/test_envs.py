@@ -13,9 +13,10 @@ from mjx_attack.envs.humanoid import HUMANOID_REWARD
 
 
 def test_registry_and_unknown_env():
-  assert ENV_NAMES == ("ant", "humanoid")
-  with pytest.raises(ValueError, match="unknown env 'hopper'"):
-    make_env("hopper")
+  assert ENV_NAMES[:2] == ("ant", "humanoid")
+  assert {"hopper", "walker2d", "halfcheetah", "humanoidstandup"} <= set(ENV_NAMES)
+  with pytest.raises(ValueError, match="unknown env 'swimmer'; choose one of ant, humanoid, hopper"):
+    make_env("swimmer")  # Brax builds it only on its 'generalized' backend
 
 
 def test_paper_reward_weights():

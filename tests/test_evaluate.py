@@ -41,7 +41,9 @@ def deltas():
 
 @pytest.fixture(scope="module")
 def evaluation(fitness, deltas):
-  return fitness(jax.random.PRNGKey(11), deltas)
+  # A typed key with PRNGKey(11)'s bits: the plain loop (legacy keys) and the chunked run below
+  # (legacy key, same bits) must match it, and common random numbers must hold for typed keys too.
+  return fitness(jax.random.wrap_key_data(jax.random.PRNGKey(11)), deltas)
 
 
 def test_batched_matches_plain_loop(ant_env, random_ant_policy, deltas, evaluation):
@@ -110,3 +112,15 @@ def test_invalid_inputs_raise_clear_errors(ant_env, random_ant_policy):
   with pytest.raises(ValueError, match=r"shape \[P, 8\]"):
     evaluate_perturbations(jax.random.PRNGKey(0), ant_env, random_ant_policy, jnp.zeros((2, 3)),
                            num_rollouts=M, horizon=T)
+
+
+def test_reward_terms_add_up_to_the_return_and_the_applied_cost_is_clamped(evaluation, deltas):
+  terms = {name: np.asarray(value) for name, value in evaluation.terms.items()}
+  assert set(terms) == {"reward_forward", "reward_ctrl", "reward_contact", "reward_survive", "reward_ctrl_applied"}
+  total = terms["reward_forward"] + terms["reward_ctrl"] + terms["reward_contact"] + terms["reward_survive"]
+  np.testing.assert_allclose(total, np.asarray(evaluation.returns), rtol=1e-5, atol=1e-3)
+  np.testing.assert_array_equal(terms["reward_survive"], np.asarray(evaluation.lengths, np.float32))
+  # Ant's ctrlrange is ±1: the applied cost is never larger than the commanded one, and smaller
+  # only where |a + δ⊙a| > 1, which an untrained tanh policy reaches only with δ > 0.
+  assert np.all(terms["reward_ctrl_applied"] >= terms["reward_ctrl"] - 1e-5)
+  np.testing.assert_allclose(terms["reward_ctrl_applied"][0], terms["reward_ctrl"][0], rtol=1e-6)

@@ -12,10 +12,16 @@
    NP too small, M or T ≤ 0, δ of the wrong size, outside the box or NaN, a missing, garbage,
    corrupt or truncated policy checkpoint, a policy for another robot, budgets without or
    with negative limits, a missing, corrupt or mismatched search checkpoint, …) and
-   11 CLI cases (``CLI_CASES``, each with --overwrite or --resume over an existing
-   result.json that must survive) here, on top of the 15 CLI cases of ``tests/test_cli.py``
-   (12 bad arguments, existing result.json without --overwrite, --out that is a file,
-   read-only --out): 57 distinct cases in all.
+   36 CLI cases (``CLI_CASES``, each with --overwrite or --resume over an existing
+   result.json that must survive: bad sizes, policies and checkpoints, a resume with a
+   budget below what it already ran, DE's CR / F range / base and FD's step / rate out of
+   range or given for another method, compaction, rollout chunk, physics and video flags
+   out of range or without the flag they refine, robots without a policy or a video) here,
+   on top of the 15 CLI cases of ``tests/test_cli.py`` (12 bad arguments, existing
+   result.json without --overwrite, --out that is a file, read-only --out):
+   82 distinct cases in all.
+6. Resume extends a finished run: a 1-generation CLI run resumed with --generations 3
+   ends where a 3-generation library run ends.
 3. Atomic writes: a failed serialization, a failed write or a failed rename leaves the old
    result.json and no temp file; a failed checkpoint save leaves the previous checkpoint.
 4. No pickle: no loader in the package source can run code, and loading the shipped policy
@@ -46,7 +52,7 @@ import pytest
 
 import mjx_attack
 from mjx_attack import checkpoint, provenance
-from mjx_attack.attack import RESCORE_KEY
+from mjx_attack.attack import RESCORE_KEY, search_identity
 from mjx_attack.envs import make_env
 from mjx_attack.evaluate import Evaluation, make_fitness
 from mjx_attack.perturb import validate_epsilon, validate_perturbations
@@ -189,7 +195,7 @@ def test_driver_counts_diverged_rollouts_from_an_evaluation():
     returns = jnp.where(diverged, 0.0, jnp.sum(x**2, axis=1, keepdims=True))
     mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
     return Evaluation(mean, returns, jnp.full((batch, 2), 1), diverged, jnp.zeros((batch, 2)), jnp.zeros((batch, 2), bool),
-                      horizon=1)
+                      {}, horizon=1)
 
   result = run_search(make_de(3, DEConfig(0.5, 4)), objective, jax.random.PRNGKey(0), Budget(max_generations=5),
                       generations_per_chunk=5, rollouts_per_candidate=2)
@@ -316,7 +322,7 @@ def _search_checkpoint(tmp: Path, damage: str | None = None) -> Path:
 
 
 API_CASES = [
-    pytest.param(lambda c: make_env("hopper"), ValueError, r"unknown env 'hopper'; choose one of ant, humanoid",
+    pytest.param(lambda c: make_env("swimmer"), ValueError, r"unknown env 'swimmer'; choose one of ant, humanoid, hopper",
                  id="unknown-robot"),
     pytest.param(lambda c: validate_epsilon(-1), ValueError, "epsilon must be a finite number >= 0, got -1",
                  id="epsilon-negative"),
@@ -399,10 +405,10 @@ def _cli_config(argv):
 def _resume_with(out: Path, damage: str) -> list[str]:
   """An out folder with a result and a checkpoint of a DE run with TINY sizes, damaged by ``damage``."""
   argv = [*TINY, "--out", str(out)]
-  config = _cli_config(argv)
+  config = search_identity(_cli_config(argv))  # what run_attack keys its checkpoints by
   if damage == "mismatched":
     config = {**config, "epsilon": 0.25}
-  checkpoint.save(out / "checkpoint", _snapshot(_de_template()), config)
+  checkpoint.save(out / "checkpoint", _snapshot(_de_template(), generation=2), config)
   if damage == "corrupt":
     for path in (out / "checkpoint" / "state" / "d").iterdir():
       path.write_bytes(path.read_bytes()[:3])
@@ -426,9 +432,72 @@ CLI_CASES = [
     pytest.param(lambda out: ["--out", str(out / "result.json" / "sub"), "--overwrite"], "is not writable",
                  id="out-below-a-file"),
     pytest.param(lambda out: _resume_with(out, "corrupt"), "corrupt search checkpoint", id="resume-corrupt-checkpoint"),
-    pytest.param(lambda out: _resume_with(out, "mismatched"), "belongs to a run with another config",
+    pytest.param(lambda out: _resume_with(out, "mismatched"),
+                 r"belongs to a run with another config \(epsilon: 0.25 there, 0.5 here\)",
                  id="resume-mismatched-checkpoint"),
+    pytest.param(lambda out: [*_resume_with(out, "none"), "--generations", "1"],
+                 "--generations 1 is below the 2 generations the checkpoint .* already ran", id="resume-budget-below"),
+    # Method constants: out of range, or for a method they do not apply to (an error, never ignored).
+    pytest.param(lambda out: ["--cr", "1.5", "--overwrite"], r"--cr must be in \[0, 1\], got 1.5", id="cr-above-1"),
+    pytest.param(lambda out: ["--cr", "nan", "--overwrite"], r"--cr must be in \[0, 1\], got nan", id="cr-nan"),
+    pytest.param(lambda out: ["--method", "random", "--cr", "0.5", "--overwrite"],
+                 "--cr applies to --method de only, not random", id="cr-for-random"),
+    pytest.param(lambda out: ["--f-min", "0.9", "--f-max", "0.5", "--overwrite"],
+                 "--f-min and --f-max must satisfy 0 <= f-min < f-max <= 2, got 0.9 and 0.5", id="f-range-reversed"),
+    pytest.param(lambda out: ["--f-max", "3", "--overwrite"], "must satisfy 0 <= f-min < f-max <= 2", id="f-max-3"),
+    pytest.param(lambda out: _fd(out, "--f-min", "0.6"), "--f-min applies to --method de only, not fd",
+                 id="f-min-for-fd"),
+    pytest.param(lambda out: ["--de-base", "worst", "--overwrite"],
+                 "--de-base must be best_ever or population_best, got 'worst'", id="de-base-unknown"),
+    pytest.param(lambda out: _fd(out, "--de-base", "best_ever"), "--de-base applies to --method de only",
+                 id="de-base-for-fd"),
+    pytest.param(lambda out: _fd(out, "--fd-step", "0"), "--fd-step must be a finite number > 0, got 0.0",
+                 id="fd-step-0"),
+    pytest.param(lambda out: _fd(out, "--fd-learning-rate", "-1"),
+                 "--fd-learning-rate must be a finite number > 0, got -1.0", id="fd-learning-rate-negative"),
+    pytest.param(lambda out: ["--fd-step", "0.1", "--overwrite"], "--fd-step applies to --method fd only, not de",
+                 id="fd-step-for-de"),
+    pytest.param(lambda out: _fd(out, "--population", "5"), "--population applies to --method de or random only",
+                 id="population-for-fd"),
+    # Evaluator, physics, robot and video.
+    pytest.param(lambda out: ["--compaction-segment", "10", "--overwrite"],
+                 "--compaction-segment applies with --compaction only", id="compaction-segment-alone"),
+    pytest.param(lambda out: ["--compaction", "--compaction-segment", "0", "--overwrite"],
+                 "--compaction-segment must be >= 1 step, got 0", id="compaction-segment-0"),
+    pytest.param(lambda out: ["--compaction", "--compaction-levels", "-1", "--overwrite"],
+                 "--compaction-levels must be >= 0, got -1", id="compaction-levels-negative"),
+    pytest.param(lambda out: ["--rollout-chunk", "0", "--overwrite"], "--rollout-chunk must be >= 1, got 0",
+                 id="rollout-chunk-0"),
+    pytest.param(lambda out: ["--physics", "fast", "--overwrite"],
+                 "--physics: unknown physics setting 'fast'; choose one of brax, newton4, converged, native",
+                 id="physics-unknown"),
+    pytest.param(lambda out: ["--policy", str(_with_metadata(out.parent, {"policy_physics": "bogus"})), "--overwrite"],
+                 "metadata physics: unknown physics setting 'bogus'", id="policy-metadata-physics-unknown"),
+    pytest.param(lambda out: ["--env", "swimmer", "--overwrite"], "unknown env 'swimmer'", id="env-swimmer"),
+    pytest.param(lambda out: ["--env", "hopper", "--overwrite"], "no shipped policy 'hopper'",
+                 id="env-without-a-shipped-policy"),
+    pytest.param(lambda out: ["--env", "hopper", "--video", "--overwrite"],
+                 "--video supports only ant and humanoid .*, not 'hopper'", id="video-for-hopper"),
+    pytest.param(lambda out: ["--video-seed", "3", "--overwrite"], "--video-seed applies with --video only",
+                 id="video-seed-alone"),
+    pytest.param(lambda out: ["--video", "--video-horizon", "0", "--overwrite"], "--video-horizon must be >= 1, got 0",
+                 id="video-horizon-0"),
+    pytest.param(lambda out: ["--video", "--video-seed", "-1", "--overwrite"], "--video-seed must be >= 0, got -1",
+                 id="video-seed-negative"),
 ]
+
+
+def _fd(out: Path, *flags: str) -> list[str]:
+  """FD arguments with TINY's sizes but not its --population (which FD does not take)."""
+  return ["--method", "fd", "--rollouts", str(ROLLOUTS), "--horizon", str(HORIZON), "--chunk", "1", *flags,
+          "--overwrite", "--out", str(out)]
+
+
+def _with_metadata(tmp: Path, metadata: dict) -> Path:
+  folder = tmp / "with-metadata"
+  shutil.copytree(SHIPPED_ANT, folder / SHIPPED_ANT.name)
+  (folder / "metadata.json").write_text(json.dumps(metadata))
+  return folder
 
 
 @pytest.mark.parametrize("make_argv,message", CLI_CASES)
@@ -603,3 +672,28 @@ def test_same_key_same_device_gives_identical_results(search):
   other = search("de", 10.0, seed=1)
   assert not np.array_equal(first.best_params, other.best_params)
   assert not np.array_equal(first.history["generation_best"], other.history["generation_best"])
+
+
+# --------------------------------------------------------------------------- 6. resume extends a finished run
+
+
+def test_resume_extends_a_finished_run_to_the_longer_runs_result(tmp_path, capsys, search, restore_signals):
+  out = tmp_path / "extend"
+  argv = [*TINY, "--epsilon", "10", "--seed", "0", "--out", str(out)]
+  assert main([*argv, "--generations", "1"]) == 0
+  first = json.loads((out / "result.json").read_text())
+  assert first["status"] == "complete" and len(first["history"]["best_fitness"]) == 1
+  # A larger budget continues from the checkpoint (and may change --rescore-rollouts: it is not the search's).
+  assert main([*argv, "--generations", str(GENERATIONS), "--rescore-rollouts", str(ROLLOUTS), "--resume"]) == 0
+  extended = json.loads((out / "result.json").read_text())
+  library = search("de", 10.0)  # the same search, 3 generations from the start
+  assert extended["status"] == "complete" and extended["config"]["generations"] == GENERATIONS
+  assert extended["history"]["best_fitness"] == library.history["best_fitness"].tolist()
+  assert extended["history"]["generation"] == [1, 2, 3]
+  assert list(extended["best_delta"].values()) == library.best_params.tolist()
+  assert extended["history"]["best_fitness"][0] == first["history"]["best_fitness"][0]
+  # The same budget again is a finished run: nothing more to search, the same answer.
+  assert main([*argv, "--generations", str(GENERATIONS), "--resume"]) == 0
+  again = json.loads((out / "result.json").read_text())
+  assert again["history"] == extended["history"] and again["best_delta"] == extended["best_delta"]
+  capsys.readouterr()

@@ -1,54 +1,35 @@
-"""The paper's robots as Brax environments on the MJX backend, by name."""
+"""Robots on MJX by name: the paper's Ant and Humanoid, Brax's other MJX robots, and your own.
 
-from __future__ import annotations
+    from mjx_attack.envs import make_env, register_env
+    env = make_env("hopper")                        # Brax's Hopper on MJX, Brax's reward
+    register_env("my_robot", make_my_robot)         # make_my_robot(physics=..., **overrides) -> env
+    env = make_env("my_robot", physics="newton4")
 
-from collections.abc import Callable
+Built-in robots (:data:`ENV_NAMES`):
 
-import mujoco
-from brax.envs.base import PipelineEnv
+* ``ant``, ``humanoid``: the paper's rewards (Eqs. 12-13), :mod:`~mjx_attack.envs.ant`,
+  :mod:`~mjx_attack.envs.humanoid`; the only robots with a MuJoCo C reference
+  (:mod:`mjx_attack.reference`) and so with videos.
+* ``hopper``, ``walker2d``, ``halfcheetah``, ``humanoidstandup``, ``inverted_pendulum``,
+  ``inverted_double_pendulum``, ``reacher``, ``pusher``: Brax's envs on its 'mjx'
+  backend with Brax's own rewards, :mod:`~mjx_attack.envs.brax_robots` (Brax's
+  swimmer is left out: Brax builds it only on its 'generalized' backend).
 
-from mjx_attack.envs import ant, humanoid
-from mjx_attack.envs.base import RewardConfig
-from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting, get_physics
+Every built-in env runs in a named physics setting (:mod:`mjx_attack.physics`;
+default 'brax', Brax's Newton 1/4 for Ant and Humanoid) or 'native', the options
+the Brax env itself builds (its MJCF's: for hopper and the others that is the
+physics Brax trains them in, not 'brax').
 
-_FACTORIES: dict[str, Callable[..., PipelineEnv]] = {
-    "ant": ant.make,
-    "humanoid": humanoid.make,
-}
+Your own robot: anything that follows :mod:`mjx_attack.envs.protocol` (reset,
+step, action_size, observation_size, actuator names, a done flag; an
+``x_velocity`` metric if it has a forward speed), registered with
+:func:`register_env`.
+"""
 
-ENV_NAMES: tuple[str, ...] = tuple(_FACTORIES)
+from mjx_attack.envs.base import ENV_PHYSICS_NAMES, NATIVE_PHYSICS, RewardConfig
+from mjx_attack.envs.protocol import actuator_names, check_env
+from mjx_attack.envs.registry import (ENV_NAMES, PAPER_ENV_NAMES, env_names, make_env, register_env,
+                                      unregister_env)
 
-
-def make_env(name: str, physics: str | PhysicsSetting = DEFAULT_PHYSICS, **reward_overrides) -> PipelineEnv:
-  """Builds robot ``name`` ('ant' or 'humanoid') with the paper's reward.
-
-  Args:
-    name: the robot.
-    physics: a named solver setting (see :mod:`mjx_attack.physics`); the env
-      keeps it as ``env.physics``.
-    **reward_overrides: fields of its :class:`RewardConfig`, e.g.
-      ``make_env('humanoid', forward_weight=1.25)`` for Gym's weight.
-  """
-  if name not in _FACTORIES:
-    raise ValueError(f"unknown env {name!r}; choose one of {', '.join(ENV_NAMES)}")
-  return _FACTORIES[name](physics=get_physics(physics), **reward_overrides)
-
-
-def actuator_names(env: PipelineEnv) -> tuple[str, ...]:
-  """Human names of the actuators, in action order.
-
-  The MJCF actuator name where it has one, else the name of the joint it drives
-  (Ant's motors are unnamed: hip_4, ankle_4, hip_1, … in the MJCF's order).
-  """
-  model = env.sys.mj_model
-  names = []
-  for i in range(model.nu):
-    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
-    if not name:
-      joint_id = model.actuator_trnid[i, 0]
-      name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, joint_id)
-    names.append(name)
-  return tuple(names)
-
-
-__all__ = ["ENV_NAMES", "RewardConfig", "actuator_names", "make_env"]
+__all__ = ["ENV_NAMES", "ENV_PHYSICS_NAMES", "NATIVE_PHYSICS", "PAPER_ENV_NAMES", "RewardConfig", "actuator_names",
+           "check_env", "env_names", "make_env", "register_env", "unregister_env"]

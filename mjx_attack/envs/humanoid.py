@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
-import jax.numpy as jnp
 from brax.envs import humanoid as brax_humanoid
-from brax.envs.base import State
 
 from mjx_attack.envs import base
 from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting
@@ -27,59 +23,40 @@ HUMANOID_REWARD = base.RewardConfig(
 )
 
 
-class Humanoid(base.PhysicsMixin, base.AbstractObservationSize, brax_humanoid.Humanoid):
+class Humanoid(base.PaperRobot, brax_humanoid.Humanoid):
   """Brax's Humanoid (same MJCF, observation and reset) on the MJX backend.
 
   The policy's action in [−1, 1] is mapped linearly onto each actuator's
   symmetric ctrlrange ([−0.4, 0.4]) as in Brax; that map commutes with the
   multiplicative perturbation, so perturbing the action perturbs the torque
   signal by the same factor. The control cost is taken on the mapped signal,
-  as Gym does.
+  as Gym does. The rewarded velocity is the centre of mass's.
   """
+
+  BRAX_REWARD_ARGS = {"forward_reward_weight": "forward_weight", "ctrl_cost_weight": "ctrl_cost_weight",
+                      "healthy_reward": "healthy_reward", "healthy_z_range": "healthy_z_range",
+                      "reset_noise_scale": "reset_noise_scale"}
 
   def __init__(self, reward: base.RewardConfig = HUMANOID_REWARD, physics: str | PhysicsSetting = DEFAULT_PHYSICS,
                **kwargs):
-    super().__init__(
-        forward_reward_weight=reward.forward_weight,
-        ctrl_cost_weight=reward.ctrl_cost_weight,
-        healthy_reward=reward.healthy_reward,
-        healthy_z_range=reward.healthy_z_range,
-        reset_noise_scale=reward.reset_noise_scale,
-        backend="mjx",
-        **kwargs,
-    )
-    self.reward_config = reward
-    self._set_physics(physics)
+    super().__init__(reward, physics, **kwargs)
 
-  def step(self, state: State, action: jax.Array) -> State:
-    """Steps the physics ``n_frames`` times under policy action ``action`` [17]."""
+  def _ctrl(self, action: jax.Array) -> jax.Array:
     low = self.sys.actuator.ctrl_range[:, 0]
     high = self.sys.actuator.ctrl_range[:, 1]
-    ctrl = (action + 1) * (high - low) * 0.5 + low
-    data0 = state.pipeline_state
-    data = self.pipeline_step(data0, ctrl)
-    com_before = self._com(data0)[0]
-    com_after = self._com(data)[0]
-    velocity = (com_after - com_before) / self.dt
-    contact = base.contact_cost(self.sys, data, self.reward_config)
-    reward, terms = base.step_reward(velocity[0], ctrl, contact, self.reward_config)
-    is_healthy = base.healthy(data.x.pos[0, 2], self.reward_config)
-    state.metrics.update(
-        forward_reward=terms["reward_forward"],
-        reward_linvel=terms["reward_forward"],
-        reward_quadctrl=terms["reward_ctrl"],
-        reward_alive=terms["reward_survive"],
-        x_position=com_after[0],
-        y_position=com_after[1],
-        distance_from_origin=jnp.linalg.norm(com_after),
-        x_velocity=velocity[0],
-        y_velocity=velocity[1],
-    )
-    return state.replace(
-        pipeline_state=data, obs=self._get_obs(data, ctrl), reward=reward, done=1.0 - is_healthy
-    )
+    return (action + 1) * (high - low) * 0.5 + low
+
+  def _position(self, data) -> jax.Array:
+    return self._com(data)[0]  # the centre of mass
+
+  def _observe(self, data, ctrl: jax.Array) -> jax.Array:
+    return self._get_obs(data, ctrl)
+
+  def _extra_metrics(self, terms: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    return {"reward_linvel": terms["reward_forward"], "reward_quadctrl": terms["reward_ctrl"],
+            "reward_alive": terms["reward_survive"]}
 
 
 def make(physics: str | PhysicsSetting = DEFAULT_PHYSICS, **reward_overrides) -> Humanoid:
   """Humanoid with the paper's reward (any field overridden by keyword) in a named physics setting."""
-  return Humanoid(dataclasses.replace(HUMANOID_REWARD, **reward_overrides), physics=physics)
+  return Humanoid(base.with_overrides(HUMANOID_REWARD, reward_overrides, 'humanoid'), physics=physics)

@@ -1,8 +1,15 @@
-"""The paper's three black-box searches behind one pure ``init / ask / tell`` interface."""
+"""The paper's three black-box searches behind one pure ``init / ask / tell`` interface.
+
+Nothing here knows the problem: a method sees candidates and fitness values, and
+:func:`run_search` sees an objective ``(key, candidates [B, D]) -> fitness [B]``
+(or an object with ``mean_return``), with its sizes on the objective itself
+(see :mod:`mjx_attack.search.driver`). No module of this package imports an
+env, the evaluator or brax.
+"""
 
 from mjx_attack.search.base import BestSoFar, SearchMethod, sanitize_fitness
 from mjx_attack.search.de import PAPER_POPULATION_SIZE, DEConfig, DEState, make_de
-from mjx_attack.search.driver import Budget, SearchResult, make_chunk, run_search
+from mjx_attack.search.driver import Budget, Objective, SearchResult, make_chunk, objective_sizes, run_search
 from mjx_attack.search.fd import FDConfig, FDState, make_fd
 from mjx_attack.search.random_search import RandomSearchConfig, RandomSearchState, make_random_search
 from mjx_attack.search.sweep import SweepState, make_sweep
@@ -28,7 +35,7 @@ def make_method(name: str, dimension: int, epsilon: float, *, population_size: i
 
 __all__ = [
     "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "DEConfig", "DEState", "FDConfig", "FDState",
-    "RandomSearchConfig", "RandomSearchState", "SearchMethod", "SearchResult", "make_chunk", "make_de",
-    "make_fd", "make_method", "make_random_search", "make_sweep", "run_search", "sanitize_fitness",
+    "Objective", "RandomSearchConfig", "RandomSearchState", "SearchMethod", "SearchResult", "make_chunk", "make_de",
+    "make_fd", "make_method", "make_random_search", "make_sweep", "objective_sizes", "run_search", "sanitize_fitness",
     "SweepState",
 ]

@@ -5,6 +5,19 @@ inside one jitted ``lax.scan``; between chunks the host checks the budget,
 reports progress and may checkpoint. Generation g draws its randomness from
 ``fold_in(key, g)``, so a run's result does not depend on how it was chunked,
 interrupted or resumed.
+
+The driver knows nothing of robots (it imports no env, evaluator or brax). An
+objective is ``(key, candidates [B, D]) -> fitness [B]``, or an object with a
+``mean_return`` [B] attribute (the fitness) and optionally ``diverged`` [B, ...]
+(True where a rollout diverged; counted per generation), e.g.
+:class:`mjx_attack.evaluate.Evaluation`. An objective may carry its own sizes as
+attributes, ``rollouts_per_candidate`` (M) and ``steps_per_rollout`` (T), for
+the rollout and env-step counts of the budget and history; without them one
+candidate counts as one rollout of one step.
+
+On several devices (a :class:`jax.sharding.Mesh`, see :mod:`mjx_attack.sharding`)
+the chunk is jitted with the search state, keys and logs replicated on every
+device; the objective splits its rollouts over them. One compile either way.
 """
 
 from __future__ import annotations
@@ -19,11 +32,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh
 
-from mjx_attack.evaluate import Evaluation
+from mjx_attack import sharding
 from mjx_attack.search.base import SearchMethod, sanitize_fitness
 
-Objective = Callable[[jax.Array, jax.Array], "jax.Array | Evaluation"]  # (key, [B, D]) -> [B]
+# (key, [B, D]) -> fitness [B], or an object with .mean_return [B] (and optionally .diverged [B, ...])
+Objective = Callable[[jax.Array, jax.Array], Any]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,19 +101,48 @@ class SearchResult:
 
 
 def _fitness_and_divergence(result) -> tuple[jax.Array, jax.Array]:
-  """(fitness [B], diverged rollouts per candidate [B])."""
-  if isinstance(result, Evaluation):
-    return result.mean_return, jnp.sum(result.diverged, axis=-1, dtype=jnp.int32)
-  fitness = jnp.asarray(result)
-  return fitness, jnp.zeros(fitness.shape, jnp.int32)
+  """(fitness [B], diverged rollouts per candidate [B]) of an objective's output (see the module docstring)."""
+  fitness = getattr(result, "mean_return", None)
+  if fitness is None:
+    fitness = jnp.asarray(result)
+    return fitness, jnp.zeros(fitness.shape, jnp.int32)
+  fitness = jnp.asarray(fitness)
+  diverged = getattr(result, "diverged", None)
+  if diverged is None:
+    return fitness, jnp.zeros(fitness.shape, jnp.int32)
+  diverged = jnp.asarray(diverged).reshape(fitness.shape + (-1,))  # [B, M]
+  return fitness, jnp.sum(diverged, axis=-1, dtype=jnp.int32)
 
 
-def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk: int):
+def objective_sizes(objective: Objective, rollouts_per_candidate: int | None = None,
+                    steps_per_rollout: int | None = None) -> tuple[int, int]:
+  """(M, T) for counting: the objective's own ``rollouts_per_candidate`` / ``steps_per_rollout``
+  attributes, else the given values, else 1. A given value must agree with the objective's."""
+  sizes = []
+  for name, given in (("rollouts_per_candidate", rollouts_per_candidate), ("steps_per_rollout", steps_per_rollout)):
+    own = getattr(objective, name, None)
+    if given is not None and own is not None and given != own:
+      raise ValueError(f"{name}={given!r} disagrees with the objective's own {name} = {own!r}; pass neither")
+    value = own if own is not None else (given if given is not None else 1)
+    if not isinstance(value, (int, np.integer)) or value < 1:
+      raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    sizes.append(int(value))
+  return sizes[0], sizes[1]
+
+
+def objective_mesh(objective: Objective, mesh: Mesh | None = None) -> Mesh:
+  """``mesh``, else the objective's own (``make_fitness`` sets ``fitness.mesh``), else every device."""
+  return sharding.resolve_mesh(mesh if mesh is not None else getattr(objective, "mesh", None))
+
+
+def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk: int, *, mesh: Mesh | None = None):
   """A jitted ``(state, key, first_generation, generation_limit) -> (state, logs)``.
 
   Runs ``generations_per_chunk`` generations in one ``lax.scan``; generations at
   or past ``generation_limit`` (a traced value) are skipped by ``lax.cond``, so
-  a budget that ends mid-chunk costs no recompilation.
+  a budget that ends mid-chunk costs no recompilation. On a mesh of several
+  devices (default: :func:`objective_mesh`) every input and output is
+  replicated over it; on one device it is a plain ``jax.jit``.
   """
 
   def generation(state, key):
@@ -127,7 +171,10 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
     generations = first_generation + jnp.arange(generations_per_chunk)
     return jax.lax.scan(body, state, generations)
 
-  return jax.jit(chunk)
+  mesh = objective_mesh(objective, mesh)
+  if not sharding.is_sharded(mesh):
+    return jax.jit(chunk)
+  return jax.jit(chunk, in_shardings=sharding.replicated(mesh), out_shardings=sharding.replicated(mesh))
 
 
 def run_search(
@@ -137,33 +184,40 @@ def run_search(
     budget: Budget,
     *,
     generations_per_chunk: int = 10,
-    rollouts_per_candidate: int = 1,
-    steps_per_rollout: int = 1,
+    rollouts_per_candidate: int | None = None,
+    steps_per_rollout: int | None = None,
     initial: dict | None = None,
     on_chunk: Callable[[dict], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    mesh: Mesh | None = None,
 ) -> SearchResult:
   """Minimizes ``objective`` with ``method`` until ``budget`` is spent.
 
   Args:
     method: a :class:`SearchMethod` (random search, DE or FD).
-    objective: ``(key, candidates [B, D]) -> fitness [B]`` or an
-      :class:`~mjx_attack.evaluate.Evaluation` (its NaN means count as +inf).
+    objective: ``(key, candidates [B, D]) -> fitness [B]``, or an object with
+      ``mean_return`` [B] and optionally ``diverged`` (see the module
+      docstring); non-finite fitness counts as +inf.
     key: the run's PRNG key; generation g uses ``fold_in(key, g)``.
     budget: when to stop.
     generations_per_chunk: generations per jitted call (progress granularity).
     rollouts_per_candidate / steps_per_rollout: M and T, to count rollouts and
-      env steps for the budget and the history (1 for a plain function).
+      env steps for the budget and the history. Default: the objective's own
+      attributes of these names, else 1; a value given must agree with them.
     initial: a snapshot from :func:`snapshot` (a resumed run) or None.
     on_chunk: called after every chunk with the current snapshot (progress,
       checkpoints). Library code never prints; the CLI passes a callback.
     should_stop: polled after every chunk; True ends the run early ('interrupted').
+    mesh: the devices the search state is replicated on; default the
+      objective's (``make_fitness(..., mesh=...)``), else every visible device.
+      A resumed snapshot may come from a run on another device count.
 
   Returns:
     A :class:`SearchResult`.
   """
   if not isinstance(generations_per_chunk, int) or generations_per_chunk < 1:
     raise ValueError(f"generations_per_chunk must be an integer >= 1, got {generations_per_chunk!r}")
+  rollouts_per_candidate, steps_per_rollout = objective_sizes(objective, rollouts_per_candidate, steps_per_rollout)
   init_key, run_key = jax.random.split(key)
   per_generation = method.batch_size
   limit = budget.generation_limit(per_generation)
@@ -180,7 +234,9 @@ def run_search(
     state, generation, elapsed = initial["state"], int(initial["generation"]), float(initial["elapsed_s"])
     logs = {name: list(values) for name, values in initial["logs"].items()}
 
-  chunk = make_chunk(method, objective, generations_per_chunk)
+  mesh = objective_mesh(objective, mesh)
+  state, run_key = sharding.replicate((state, run_key), mesh)
+  chunk = make_chunk(method, objective, generations_per_chunk, mesh=mesh)
   compile_start = time.perf_counter()
   compiled = chunk.lower(state, run_key, jnp.int32(generation), jnp.int32(0)).compile()
   compile_seconds = time.perf_counter() - compile_start
@@ -201,7 +257,8 @@ def run_search(
       break
     chunk_limit = generation + generations_per_chunk if limit is None else min(limit, generation + generations_per_chunk)
     start = time.perf_counter()
-    state, chunk_logs = compiled(state, run_key, jnp.int32(generation), jnp.int32(chunk_limit))
+    bounds = sharding.replicate((jnp.int32(generation), jnp.int32(chunk_limit)), mesh)
+    state, chunk_logs = compiled(state, run_key, *bounds)
     chunk_logs = jax.device_get(chunk_logs)
     seconds = time.perf_counter() - start
     done = chunk_limit - generation

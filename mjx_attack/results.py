@@ -1,0 +1,113 @@
+"""The attack result file, ``result.json``: its schema and the function that assembles it.
+
+Written atomically by :func:`mjx_attack.attack.run_attack` (and so by
+``python -m mjx_attack.run``) into the run folder. JSON has no NaN or infinity:
+a non-finite number is written as ``null`` (e.g. the search's best fitness when
+every candidate diverged). Files without ``schema_version`` are version 1 (no
+``physics``, ``video`` or ``policy.algorithm``).
+
+Schema, version 2 (every key; nested dicts indented):
+
+``schema_version``        2
+``status``                'complete', or 'interrupted' (Ctrl-C/SIGTERM: a partial result; ``--resume`` continues)
+``stopped_by``            what ended the search: 'generations', 'count budget', 'seconds', 'interrupted'
+``config``                the run's settings, :class:`mjx_attack.run.RunConfig` as a dict: env, policy,
+                          method, epsilon, population, rollouts (M), horizon (T), generations, seconds, seed,
+                          chunk (generations per jitted call), rescore_rollouts, physics (its name),
+                          crossover_rate, f_low, f_high, de_base (DE; else null), fd_step, fd_learning_rate
+                          (FD; else null), compaction_segment, compaction_levels (null: compaction off),
+                          rollout_chunk (rollouts stepped at once; null: all), video, video_horizon, video_seed
+``seed``                  the run's PRNG seed (= config.seed)
+``physics``               the solver setting the robot was stepped in (:class:`mjx_attack.physics.PhysicsSetting`):
+  ``name``, ``iterations``, ``ls_iterations``, ``tolerance`` (null: the MJCF's), ``euler_damping``, ``description``
+``policy``                the victim:
+  ``path``                its checkpoint folder (null for a policy function)
+  ``algorithm``           'ppo', 'sac' or 'function'
+  ``trained_physics``     the physics setting its metadata says it was trained in (null if it does not say)
+  ``metadata``            ``env``, ``seed``, ``commit`` from its ``metadata.json`` (null where absent)
+``actuators``             actuator names in action order (the MJCF's)
+``best_delta``            {actuator name: δ_i} of the best perturbation found, ‖δ‖∞ ≤ ε (all 0 if none was finite)
+``divergence``            the rule for simulations that blow up:
+  ``rule``                'non-finite fitness counts as +inf'
+  ``diverged_rollouts_in_search``  rollouts that diverged over the whole search
+  ``found_finite_candidate``       whether any candidate scored a finite fitness
+``fitness``               mean cumulative reward over M rollouts (lower: a stronger attack):
+  ``search_best``         the best δ's fitness in the search (null if none was finite)
+  ``rescored_attacked``   the best δ on ``rescore_rollouts`` fresh rollouts the search never saw
+  ``rescored_baseline``   δ = 0 on the same fresh rollouts
+``rescore``               the re-score in full:
+  ``num_rollouts``        its rollouts per candidate
+  ``attacked``, ``baseline``  :func:`mjx_attack.evaluate.summarize` of each: mean_return, std_return,
+                          fall_rate, mean_time_to_fall_steps (null if none fell), mean_episode_length,
+                          mean_forward_speed_m_per_s (null if the env reports no x_velocity),
+                          num_diverged, reward_terms {term: mean sum}, returns [M], lengths [M]
+``history``               per generation (lists of equal length G): generation, best_fitness (best so far),
+                          generation_best, num_diverged, evaluations, rollouts, env_steps (cumulative),
+                          elapsed_s (search seconds)
+``final_population``      [NP, N_a] DE's last population ([0, N_a] for random search and FD)
+``timing``                ``compile_s``, ``search_s`` (after compilation; a resumed run's total), ``total_s``
+                          (this process: search, re-score and writing)
+``video``                 null unless ``--video``; then what :func:`mjx_attack.video.write_attack_video`
+                          returns (path, format, frames, fps, size, steps_per_frame, horizon, env, physics,
+                          seed, delta, fall_step, fall_torso_height_m, diverged_step, gl_backend, fallback),
+                          or {``error``: why it failed} or {``skipped``: why it was not made}
+``versions``, ``device``, ``commit``, ``host``, ``created``   provenance (:func:`mjx_attack.provenance.provenance`)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mjx_attack import provenance
+
+SCHEMA_VERSION = 2
+TOP_LEVEL_KEYS = ("schema_version", "status", "stopped_by", "config", "seed", "physics", "policy", "actuators",
+                  "best_delta", "divergence", "fitness", "rescore", "history", "final_population", "timing", "video",
+                  "versions", "device", "commit", "host", "created")
+
+
+def attack_result(config, physics, victim, names: tuple[str, ...], search, attacked: dict, baseline: dict,
+                  total_seconds: float) -> dict:
+  """The ``result.json`` payload (see the module docstring), ``video`` still null.
+
+  Args:
+    config: the :class:`mjx_attack.run.RunConfig`.
+    physics: the env's :class:`~mjx_attack.physics.PhysicsSetting`.
+    victim: the :class:`~mjx_attack.policies.LoadedPolicy`.
+    names: actuator names [N_a].
+    search: the :class:`~mjx_attack.search.SearchResult`.
+    attacked, baseline: :func:`~mjx_attack.evaluate.summarize` of the re-score.
+    total_seconds: wall time of the job so far.
+  """
+  metadata = victim.metadata
+  trained = metadata.get("policy_physics", metadata.get("physics"))
+  return {
+      "schema_version": SCHEMA_VERSION,
+      "status": "interrupted" if search.stopped_by == "interrupted" else "complete",
+      "stopped_by": search.stopped_by,
+      "config": dataclasses.asdict(config),
+      "seed": config.seed,
+      "physics": physics.to_json(),
+      "policy": {"path": victim.path, "algorithm": victim.algorithm, "trained_physics": trained,
+                 "metadata": {k: metadata.get(k) for k in ("env", "seed", "commit")}},
+      "actuators": list(names),
+      "best_delta": dict(zip(names, np.asarray(search.best_params).tolist())),
+      "divergence": {  # the rule: a candidate with any diverged rollout scores NaN and is never selected
+          "rule": "non-finite fitness counts as +inf",
+          "diverged_rollouts_in_search": int(np.sum(search.history["num_diverged"])),
+          "found_finite_candidate": bool(np.isfinite(search.best_fitness)),
+      },
+      "fitness": {
+          "search_best": search.best_fitness,
+          "rescored_attacked": attacked["mean_return"],
+          "rescored_baseline": baseline["mean_return"],
+      },
+      "rescore": {"num_rollouts": config.rescore_rollouts, "attacked": attacked, "baseline": baseline},
+      "history": search.history,
+      "final_population": np.asarray(getattr(search.state, "population", np.zeros((0, len(names))))),
+      "timing": {"compile_s": search.compile_seconds, "search_s": search.search_seconds, "total_s": total_seconds},
+      "video": None,
+      **provenance.provenance(),
+  }
