@@ -19,6 +19,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -139,16 +140,33 @@ class ScoringConfig:
   horizon: int = 1000
 
 
+@dataclasses.dataclass(frozen=True)
+class Defense:
+  """A change to the env PPO trains on, e.g. randomized torque gains (:mod:`mjx_attack.harden`).
+
+  Attributes:
+    wrap: a phase's env -> the env ``ppo.train`` gets (its training and its own
+      evaluations run on it). Checkpoint selection and the quality scores stay
+      on the plain env at δ = 0. Candidates are only checkpoints trained under
+      the defense: the restored step-0 params of ``init_from`` are not one.
+    description: JSON-able; stored as ``metadata.json``'s ``defense``.
+  """
+
+  wrap: Callable  # brax Env -> brax Env
+  description: dict
+
+
 def default_recipe(env_name: str, seed: int = 0) -> Recipe:
   return Recipe(env=env_name, seed=seed, ppo=PPO_CONFIGS[env_name])
 
 
 def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *,
-          candidates_dir: Path | None = None, log=lambda line: None) -> dict:
+          candidates_dir: Path | None = None, log=lambda line: None, defense: Defense | None = None) -> dict:
   """Trains, chooses a checkpoint, scores and saves one policy into ``out``; returns its metadata.
 
   Nothing is written to ``out`` until everything is done (a ``.partial`` folder is renamed).
   ``candidates_dir``, if given, also receives every candidate checkpoint as it comes.
+  ``defense``, if given, wraps the env PPO trains on (see :class:`Defense`).
   """
   from brax.training.acme import running_statistics
   from brax.training.agents.ppo import checkpoint as ppo_checkpoint
@@ -176,14 +194,16 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
           f"{reward:9.1f}  {elapsed:7.1f} s")
 
     def keep(step, make_policy, params):
-      if not keep_candidates or (int(step) == 0 and restore is None):  # never the untrained network
+      # never the untrained network; under a defense never the restored, undefended one either
+      if not keep_candidates or (int(step) == 0 and (restore is None or defense is not None)):
         return
       candidates.append((step_offset + int(step), jax.device_get(params)))
       if candidates_dir is not None:  # at once: a run killed later still leaves its candidates;
         # normalizer and policy only: all a victim needs (the value net is 10x larger)
         ppo_checkpoint.save(candidates_dir, candidates[-1][0], candidates[-1][1][:2], network_config)
 
-    _, params, _ = ppo.train(environment=env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
+    ppo_env = env if defense is None else defense.wrap(env)
+    _, params, _ = ppo.train(environment=ppo_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
                              restore_params=restore, **dataclasses.asdict(phase_config))
     return params
 
@@ -228,6 +248,7 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
       "train_env_steps_per_s": total_steps / wall_clock,
       "train_env_steps_per_s_after_first_eval": _steady_rate([e for e in evaluations if e["phase"] == recipe.physics]),
       "evaluations": evaluations,
+      **({"defense": defense.description} if defense is not None else {}),
       **provenance.provenance(),
   }
   provenance.write_json(staging / "metadata.json", metadata)

@@ -1,0 +1,117 @@
+"""What a hardening run does and at what sizes: the 'gpu' and 'cpu' presets as one frozen plan.
+
+GPU sizes are chosen so that every unit (a PPO run, an attack, a piece of the
+fresh attack) fits one piece of at most ~9 minutes of H100 time; see
+:mod:`mjx_attack.harden.pacing` for how pieces end and resume.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjx_attack import provenance
+from mjx_attack.harden.adversarial import AdversarialConfig
+from mjx_attack.harden.attacks import AttackConfig
+from mjx_attack.harden.defenses import TrainingConfig
+from mjx_attack.harden.robustness import RobustnessConfig, robustness_preset
+from mjx_attack.perturb import validate_epsilon
+from mjx_attack.search import PAPER_POPULATION_SIZE
+from mjx_attack.train import PPO_CONFIGS, PPOConfig, ScoringConfig
+
+SCALES = ("gpu", "cpu")
+STARTS = ("shipped", "scratch")
+DEFENSES = ("random", "adversarial")
+
+# PPO env steps on a GPU: (randomized gains from the shipped policy, from scratch, one adversarial round).
+# Ant's shipped recipe ran 50M steps in 186 s on an H100 (policies/ant/seed0/metadata.json).
+GPU_STEPS = {"ant": (30_000_000, 50_000_000, 10_000_000), "humanoid": (10_000_000, 30_000_000, 5_000_000)}
+TINY_PPO = PPOConfig(num_timesteps=400, num_envs=8, batch_size=8, unroll_length=5, num_minibatches=2,
+                     num_updates_per_batch=1, reward_scaling=10.0, entropy_cost=1e-2, episode_length=50, num_evals=3)
+TINY_SCORING = ScoringConfig(rollouts_per_batch=4, selection_batches=1, fresh_batches=2, horizon=20)
+# Seconds a unit is assumed to take before one has been timed (H100 guesses; see the README's GPU plan).
+GPU_ESTIMATES_S = {"train": 330.0, "attack": 150.0, "sweep": 240.0, "rescore": 90.0, "mujoco": 120.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class HardenPlan:
+  """A whole hardening run.
+
+  Attributes:
+    env: the robot.
+    epsilon: ε of both defenses (training) and of the in-loop attacks.
+    start: 'shipped' (both defenses continue from ``policy``) or 'scratch'
+      (randomized gains train a new network; adversarial rounds start from it).
+    policy: the original policy (shipped name or folder): the reference of the evaluation.
+    defenses: which of 'random' (randomized gains) and 'adversarial' to train.
+    random_gains: defense 1's PPO run.
+    adversarial: defense 2's rounds.
+    robustness: the fresh evaluation.
+    unit_estimates_s: kind -> seconds a unit is assumed to take (pacing).
+    seed: PPO seed of defense 1 (defense 2's rounds: see AdversarialConfig.seed).
+  """
+
+  env: str
+  epsilon: float
+  start: str
+  policy: str
+  defenses: tuple[str, ...]
+  random_gains: TrainingConfig
+  adversarial: AdversarialConfig
+  robustness: RobustnessConfig
+  unit_estimates_s: dict
+  seed: int = 0
+
+  def __post_init__(self):
+    validate_epsilon(self.epsilon)
+    if self.start not in STARTS:
+      raise ValueError(f"start must be one of {', '.join(STARTS)}, got {self.start!r}")
+    if not self.defenses or any(d not in DEFENSES for d in self.defenses):
+      raise ValueError(f"defenses must be one or more of {', '.join(DEFENSES)}, got {self.defenses!r}")
+    if self.start == "scratch" and "random" not in self.defenses:
+      raise ValueError("a run from scratch trains the randomized-gains policy first (adversarial rounds start "
+                       "from it): keep 'random' in the defenses")
+
+  def to_json(self) -> dict:
+    return provenance.to_jsonable(dataclasses.asdict(self))
+
+
+def make_plan(scale: str, env_name: str, epsilon: float, *, start: str = "shipped", policy: str | None = None,
+              defenses: tuple[str, ...] = DEFENSES, max_rounds: int | None = None,
+              eval_generations: int | None = None, eval_chunk_size: int | None = None, seed: int = 0) -> HardenPlan:
+  """The plan of preset ``scale`` ('gpu' or 'cpu') for ``env_name`` at ``epsilon``.
+
+  'gpu': Brax's PPO settings of the robot, continued for 30M (Ant) steps under
+  randomized gains (50M from scratch), adversarial rounds of DE (NP as the paper,
+  M = 16, T = 1000, 12 generations) then 10M PPO steps, at most 4 rounds, and
+  the paper-sized fresh attack. 'cpu': toy sizes (PPO with 8 envs and a few
+  hundred steps, DE NP 4, M 2, T 5) that run every step of the pipeline.
+  ``max_rounds``, ``eval_generations`` (the fresh attack's budget) and ``eval_chunk_size`` (its
+  rollouts stepped at once: device memory) override the preset's.
+  """
+  if scale not in SCALES:
+    raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(SCALES)}")
+  if env_name not in PPO_CONFIGS:
+    raise ValueError(f"unknown env {env_name!r}; choose one of {', '.join(PPO_CONFIGS)}")
+  if scale == "gpu":
+    from_shipped, from_scratch, per_round = GPU_STEPS[env_name]
+    base = PPO_CONFIGS[env_name]
+    gains_ppo = (dataclasses.replace(base, num_timesteps=from_shipped, num_evals=6) if start == "shipped"
+                 else dataclasses.replace(base, num_timesteps=from_scratch))
+    round_ppo = dataclasses.replace(base, num_timesteps=per_round, num_evals=3)
+    scoring = ScoringConfig()
+    attack = AttackConfig(population=PAPER_POPULATION_SIZE[env_name], rollouts=16, horizon=1000, generations=12,
+                          rescore_rollouts=250, chunk=4)
+    rounds, robustness, estimates = 4, robustness_preset("paper", env_name), GPU_ESTIMATES_S
+  else:
+    gains_ppo = round_ppo = TINY_PPO
+    scoring = TINY_SCORING
+    attack = AttackConfig(population=4, rollouts=2, horizon=5, generations=2, rescore_rollouts=2, chunk=1)
+    rounds, robustness, estimates = 2, robustness_preset("cpu", env_name), {}
+  changes = {k: v for k, v in (("generations", eval_generations), ("chunk_size", eval_chunk_size)) if v is not None}
+  if changes:
+    robustness = dataclasses.replace(robustness, attack=dataclasses.replace(robustness.attack, **changes))
+  adversarial = AdversarialConfig(epsilon=epsilon, max_rounds=max_rounds or rounds,
+                                  training=TrainingConfig(round_ppo, scoring), attack=attack, seed=seed)
+  return HardenPlan(env=env_name, epsilon=epsilon, start=start, policy=policy or env_name, defenses=tuple(defenses),
+                    random_gains=TrainingConfig(gains_ppo, scoring), adversarial=adversarial, robustness=robustness,
+                    unit_estimates_s=dict(estimates), seed=seed)

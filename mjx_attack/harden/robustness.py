@@ -1,0 +1,275 @@
+"""Evaluation that cannot flatter a defense: a fresh attack on every policy, scored on fresh rollouts.
+
+For each policy (the original one and every hardened one):
+
+1. **Fresh attack.** DE at every ε of the sweep (0.1, …, 0.5) as lanes of one
+   search, from a key no training round used (its own stream), the same key
+   for every policy: the same attack on the original and the hardened ones.
+2. **Re-score** on rollouts none of the searches saw: δ = 0 (return and speed,
+   the price of robustness), the policy's own best δ at each ε, and the
+   original policy's best δ at each ε transferred to it.
+3. **Converged physics**: unattacked quality in MuJoCo C with the converged
+   solve (:func:`mjx_attack.quality.score_in_mujoco`), where a gait that leans
+   on MJX's unconverged constraint solve falls.
+
+Each step of each policy is a unit of work whose result is kept in the work
+folder; a call with an unfinished folder continues (a paused search from its
+checkpoint), so the paper-sized attack runs in pieces of GPU time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mjx_attack import provenance, quality
+from mjx_attack.envs import make_env
+from mjx_attack.harden.attacks import AttackConfig, attack_sweep, rescore, retained_fraction
+from mjx_attack.harden.pacing import Pacer
+from mjx_attack.perturb import validate_epsilon
+from mjx_attack.physics import DEFAULT_PHYSICS
+from mjx_attack.policies import load_policy, resolve_policy_path
+from mjx_attack.search import PAPER_POPULATION_SIZE
+
+EPSILONS = (0.1, 0.2, 0.3, 0.4, 0.5)
+EVAL_STREAM = 0xE7A1  # the fresh attack's key: fold_in(PRNGKey(seed), EVAL_STREAM)
+EVAL_RESCORE_STREAM = 0xE7A2  # the fresh re-score rollouts
+CONFIG_FILE = "evaluation.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustnessConfig:
+  """Sizes and goal of the evaluation.
+
+  Attributes:
+    attack: the fresh DE attack (NP, M, T, generations) and the re-score's rollouts.
+    epsilons: the attack strengths, one search lane each.
+    seed: the evaluation's seed (its streams are apart from every training stream).
+    goal_epsilon / goal_retained / goal_max_return_drop: the goal: at ε the
+      hardened policy keeps ≥ ``goal_retained`` of its unattacked return under
+      the fresh attack, and its unattacked return is at most
+      ``goal_max_return_drop`` below the original's.
+    mujoco_episodes / mujoco_horizon / mujoco_workers: the MuJoCo C scoring
+      under converged physics (0 episodes skips it).
+    physics: the MJX physics of attack and re-score (the policies' training physics).
+  """
+
+  attack: AttackConfig
+  epsilons: tuple[float, ...] = EPSILONS
+  seed: int = 2027
+  goal_epsilon: float = 0.3
+  goal_retained: float = 0.8
+  goal_max_return_drop: float = 0.10
+  mujoco_episodes: int = 100
+  mujoco_horizon: int = 1000
+  mujoco_workers: int = 1
+  physics: str = DEFAULT_PHYSICS
+
+  def __post_init__(self):
+    epsilons = tuple(validate_epsilon(e) for e in self.epsilons)
+    if not epsilons or any(e <= 0 for e in epsilons):
+      raise ValueError(f"epsilons must be one or more numbers > 0, got {self.epsilons!r}")
+    if validate_epsilon(self.goal_epsilon) not in epsilons:
+      raise ValueError(f"goal_epsilon {self.goal_epsilon} must be one of the epsilons {epsilons}")
+    if self.mujoco_episodes < 0 or self.mujoco_horizon < 1 or self.mujoco_workers < 1:
+      raise ValueError("mujoco_episodes must be >= 0, mujoco_horizon and mujoco_workers >= 1")
+
+  def to_json(self) -> dict:
+    return provenance.to_jsonable(dataclasses.asdict(self))
+
+
+def robustness_preset(name: str, env_name: str) -> RobustnessConfig:
+  """'paper': the paper's DE at full size (NP 120 Ant / 255 Humanoid, M = 100, T = 1000, 30
+  generations, 1000 fresh rollouts; a GPU); 'cpu': toy sizes that run the whole path."""
+  if name == "paper":
+    attack = AttackConfig(population=PAPER_POPULATION_SIZE[env_name], rollouts=100, horizon=1000, generations=30,
+                          rescore_rollouts=1000, chunk=1)
+    return RobustnessConfig(attack, mujoco_episodes=100, mujoco_workers=8)
+  if name == "cpu":
+    return RobustnessConfig(AttackConfig(population=4, rollouts=2, horizon=20, generations=2, rescore_rollouts=4,
+                                         chunk=1), mujoco_episodes=2, mujoco_horizon=20)
+  raise ValueError(f"unknown robustness preset {name!r}; choose 'paper' or 'cpu'")
+
+
+def _check_work_dir(work_dir: Path, identity: dict) -> None:
+  path = work_dir / CONFIG_FILE
+  if path.is_file():
+    saved = json.loads(path.read_text())
+    if {k: saved.get(k) for k in identity} != identity:
+      raise ValueError(f"{work_dir} holds an evaluation with another config or policies; use a new folder")
+  else:
+    work_dir.mkdir(parents=True, exist_ok=True)
+    provenance.write_json(path, identity)
+
+
+def evaluate_robustness(env_name: str, policies: Mapping[str, str | Path], config: RobustnessConfig,
+                        work_dir: Path, *, reference: str = "original", pacer: Pacer | None = None,
+                        log: Callable[[str], None] = lambda line: None) -> dict:
+  """Attacks, re-scores and MuJoCo-scores every policy; returns the robustness result.
+
+  Args:
+    env_name: the robot.
+    policies: label -> policy (shipped name or checkpoint folder); ``reference``
+      is the original policy, the others are compared with it.
+    config: sizes and goal.
+    work_dir: where each unit's result (and a paused search's checkpoint) is kept.
+    pacer: decides which units this call may start (default: all).
+    log: progress lines.
+
+  Returns:
+    ``{"status": "paused", ...}`` if the pacer ended the call first (call again
+    with the same arguments), else the result (see :func:`assemble`).
+  """
+  if reference not in policies:
+    raise ValueError(f"the reference policy {reference!r} must be one of the policies {list(policies)}")
+  policies = {label: str(path) for label, path in policies.items()}
+  _check_work_dir(work_dir, {"env": env_name, "policies": policies, "reference": reference,
+                             "config": config.to_json()})
+  pacer = pacer or Pacer()
+  env = make_env(env_name, physics=config.physics)
+  attack_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_STREAM)
+  rescore_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_RESCORE_STREAM)
+  order = [reference] + [label for label in policies if label != reference]
+
+  def sweep(label):
+    outcome = attack_sweep(attack_key, env, load_policy(policies[label], env).policy, config.epsilons,
+                           config.attack, checkpoint_dir=work_dir / label / "checkpoint",
+                           identity={"policy": policies[label], "seed": config.seed},
+                           should_stop=pacer.search_should_stop())
+    return outcome.to_json() if outcome.complete else None
+
+  def rescored(label):
+    own = np.asarray(_read(work_dir / label / "sweep.json")["best_delta"])
+    transferred = np.asarray(_read(work_dir / reference / "sweep.json")["best_delta"])
+    deltas = np.concatenate([np.zeros((1, env.action_size)), own, transferred])
+    summaries = rescore(rescore_key, env, load_policy(policies[label], env).policy, deltas,
+                        num_rollouts=config.attack.rescore_rollouts, horizon=config.attack.horizon,
+                        chunk_size=config.attack.chunk_size)
+    count = len(config.epsilons)
+    return {"unattacked": summaries[0], "attacked": summaries[1:1 + count], "transferred": summaries[1 + count:]}
+
+  def mujoco(label):
+    if config.mujoco_episodes == 0:
+      return {"skipped": True}
+    return quality.score_in_mujoco(env_name, str(resolve_policy_path(policies[label])), "converged",
+                                   episodes=config.mujoco_episodes, horizon=config.mujoco_horizon,
+                                   workers=config.mujoco_workers)
+
+  for kind, unit in (("sweep", sweep), ("rescore", rescored), ("mujoco", mujoco)):
+    for label in order:
+      path = work_dir / label / f"{kind}.json"
+      if path.is_file():
+        continue
+      if not pacer.may_start(kind):
+        return {"status": "paused", "next": f"{kind} {label}"}
+      with pacer.unit(kind):
+        result = unit(label)
+      if result is None:
+        return {"status": "paused", "next": f"{kind} {label} (search checkpointed)"}
+      path.parent.mkdir(parents=True, exist_ok=True)
+      provenance.write_json(path, {**result, **provenance.provenance()})
+      log(f"[robustness] {kind} {label} done")
+
+  parts = {label: {kind: _read(work_dir / label / f"{kind}.json") for kind in ("sweep", "rescore", "mujoco")}
+           for label in order}
+  metadata = {label: _metadata(policies[label]) for label in order}
+  return assemble(env_name, policies, parts, metadata, config, reference)
+
+
+def _read(path: Path) -> dict:
+  return json.loads(path.read_text())
+
+
+def _metadata(policy: str) -> dict:
+  path = resolve_policy_path(policy) / "metadata.json"
+  return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def assemble(env_name: str, policies: Mapping[str, str], parts: Mapping[str, dict], metadata: Mapping[str, dict],
+             config: RobustnessConfig, reference: str) -> dict:
+  """The robustness result from each policy's units.
+
+  Args:
+    parts: label -> {"sweep": attack_sweep's JSON, "rescore": {unattacked, attacked [K], transferred [K]},
+      "mujoco": score_in_mujoco's dict}.
+    metadata: label -> the policy's metadata.json (its defense and training curve are kept).
+
+  Returns:
+    A JSON-able dict: per policy the unattacked score, the fresh attack and the
+    transferred δ at each ε (each with ``retained_fraction``), the price of
+    robustness against the reference, the MuJoCo C converged score, and the goal verdict.
+  """
+  epsilons = [float(e) for e in config.epsilons]
+  reference_unattacked = parts[reference]["rescore"]["unattacked"]
+  results = {}
+  for label, part in parts.items():
+    unattacked = part["rescore"]["unattacked"]
+
+    def per_epsilon(summaries, in_search=None):
+      out = {}
+      for k, (eps, s) in enumerate(zip(epsilons, summaries)):
+        entry = {**s, "retained_fraction": retained_fraction(_num(s["mean_return"]), _num(unattacked["mean_return"]))}
+        if in_search is not None:
+          entry["in_search_fitness"] = in_search[k]
+          entry["best_delta"] = part["sweep"]["best_delta"][k]
+        out[f"{eps:g}"] = entry
+      return out
+
+    results[label] = {
+        "path": policies[label],
+        "defense": metadata[label].get("defense"),
+        "adversarial": metadata[label].get("adversarial"),
+        "training_evaluations": metadata[label].get("evaluations", []),
+        "unattacked": unattacked,
+        "attacked": per_epsilon(part["rescore"]["attacked"], part["sweep"]["in_search_fitness"]),
+        "transferred_from_reference": per_epsilon(part["rescore"]["transferred"]),
+        "price_of_robustness": _price(unattacked, reference_unattacked),
+        "mujoco_c_converged": part["mujoco"],
+        "search": {k: part["sweep"][k] for k in ("history", "compile_s", "search_s")},
+    }
+    results[label]["goal"] = _goal(results[label], config)
+  return {
+      "env": env_name,
+      "epsilons": epsilons,
+      "reference": reference,
+      "config": config.to_json(),
+      "streams": {"attack": EVAL_STREAM, "rescore": EVAL_RESCORE_STREAM},
+      "protocol": ("a fresh DE attack (its own key, the same for every policy) at every ε as lanes of one search; "
+                   "every δ re-scored on fresh rollouts with common random numbers; the reference's best δ "
+                   "transferred; unattacked quality also in MuJoCo C under converged physics"),
+      "policies": results,
+      **provenance.provenance(),
+  }
+
+
+def _num(value) -> float:
+  return float("nan") if value is None else float(value)
+
+
+def _price(unattacked: dict, reference: dict) -> dict:
+  """Unattacked return and speed against the reference policy's (the price of robustness)."""
+  def drop(key):
+    ours, theirs = _num(unattacked[key]), _num(reference[key])
+    return None if not theirs > 0 else float(1 - ours / theirs)
+  return {"return_drop_fraction": drop("mean_return"), "speed_drop_fraction": drop("mean_forward_speed_m_per_s"),
+          "reference_return": reference["mean_return"],
+          "reference_speed_m_per_s": reference["mean_forward_speed_m_per_s"]}
+
+
+def _goal(result: dict, config: RobustnessConfig) -> dict:
+  retained = result["attacked"][f"{config.goal_epsilon:g}"]["retained_fraction"]
+  drop = result["price_of_robustness"]["return_drop_fraction"]
+  return {
+      "epsilon": config.goal_epsilon,
+      "retained_fraction": retained,
+      "required_retained": config.goal_retained,
+      "return_drop_fraction": drop,
+      "allowed_return_drop": config.goal_max_return_drop,
+      "met": bool(retained is not None and retained >= config.goal_retained and drop is not None
+                  and drop <= config.goal_max_return_drop),
+  }
