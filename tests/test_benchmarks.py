@@ -65,3 +65,32 @@ def test_scaling_quick(tmp_path):
   for r in result["results"]:
     assert r["env_steps"] == r["rollouts"] * result["T"]
     assert r["env_steps_per_s"] == pytest.approx(r["env_steps"] / r["median_s"])
+
+
+def test_search_race_quick(tmp_path):
+  from benchmarks import search_race
+
+  # target 2 × unattacked: at T = 20 nothing falls, so only a loose target is reached (exercises the ratios)
+  search_race.main(["--quick", "--target", "2", "--out", str(tmp_path)])
+  result = _load(tmp_path / "search_race_quick.json")
+  assert (tmp_path / "search_race_quick.png").stat().st_size > 0
+  held_out = result["held_out"]
+  assert held_out["rollouts"] == result["config"]["held_out"] and held_out["candidates"] == len(held_out["deltas"])
+  assert held_out["returns"][0] == held_out["unattacked_return"] and not any(held_out["deltas"][0])
+  contestants = result["contestants"]
+  assert list(contestants) == list(search_race.CONTESTANTS)
+  for name, contestant in contestants.items():
+    assert contestant["config"] == result["config"], name
+    curve = contestant["curve"]
+    assert curve, name
+    seconds = [point["seconds"] for point in curve]
+    assert seconds == sorted(seconds) and seconds[0] > 0, name
+    for point in curve:
+      assert 0 < point["search_seconds"] <= point["seconds"], name
+      # Every contestant's δ was scored in the one held-out batch (same rollouts for all).
+      assert point["best_delta"] == pytest.approx(held_out["deltas"][point["held_out_index"]], abs=1e-6)
+      assert point["held_out_return"] == held_out["returns"][point["held_out_index"]]
+    assert contestant["time_to_target"]["seconds"] == seconds[0], name
+  engine, one_core = contestants["engine"]["curve"], contestants["one_core"]["curve"]
+  assert [p["best_delta"] for p in one_core] == [p["best_delta"] for p in engine]  # extrapolated, not searched
+  assert contestants["engine_compacted"]["setup_s"] > 0 and contestants["evosax"]["setup_s"] > 0
