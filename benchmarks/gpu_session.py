@@ -39,6 +39,10 @@ def _train(*args: str) -> tuple[str, ...]:
   return (PY, "-m", "mjx_attack.train", *args)
 
 
+def _bench(name: str, *args: str) -> tuple[str, ...]:
+  return (PY, "-m", f"benchmarks.{name}", *args, "--out", "{state}/bench")
+
+
 def _ant_victim(seed: int) -> tuple[str, ...]:
   """The Ant victim recipe: Brax physics with γ = 0.99, then a 10M-step fine-tune in ``newton4``."""
   return _train("--env", "ant", "--seed", str(seed), "--discounting", "0.99", "--finetune-physics", "newton4",
@@ -51,6 +55,24 @@ PLANS: dict[str, list[Stage]] = {
     "victims-ant": [
         Stage("ant-seeds", tuple(_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=480),
         Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=150),
+    ],
+    # Session 5: the Humanoid's other two seeds (the default recipe), side by side.
+    "victims-humanoid": [
+        Stage("humanoid-seeds", tuple(_train("--env", "humanoid", "--seed", str(seed),
+                                             "--out", f"{{state}}/humanoid-seed{seed}",
+                                             "--candidates-dir", f"{{state}}/cand-humanoid-seed{seed}")
+                                      for seed in (1, 2)), estimate_s=500),
+    ],
+    # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).
+    "bench": [
+        Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
+        Stage("generation", (_bench("generation"),), estimate_s=150),
+        Stage("compaction", (_bench("compaction"),), estimate_s=120),
+        Stage("scaling", (_bench("scaling", "--horizon", "250"),), estimate_s=150),
+    ],
+    # Session 5: the search race (GPU contestants, and MuJoCo C on the GPU machine's cores).
+    "race": [
+        Stage("race", (_bench("search_race", "--seconds", "120"),), estimate_s=520),
     ],
 }
 
