@@ -1,5 +1,7 @@
-"""The shipped policy loads and walks; bad checkpoints give clear errors."""
+"""The shipped policies load by name, carry their metadata and meet their quality targets; they walk;
+bad checkpoints give clear errors."""
 
+import json
 import shutil
 
 import jax
@@ -9,7 +11,48 @@ import pytest
 
 from benchmarks import cpu_baseline
 from mjx_attack.envs import make_env
-from mjx_attack.policies import load_policy
+from mjx_attack.policies import load_policy, resolve_policy_path, shipped_policy_names
+from mjx_attack.train import SPEED_FLOORS
+
+# Issue "Victims worth attacking": reach T in >= 95 % of fresh unattacked episodes in the training physics,
+# >= 90 % in MuJoCo C with a converged solve; the speed floor that checkpoint selection used.
+TRAINING_PHYSICS_TARGET, CONVERGED_TARGET = 0.95, 0.90
+FRESH_ROLLOUTS = 1000
+
+
+def test_every_shipped_policy_loads_by_name_with_its_metadata():
+  names = shipped_policy_names()
+  assert {"ant/seed0", "humanoid/seed0"} <= set(names), names
+  assert resolve_policy_path("ant") == resolve_policy_path("ant/seed0")
+  for name in names:
+    env_name, seed = name.split("/")
+    victim = load_policy(name)  # no env: checks the checkpoint alone, no MJX compile
+    metadata = victim.metadata
+    assert metadata["env"] == env_name and metadata["seed"] == int(seed.removeprefix("seed")), name
+    assert metadata["device"]["backend"] and metadata["versions"]["brax"] and metadata["commit"], name
+    assert metadata["train_wall_clock_s"] > 0 and metadata["ppo_config"]["num_timesteps"] > 0, name
+    assert metadata.get("policy_physics", metadata.get("physics", "brax")) in ("brax", "newton4", "converged"), name
+    assert (resolve_policy_path(name) / "quality.json").is_file(), name
+
+
+def _quality(name: str) -> dict:
+  return json.loads((resolve_policy_path(name) / "quality.json").read_text())
+
+
+@pytest.mark.parametrize("name", shipped_policy_names())
+def test_shipped_policy_meets_its_targets_on_fresh_rollouts(name):
+  quality = _quality(name)
+  if "training_physics" not in quality or "converged" not in quality.get("mujoco_c", {}):
+    pytest.skip(f"{name}: quality.json predates fresh and converged scoring (100 rollouts only); retrain pending")
+  env_name = name.split("/")[0]
+  training, converged = quality["training_physics"], quality["mujoco_c"]["converged"]
+  assert training["num_rollouts"] >= FRESH_ROLLOUTS and converged["num_rollouts"] >= FRESH_ROLLOUTS
+  assert training["fraction_reaching_horizon"] >= TRAINING_PHYSICS_TARGET, training
+  assert converged["fraction_reaching_horizon"] >= CONVERGED_TARGET, converged
+  for score in (training, converged):
+    assert score["mean_forward_speed_m_per_s"] >= SPEED_FLOORS[env_name], score
+    low, high = score["fraction_reaching_horizon_wilson95"]
+    assert low <= score["fraction_reaching_horizon"] <= high
 
 
 def test_shipped_ant_policy_loads_and_walks(ant_env):
