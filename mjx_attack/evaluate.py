@@ -60,6 +60,12 @@ class Evaluation:
     """[P, M] True where the robot stood through all T steps (neither fell nor diverged)."""
     return ~self.fell & ~self.diverged
 
+  @property
+  def living_fraction(self) -> jax.Array:
+    """[P] share of each candidate's M×T stepped env steps in which its robot still stood (the
+    physics a perfect compaction keeps; the search history averages it per generation)."""
+    return jnp.mean(self.lengths, axis=1) / self.horizon
+
 
 def check_policy(env: Env, policy: Policy) -> None:
   """Raises ValueError if ``policy`` does not map env observations to env actions."""
@@ -241,7 +247,9 @@ def make_fitness(
   Checks the policy against the env once, here, so a mismatched action size is
   a clear error before anything is compiled. ``mesh`` (default: every visible
   device) is fixed here and kept as ``fitness.mesh``, which
-  :func:`mjx_attack.search.run_search` uses for the search state.
+  :func:`mjx_attack.search.run_search` uses for the search state, as it uses
+  ``fitness.rollouts_per_candidate`` (M) and ``fitness.steps_per_rollout`` (T)
+  to count rollouts and env steps.
   """
   _validate_sizes(num_rollouts, horizon, chunk_size)
   check_policy(env, policy)
@@ -255,6 +263,7 @@ def make_fitness(
     )
 
   fitness.mesh = mesh  # run_search places the search state on the same devices
+  fitness.rollouts_per_candidate, fitness.steps_per_rollout = num_rollouts, horizon
   return fitness
 
 

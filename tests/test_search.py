@@ -1,4 +1,7 @@
-"""The three searches on analytic objectives (no physics): optimum, scipy, gradients, box, keys."""
+"""The three searches on analytic objectives (no physics): optimum, scipy, gradients, box, keys;
+the driver's history (living fraction) and its choice of objective per chunk."""
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +12,7 @@ import scipy.optimize
 from mjx_attack.search import (BestSoFar, Budget, DEConfig, FDConfig, RandomSearchConfig, make_de, make_fd,
                                make_method, make_random_search, make_sweep, run_search)
 from mjx_attack.search.de import BASES
+from mjx_attack.search.driver import ObjectiveChoice
 
 TARGET = jnp.array([0.3, -0.2, 0.1, 0.45])
 
@@ -226,3 +230,114 @@ def test_typed_keys_give_the_same_search_as_legacy_keys_with_the_same_bits(name)
   assert typed_kinds == {True} and legacy_kinds == {False}  # the driver passes the key type on
   np.testing.assert_array_equal(typed.best_params, legacy.best_params)
   np.testing.assert_array_equal(typed.history["best_fitness"], legacy.history["best_fitness"])
+
+
+class Scores(NamedTuple):
+  """An objective's output with a living fraction, as the evaluator's Evaluation has."""
+
+  mean_return: jax.Array
+  living_fraction: jax.Array
+
+
+def living_sphere(key, x):
+  """Sphere; the "robot" stands a share 1 − |x₀| of its steps, so stronger candidates fall sooner."""
+  del key
+  return Scores(jnp.sum(x**2, axis=1), 1.0 - jnp.abs(x[:, 0]))
+
+
+def test_history_records_the_living_fraction_of_every_generation():
+  # The reference: the driver's generation loop in plain Python (keys fold_in(run key, g)).
+  method = make_sweep(lambda eps: make_random_search(3, RandomSearchConfig(eps, 4)), [0.2, 0.8])
+  key = jax.random.PRNGKey(5)
+  result = run_search(method, living_sphere, key, Budget(max_generations=5), generations_per_chunk=2)
+  init_key, run_key = jax.random.split(key)
+  state, expected = method.init(init_key), []
+  for g in range(5):
+    ask_key, eval_key = jax.random.split(jax.random.fold_in(run_key, g))
+    candidates, state = method.ask(ask_key, state)
+    scores = living_sphere(eval_key, candidates)
+    state = method.tell(state, candidates, scores.mean_return)
+    expected.append(np.mean(np.reshape(scores.living_fraction, (2, -1)), axis=1))  # lane-major batch
+  np.testing.assert_allclose(result.history["living_fraction"], expected, rtol=1e-6)
+  assert np.all(result.history["living_fraction"][:, 1] < result.history["living_fraction"][:, 0])  # ε 0.8 < 0.2
+  # An objective that reports no living fraction: NaN, not a made-up number.
+  plain = run_search(make_de(2, DEConfig(0.5, 4)), shifted_quadratic_2d, key, Budget(max_generations=2))
+  assert plain.history["living_fraction"].shape == (2,) and np.all(np.isnan(plain.history["living_fraction"]))
+
+
+def shifted_quadratic_2d(key, x):
+  del key
+  return jnp.sum((x - 0.1) ** 2, axis=1)
+
+
+def test_objective_choice_picks_per_chunk_compiles_lazily_and_keeps_the_keys():
+  traced = []
+
+  def objective(name):
+    def scored(key, x):
+      traced.append(name)  # trace time: once per compile
+      return living_sphere(key, x)
+
+    scored.rollouts_per_candidate, scored.steps_per_rollout = 3, 10
+    return scored
+
+  def choose(history):
+    assert set(history) >= {"living_fraction", "objective", "best_fitness"}
+    return "slow" if len(history["generation"]) < 4 else "fast"
+
+  choice = ObjectiveChoice({"slow": objective("slow"), "fast": objective("fast"), "unused": objective("unused")},
+                           choose)
+  method = make_de(3, DEConfig(0.5, 4))
+  key = jax.random.PRNGKey(2)
+  result = run_search(method, choice, key, Budget(max_generations=9), generations_per_chunk=2)
+  # Chunks start at generations 0, 2, 4, 6, 8; from 4 on the rule picks "fast".
+  np.testing.assert_array_equal(result.history["objective"], [0] * 4 + [1] * 5)
+  assert result.objective_names == ("slow", "fast", "unused") and traced == ["slow", "fast"]
+  assert set(result.compile_seconds_by_objective) == {"slow", "fast"}
+  assert result.compile_seconds == pytest.approx(sum(result.compile_seconds_by_objective.values()))
+  np.testing.assert_array_equal(result.history["env_steps"], np.arange(1, 10) * 8 * 3 * 10)  # the objectives' sizes
+  # The same objective under either name: the run is the one-objective run, key for key.
+  alone = run_search(method, living_sphere, key, Budget(max_generations=9), generations_per_chunk=3)
+  np.testing.assert_array_equal(result.best_params, alone.best_params)
+  np.testing.assert_array_equal(result.history["best_fitness"], alone.history["best_fitness"])
+  np.testing.assert_array_equal(result.history["living_fraction"], alone.history["living_fraction"])
+  assert "objective" not in alone.history and alone.objective_names == ()
+
+
+def test_objective_choice_errors_are_one_line():
+  method = make_de(2, DEConfig(0.5, 4))
+  wrong = ObjectiveChoice({"a": shifted_quadratic_2d}, lambda history: "b")
+  with pytest.raises(ValueError, match="the objective choice picked 'b'; pick one of 'a'"):
+    run_search(method, wrong, jax.random.PRNGKey(0), Budget(max_generations=1))
+  sized = lambda key, x: shifted_quadratic_2d(key, x)
+  sized.rollouts_per_candidate = 4
+  mixed = ObjectiveChoice({"a": shifted_quadratic_2d, "b": sized}, lambda history: "a")
+  with pytest.raises(ValueError, match=r"objective 'b' has \(M, T\) = \(4, 1\), objective 'a' \(1, 1\)"):
+    run_search(method, mixed, jax.random.PRNGKey(0), Budget(max_generations=1))
+  with pytest.raises(ValueError, match="at least one objective"):
+    ObjectiveChoice({}, lambda history: "a")
+
+
+def test_a_resumed_or_extended_run_picks_the_objectives_an_uninterrupted_one_does():
+  # Picks from the history before each chunk of 2 generations: "b" once 3 generations were run.
+  choice = ObjectiveChoice({"a": living_sphere, "b": living_sphere},
+                           lambda history: "b" if len(history["generation"]) >= 3 else "a")
+  method = make_de(3, DEConfig(0.5, 4))
+  key = jax.random.PRNGKey(7)
+  full = run_search(method, choice, key, Budget(max_generations=6), generations_per_chunk=2)
+  np.testing.assert_array_equal(full.history["objective"], [0, 0, 0, 0, 1, 1])
+  snapshots = []
+  run_search(method, choice, key, Budget(max_generations=3), generations_per_chunk=2, on_chunk=snapshots.append)
+  # Extended from generation 3: its first chunk ends at 4 and is picked from the first 2 generations.
+  extended = run_search(method, choice, key, Budget(max_generations=6), generations_per_chunk=2,
+                        initial=snapshots[-1])
+  for name in ("objective", "best_fitness", "living_fraction"):
+    np.testing.assert_array_equal(extended.history[name], full.history[name], err_msg=name)
+  # A snapshot written before the living fraction and the pick were logged: unknown for its generations.
+  old = dict(snapshots[-1], logs={name: values for name, values in snapshots[-1]["logs"].items()
+                                  if name not in ("living_fraction", "objective")})
+  resumed = run_search(method, choice, key, Budget(max_generations=6), generations_per_chunk=2, initial=old)
+  np.testing.assert_array_equal(resumed.history["objective"], [-1, -1, -1, 0, 1, 1])
+  np.testing.assert_array_equal(resumed.history["best_fitness"], full.history["best_fitness"])
+  assert np.all(np.isnan(resumed.history["living_fraction"][:3]))
+  np.testing.assert_array_equal(resumed.history["living_fraction"][3:], full.history["living_fraction"][3:])

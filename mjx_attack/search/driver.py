@@ -9,11 +9,21 @@ interrupted or resumed.
 The driver knows nothing of robots (it imports no env, evaluator or brax). An
 objective is ``(key, candidates [B, D]) -> fitness [B]``, or an object with a
 ``mean_return`` [B] attribute (the fitness) and optionally ``diverged`` [B, ...]
-(True where a rollout diverged; counted per generation), e.g.
-:class:`mjx_attack.evaluate.Evaluation`. An objective may carry its own sizes as
-attributes, ``rollouts_per_candidate`` (M) and ``steps_per_rollout`` (T), for
-the rollout and env-step counts of the budget and history; without them one
-candidate counts as one rollout of one step.
+(True where a rollout diverged; counted per generation) and ``living_fraction``
+[B] (the share of each candidate's stepped env steps in which its robot still
+stood; averaged per generation), e.g. :class:`mjx_attack.evaluate.Evaluation`.
+An objective may carry its own sizes as attributes, ``rollouts_per_candidate``
+(M) and ``steps_per_rollout`` (T), for the rollout and env-step counts of the
+budget and history; without them one candidate counts as one rollout of one step.
+
+An :class:`ObjectiveChoice` holds interchangeable objectives (the plain and the
+compacted evaluator) and a rule that picks one before every chunk from the
+history so far; each is compiled the first time it is picked. Generation g keeps
+its key ``fold_in(key, g)`` whichever objective scores it. Chunks cover the
+generations [k·C, (k+1)·C) (C = ``generations_per_chunk``; a resumed run's first
+chunk ends at the next multiple), and the pick for chunk k sees the history of
+the k·C generations before it, so with the same C an interrupted, resumed or
+extended run picks as an uninterrupted one does.
 
 On several devices (a :class:`jax.sharding.Mesh`, see :mod:`mjx_attack.sharding`)
 the chunk is jitted with the search state, keys and logs replicated on every
@@ -25,7 +35,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -37,8 +47,39 @@ from jax.sharding import Mesh
 from mjx_attack import sharding
 from mjx_attack.search.base import SearchMethod, sanitize_fitness
 
-# (key, [B, D]) -> fitness [B], or an object with .mean_return [B] (and optionally .diverged [B, ...])
+# (key, [B, D]) -> fitness [B], or an object with .mean_return [B] (optionally .diverged, .living_fraction)
 Objective = Callable[[jax.Array, jax.Array], Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveChoice:
+  """Interchangeable objectives for one search; ``choose`` picks one before every chunk.
+
+  Meant for objectives that score the same thing at different costs, such as
+  the plain and the compacted evaluator: the search's keys do not change with
+  the pick, but an evaluator's batch layout may move single episodes (see
+  :mod:`mjx_attack.compaction`), so the trajectory depends on the picks.
+
+  Attributes:
+    objectives: name -> objective, all with the same sizes (M, T) and mesh.
+    choose: ``history -> name``; ``history`` is :func:`history_arrays` of the
+      generations before the chunk (a resumed run's included; empty arrays for
+      the first chunk), and the name must be a key of ``objectives``.
+  """
+
+  objectives: Mapping[str, Objective]
+  choose: Callable[[dict], str]
+
+  def __post_init__(self):
+    if not self.objectives:
+      raise ValueError("an ObjectiveChoice needs at least one objective, got none")
+    if not all(isinstance(name, str) for name in self.objectives):
+      raise ValueError(f"objective names must be strings, got {list(self.objectives)!r}")
+
+  @property
+  def names(self) -> tuple[str, ...]:
+    """The objectives' names; ``history['objective']`` holds indices into this."""
+    return tuple(self.objectives)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +118,7 @@ class GenerationLog:
   best_fitness: jax.Array  # best-so-far after this generation
   generation_best: jax.Array  # lowest fitness scored in this generation
   num_diverged: jax.Array  # rollouts that diverged in this generation
+  living_fraction: jax.Array  # share of this generation's stepped env steps with the robot standing (NaN: unknown)
 
 
 @dataclasses.dataclass
@@ -87,8 +129,14 @@ class SearchResult:
   ``best_fitness`` an array [K] and the per-lane history arrays [G, K].
 
   ``history`` maps names to per-generation numpy arrays: generation,
-  best_fitness, generation_best, num_diverged, evaluations, rollouts, env_steps
-  (cumulative) and elapsed_s (search seconds, interpolated inside a chunk).
+  best_fitness, generation_best, num_diverged, living_fraction (NaN where the
+  objective reports none), evaluations, rollouts, env_steps (cumulative) and
+  elapsed_s (search seconds, interpolated inside a chunk); with an
+  :class:`ObjectiveChoice` also objective (the index into ``objective_names``
+  of the objective that scored the generation; −1: not recorded).
+
+  ``compile_seconds`` sums the compiles of every objective that was picked
+  (``compile_seconds_by_objective``); ``search_seconds`` excludes them.
   """
 
   best_params: np.ndarray
@@ -98,6 +146,8 @@ class SearchResult:
   stopped_by: str
   compile_seconds: float
   search_seconds: float
+  objective_names: tuple[str, ...] = ()
+  compile_seconds_by_objective: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 def _fitness_and_divergence(result) -> tuple[jax.Array, jax.Array]:
@@ -112,6 +162,14 @@ def _fitness_and_divergence(result) -> tuple[jax.Array, jax.Array]:
     return fitness, jnp.zeros(fitness.shape, jnp.int32)
   diverged = jnp.asarray(diverged).reshape(fitness.shape + (-1,))  # [B, M]
   return fitness, jnp.sum(diverged, axis=-1, dtype=jnp.int32)
+
+
+def _living_fraction(result, count: int) -> jax.Array:
+  """[B] each candidate's living-step fraction from an objective's output, NaN where it reports none."""
+  living = getattr(result, "living_fraction", None)
+  if living is None:
+    return jnp.full((count,), jnp.nan, jnp.float32)
+  return jnp.asarray(living, jnp.float32).reshape(count)
 
 
 def objective_sizes(objective: Objective, rollouts_per_candidate: int | None = None,
@@ -148,20 +206,23 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
   def generation(state, key):
     ask_key, eval_key = jax.random.split(key)
     candidates, state = method.ask(ask_key, state)
-    fitness, diverged = _fitness_and_divergence(objective(eval_key, candidates))
+    scored = objective(eval_key, candidates)
+    fitness, diverged = _fitness_and_divergence(scored)
+    living = _living_fraction(scored, fitness.shape[0])
     state = method.tell(state, candidates, fitness)
     # Per lane: a plain method has one (shape ()), a sweep K (shape [K]).
     lanes = state.best.fitness.shape
     fitness = sanitize_fitness(fitness).reshape(lanes + (-1,))
     log = GenerationLog(state.best.fitness, jnp.min(fitness, axis=-1),
-                        jnp.sum(diverged.reshape(lanes + (-1,)), axis=-1))
+                        jnp.sum(diverged.reshape(lanes + (-1,)), axis=-1),
+                        jnp.mean(living.reshape(lanes + (-1,)), axis=-1))
     return state, log
 
   def skip(state, key):
     del key
     lanes = state.best.fitness.shape
     return state, GenerationLog(state.best.fitness, jnp.full(lanes, jnp.inf, jnp.float32),
-                                jnp.zeros(lanes, jnp.int32))
+                                jnp.zeros(lanes, jnp.int32), jnp.full(lanes, jnp.nan, jnp.float32))
 
   def chunk(state, key, first_generation, generation_limit):
     def body(state, g):
@@ -179,7 +240,7 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
 
 def run_search(
     method: SearchMethod,
-    objective: Objective,
+    objective: Objective | ObjectiveChoice,
     key: jax.Array,
     budget: Budget,
     *,
@@ -196,8 +257,10 @@ def run_search(
   Args:
     method: a :class:`SearchMethod` (random search, DE or FD).
     objective: ``(key, candidates [B, D]) -> fitness [B]``, or an object with
-      ``mean_return`` [B] and optionally ``diverged`` (see the module
-      docstring); non-finite fitness counts as +inf.
+      ``mean_return`` [B] and optionally ``diverged`` and ``living_fraction``
+      (see the module docstring); non-finite fitness counts as +inf. Or an
+      :class:`ObjectiveChoice`: its rule picks the objective of every chunk,
+      and each objective is compiled when first picked.
     key: the run's PRNG key; generation g uses ``fold_in(key, g)``.
     budget: when to stop.
     generations_per_chunk: generations per jitted call (progress granularity).
@@ -217,7 +280,9 @@ def run_search(
   """
   if not isinstance(generations_per_chunk, int) or generations_per_chunk < 1:
     raise ValueError(f"generations_per_chunk must be an integer >= 1, got {generations_per_chunk!r}")
-  rollouts_per_candidate, steps_per_rollout = objective_sizes(objective, rollouts_per_candidate, steps_per_rollout)
+  choice = objective if isinstance(objective, ObjectiveChoice) else None
+  objectives = dict(choice.objectives) if choice is not None else {"objective": objective}
+  rollouts_per_candidate, steps_per_rollout = _common_sizes(objectives, rollouts_per_candidate, steps_per_rollout)
   init_key, run_key = jax.random.split(key)
   per_generation = method.batch_size
   limit = budget.generation_limit(per_generation)
@@ -227,19 +292,32 @@ def run_search(
       by_count = math.ceil(count_limit / (per_generation * per))
       limit = by_count if limit is None else min(limit, by_count)
 
+  log_names = LOG_NAMES + (("objective",) if choice is not None else ())
   if initial is None:
     state = method.init(init_key)
-    generation, elapsed, logs = 0, 0.0, {"best_fitness": [], "generation_best": [], "num_diverged": [], "elapsed_s": []}
+    generation, elapsed, logs = 0, 0.0, {name: [] for name in log_names + ("elapsed_s",)}
   else:
     state, generation, elapsed = initial["state"], int(initial["generation"]), float(initial["elapsed_s"])
     logs = {name: list(values) for name, values in initial["logs"].items()}
+    for name in log_names:  # a snapshot from before a log existed: unknown for its generations
+      if name not in logs:
+        logs[name] = _missing_log(name, logs["best_fitness"])
 
-  mesh = objective_mesh(objective, mesh)
+  def history(count: int | None = None) -> dict:  # of the first ``count`` generations (default: all)
+    return history_arrays({name: values[:count] for name, values in logs.items()}, per_generation,
+                          rollouts_per_candidate, steps_per_rollout)
+
+  def pick(generation: int) -> str:  # the objective of the chunk holding ``generation``
+    block_start = generation - generation % generations_per_chunk
+    name = choice.choose(history(block_start)) if choice is not None else "objective"
+    if name not in objectives:
+      raise ValueError(f"the objective choice picked {name!r}; pick one of {', '.join(map(repr, objectives))}")
+    return name
+
+  mesh = objective_mesh(next(iter(objectives.values())), mesh)
   state, run_key = sharding.replicate((state, run_key), mesh)
-  chunk = make_chunk(method, objective, generations_per_chunk, mesh=mesh)
-  compile_start = time.perf_counter()
-  compiled = chunk.lower(state, run_key, jnp.int32(generation), jnp.int32(0)).compile()
-  compile_seconds = time.perf_counter() - compile_start
+  chunks = _LazyChunks(method, objectives, generations_per_chunk, mesh)
+  chunks.get(pick(generation), state, run_key)  # the first pick is compiled before the loop (timed apart)
 
   def snapshot() -> dict:
     return {"state": state, "generation": generation, "elapsed_s": elapsed, "logs": logs}
@@ -255,7 +333,10 @@ def run_search(
     if should_stop is not None and should_stop():
       stopped_by = "interrupted"
       break
-    chunk_limit = generation + generations_per_chunk if limit is None else min(limit, generation + generations_per_chunk)
+    name = pick(generation)
+    compiled = chunks.get(name, state, run_key)
+    chunk_limit = generation - generation % generations_per_chunk + generations_per_chunk
+    chunk_limit = chunk_limit if limit is None else min(limit, chunk_limit)
     start = time.perf_counter()
     bounds = sharding.replicate((jnp.int32(generation), jnp.int32(chunk_limit)), mesh)
     state, chunk_logs = compiled(state, run_key, *bounds)
@@ -266,18 +347,63 @@ def run_search(
       logs["best_fitness"].append(chunk_logs.best_fitness[i].astype(float).tolist())
       logs["generation_best"].append(chunk_logs.generation_best[i].astype(float).tolist())
       logs["num_diverged"].append(chunk_logs.num_diverged[i].astype(int).tolist())
+      logs["living_fraction"].append(chunk_logs.living_fraction[i].astype(float).tolist())
       logs["elapsed_s"].append(elapsed + seconds * (i + 1) / done)
+      if choice is not None:
+        logs["objective"].append(choice.names.index(name))
     generation, elapsed = chunk_limit, elapsed + seconds
     if on_chunk is not None:
       on_chunk(snapshot())
 
-  history = history_arrays(logs, per_generation, rollouts_per_candidate, steps_per_rollout)
   best = jax.device_get(state.best)
   best_fitness = np.asarray(best.fitness, np.float64)
   return SearchResult(
-      np.asarray(best.params), float(best_fitness) if best_fitness.ndim == 0 else best_fitness, state, history,
-      stopped_by, compile_seconds, elapsed,
+      np.asarray(best.params), float(best_fitness) if best_fitness.ndim == 0 else best_fitness, state, history(),
+      stopped_by, sum(chunks.compile_seconds.values()), elapsed,
+      objective_names=choice.names if choice is not None else (),
+      compile_seconds_by_objective=dict(chunks.compile_seconds) if choice is not None else {},
   )
+
+
+LOG_NAMES = ("best_fitness", "generation_best", "num_diverged", "living_fraction")  # per generation, besides elapsed_s
+
+
+def _missing_log(name: str, best_fitness: list) -> list:
+  """A log a resumed snapshot predates, for its generations: living_fraction NaN (per lane), objective −1."""
+  if name == "objective":
+    return [-1] * len(best_fitness)
+  return np.full(np.shape(best_fitness), np.nan).tolist()
+
+
+def _common_sizes(objectives: dict, rollouts_per_candidate: int | None,
+                  steps_per_rollout: int | None) -> tuple[int, int]:
+  """(M, T) shared by every objective; ValueError naming the first that differs."""
+  sizes = {name: objective_sizes(o, rollouts_per_candidate, steps_per_rollout) for name, o in objectives.items()}
+  first, reference = next(iter(sizes.items()))
+  for name, own in sizes.items():
+    if own != reference:
+      raise ValueError(f"objective {name!r} has (M, T) = {own}, objective {first!r} {reference}; "
+                       "the objectives of one search must have the same sizes")
+  return reference
+
+
+class _LazyChunks:
+  """Each objective's compiled chunk, compiled (and timed) the first time it is asked for."""
+
+  def __init__(self, method: SearchMethod, objectives: dict, generations_per_chunk: int, mesh: Mesh):
+    self._make = lambda objective: make_chunk(method, objective, generations_per_chunk, mesh=mesh)
+    self._objectives = objectives
+    self._compiled = {}
+    self.compile_seconds: dict[str, float] = {}
+
+  def get(self, name: str, state, run_key: jax.Array):
+    """The compiled chunk of objective ``name``; ``state`` and ``run_key`` give the argument types."""
+    if name not in self._compiled:
+      start = time.perf_counter()
+      lowered = self._make(self._objectives[name]).lower(state, run_key, jnp.int32(0), jnp.int32(0))
+      self._compiled[name] = lowered.compile()
+      self.compile_seconds[name] = time.perf_counter() - start
+    return self._compiled[name]
 
 
 def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int) -> dict:
@@ -285,13 +411,18 @@ def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int,
   count = len(logs["best_fitness"])
   generations = np.arange(1, count + 1)
   evaluations = generations * per_generation
-  return {
+  history = {
       "generation": generations,
       "best_fitness": np.asarray(logs["best_fitness"], np.float64),
       "generation_best": np.asarray(logs["generation_best"], np.float64),
       "num_diverged": np.asarray(logs["num_diverged"], np.int64),
+      "living_fraction": np.asarray(logs.get("living_fraction", _missing_log("living_fraction", logs["best_fitness"])),
+                                    np.float64),
       "evaluations": evaluations,
       "rollouts": evaluations * rollouts_per_candidate,
       "env_steps": evaluations * rollouts_per_candidate * steps_per_rollout,
       "elapsed_s": np.asarray(logs["elapsed_s"], np.float64),
   }
+  if "objective" in logs:
+    history["objective"] = np.asarray(logs["objective"], np.int64)
+  return history
