@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo test test-all policies bench bench-quick reproduce reproduce-report reproduce-quick clean
+.PHONY: setup demo demo-results test test-all policies bench bench-quick reproduce reproduce-report reproduce-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -12,8 +12,19 @@ $(VENV)/.installed: pyproject.toml
 	$(PIP_INSTALL) -e ".[test]"
 	touch $@
 
-demo: setup            ## the main job on the embedded CPU default (shipped Ant policy)
-	$(VENV)/bin/python -m mjx_attack.run
+# The demo: DE against the shipped Ant policy at the CLI's default sizes (CPU: NP 8, M 8, T 300, 8 generations,
+# under 3 minutes on 2 cores from a cold compilation cache; a GPU: the paper's sizes), re-scored against δ = 0 on
+# fresh rollouts with a paired t-test, and the video. Each run replaces runs/demo/.
+DEMO_OUT ?= runs/demo
+DEMO_VIDEO_HORIZON ?= 200
+
+demo: setup            ## attack the shipped Ant policy: its drop on fresh rollouts, p-value, video (runs/demo/)
+	$(VENV)/bin/python -m mjx_attack.run --video --video-horizon $(DEMO_VIDEO_HORIZON) --overwrite --out $(DEMO_OUT)
+
+demo-results: demo     ## copy the demo's result.json and video into benchmarks/results/demo/ (to commit)
+	mkdir -p benchmarks/results/demo
+	cp $(DEMO_OUT)/result.json $(DEMO_OUT)/history.png benchmarks/results/demo/
+	cp $(DEMO_OUT)/attack.mp4 benchmarks/results/demo/ 2>/dev/null || cp $(DEMO_OUT)/attack.gif benchmarks/results/demo/
 
 test: setup            ## the fast CPU test suite (what CI runs)
 	$(VENV)/bin/python -m pytest -q

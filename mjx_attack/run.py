@@ -1,6 +1,6 @@
 """Attack a robot's policy: search the joint-torque perturbation that lowers its reward most.
 
-    python -m mjx_attack.run                       # CPU default: shipped Ant policy, tiny DE search
+    python -m mjx_attack.run                       # shipped Ant policy; CPU sizes on a CPU, the paper's on a GPU
     python -m mjx_attack.run --preset paper --env humanoid --seconds 600
     python -m mjx_attack.run --env hopper --policy path/to/brax_checkpoint --physics native
 
@@ -12,6 +12,15 @@ with ``--video`` ``attack.mp4``; checkpoints go to ``--out/checkpoint`` and
 ``--generations`` or ``--seconds``. Ctrl-C (or SIGTERM) checkpoints, writes a
 partial result and exits with status 130. Bad input exits with status 2 and one
 line; a failed video with status 1 (the result is written).
+
+The default preset, ``auto``, is ``cpu`` on a CPU backend (the demo: a real
+attack in under 3 minutes on 2 cores) and ``paper`` on a GPU; ``config.preset``
+records the one used. JAX's persistent compilation cache is on
+(``--cache-dir``, else ``$MJX_ATTACK_CACHE``, else ``~/.cache/mjx_attack/jax``;
+``off`` turns it off), so a second launch skips most compilation.
+``--distributed`` calls ``jax.distributed.initialize()`` before anything else
+(one process per host, see :mod:`mjx_attack.sharding`); process 0 prints and
+writes.
 """
 
 from __future__ import annotations
@@ -19,16 +28,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import signal
 import sys
 from pathlib import Path
 
 PRESETS = {
-    # about a minute on a 2-core CPU, most of it compilation
-    "cpu": {"population": 6, "rollouts": 4, "horizon": 100, "generations": 4, "chunk": 2},
-    # the paper's sizes (NP = 120 Ant / 255 Humanoid is filled in per robot)
-    "paper": {"population": None, "rollouts": 100, "horizon": 1000, "generations": 30, "chunk": 5},
+    # the demo (`make demo`): a clear drop of the shipped Ant's fresh return in under 3 minutes on a 2-core CPU,
+    # compilation included (benchmarks/results/demo/result.json: its timing, p-value and video)
+    "cpu": {"population": 8, "rollouts": 8, "horizon": 300, "generations": 8, "chunk": 2, "rescore_rollouts": 64},
+    # the paper's sizes (NP = 120 Ant / 255 Humanoid is filled in per robot; 1000 fresh rollouts as the paper's)
+    "paper": {"population": None, "rollouts": 100, "horizon": 1000, "generations": 30, "chunk": 5,
+              "rescore_rollouts": 1000},
 }
+AUTO_PRESET = "auto"  # 'cpu' on a CPU backend, 'paper' on a GPU or TPU
 PAPER_POPULATION_PER_ACTUATOR = 15  # the paper's NP = 120 for Ant's 8 actuators and 255 for Humanoid's 17
 DEFAULT_VIDEO_SEED = 2  # see --video-seed's help
 DEFAULT_VIDEO_HORIZON = 300
@@ -63,6 +76,7 @@ class RunConfig:
   video: bool = False
   video_horizon: int | None = None
   video_seed: int | None = None
+  preset: str | None = None  # the preset the sizes not given came from ('auto' resolved); None: not from the CLI
 
 
 class UsageError(ValueError):
@@ -76,7 +90,7 @@ METHOD_FLAGS = {
 }
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
   """Shows real defaults only: a flag whose default is None or False says its default in its own help."""
 
   def _get_help_string(self, action):
@@ -87,7 +101,7 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 def build_parser() -> argparse.ArgumentParser:
   p = argparse.ArgumentParser(prog="python -m mjx_attack.run", description=__doc__.splitlines()[0],
-                              formatter_class=_HelpFormatter)
+                              formatter_class=HelpFormatter)
   p.add_argument("--env", default="ant", help="robot: ant, humanoid (the paper's rewards), or one of Brax's "
                  "hopper, walker2d, halfcheetah, humanoidstandup, inverted_pendulum, inverted_double_pendulum, "
                  "reacher, pusher (Brax's rewards)")
@@ -97,7 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
                  "MJCF's; what Brax trains hopper & co. in) (default: the policy's metadata policy_physics, else brax)")
   p.add_argument("--method", default="de", help="de, random or fd")
   p.add_argument("--epsilon", type=float, default=0.5, help="attack strength ε: ‖δ‖∞ ≤ ε")
-  p.add_argument("--preset", default="cpu", choices=sorted(PRESETS), help="sizes to start from")
+  p.add_argument("--preset", default=AUTO_PRESET, choices=[AUTO_PRESET, *PRESETS],
+                 help="sizes to start from: cpu (the demo, minutes on a CPU), paper, or auto (cpu on a CPU backend, "
+                 "paper on a GPU)")
   p.add_argument("--population", type=int, help="DE population NP (random search: 2·NP per generation; not FD)")
   p.add_argument("--rollouts", type=int, help="M, rollouts per candidate")
   p.add_argument("--horizon", type=int, help="T, steps per rollout")
@@ -105,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--seconds", type=float, help="search-time budget in seconds (after compilation)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--chunk", type=int, help="generations per jitted chunk (progress/checkpoint granularity)")
-  p.add_argument("--rescore-rollouts", type=int, help="fresh rollouts to re-score the final δ (default: M)")
+  p.add_argument("--rescore-rollouts", type=int, help="fresh rollouts to re-score the final δ (default: the "
+                 "preset's, 64 for cpu and 1000 for paper, with the preset's M; with --rollouts given, M)")
   de = p.add_argument_group("differential evolution (--method de)")
   de.add_argument("--cr", type=float, help="crossover rate CR in [0, 1] (default 0.7)")
   de.add_argument("--f-min", type=float, help="F ~ U(f-min, f-max] per trial vector (default 0.5)")
@@ -134,7 +151,68 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--overwrite", action="store_true", help="replace an existing result in --out")
   p.add_argument("--resume", action="store_true", help="continue from --out/checkpoint (also a finished run, "
                  "with a larger --generations or --seconds)")
+  add_runtime_flags(p)
+  hosts = p.add_argument_group("several hosts (--distributed)")
+  hosts.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() before anything "
+                     "else: one process per host, the cluster found from its environment (SLURM, Open MPI, "
+                     "Kubernetes, Cloud TPU) or given by the flags below; process 0 prints and writes")
+  hosts.add_argument("--coordinator-address", help="with --distributed: host:port of process 0 "
+                     "(default: $JAX_COORDINATOR_ADDRESS or the cluster's)")
+  hosts.add_argument("--num-processes", type=int,
+                     help="with --distributed: how many processes (default: the cluster's)")
+  hosts.add_argument("--process-id", type=int, help="with --distributed: this process's index (default: the cluster's)")
   return p
+
+
+def add_runtime_flags(parser: argparse.ArgumentParser) -> None:
+  """The flags every attack CLI shares: the compilation cache's folder."""
+  from mjx_attack.cache import DEFAULT_DIR, ENV_VAR
+
+  parser.add_argument("--cache-dir", help=f"JAX's persistent compilation cache, or 'off' (default: ${ENV_VAR}, else "
+                      f"{str(DEFAULT_DIR).replace(str(Path.home()), '~')}); a second launch then skips most compiles")
+
+
+def enable_cache(cache_dir: str | None) -> Path | None:
+  """Turns the persistent compilation cache on: ``--cache-dir``, else ``$MJX_ATTACK_CACHE``, else a folder the
+  host program already gave JAX (a test suite's), else the default; 'off': none. Returns the folder used."""
+  import jax
+
+  from mjx_attack.cache import ENV_VAR, enable_compilation_cache
+
+  configured = jax.config.jax_compilation_cache_dir
+  if cache_dir is None and ENV_VAR not in os.environ and configured:
+    return Path(configured)
+  return enable_compilation_cache(cache_dir)
+
+
+DISTRIBUTED_FLAGS = ("--coordinator-address", "--num-processes", "--process-id")
+
+
+def start_distributed(args: argparse.Namespace) -> None:
+  """``jax.distributed.initialize()`` with the flags given (it must come before any JAX computation);
+  UsageError if it fails."""
+  import jax
+
+  try:
+    jax.distributed.initialize(coordinator_address=args.coordinator_address, num_processes=args.num_processes,
+                               process_id=args.process_id)
+  except Exception as error:  # no cluster found, coordinator unreachable, JAX already running, ...
+    first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    raise UsageError(f"--distributed: jax.distributed.initialize() failed: {type(error).__name__}: {first}") from None
+
+
+def on_cpu() -> bool:
+  """Whether JAX computes on the CPU (no GPU or TPU backend): what 'auto' sizes go by."""
+  import jax
+
+  return jax.default_backend() == "cpu"
+
+
+def resolve_preset(name: str) -> str:
+  """A preset's name, with 'auto' resolved by the JAX backend: 'cpu' on a CPU, else 'paper'."""
+  if name != AUTO_PRESET:
+    return name
+  return "cpu" if on_cpu() else "paper"
 
 
 def _given(args: argparse.Namespace, flag: str) -> bool:
@@ -152,16 +230,19 @@ def _check_applicable(args: argparse.Namespace) -> None:
   for flag in ("--video-horizon", "--video-seed"):
     if _given(args, flag) and not args.video:
       raise UsageError(f"{flag} applies with --video only")
+  for flag in DISTRIBUTED_FLAGS:
+    if _given(args, flag) and not args.distributed:
+      raise UsageError(f"{flag} applies with --distributed only")
 
 
-def _physics(args: argparse.Namespace, policy: str) -> str:
-  """--physics, else the policy's metadata (policy_physics, else physics), else 'brax'; checked."""
+def resolve_physics(given: str | None, policy: str) -> str:
+  """``--physics`` (``given``), else the policy's metadata (policy_physics, else physics), else 'brax'; checked."""
   from mjx_attack.envs import ENV_PHYSICS_NAMES
   from mjx_attack.policies import policy_physics
 
-  physics = args.physics if args.physics is not None else (policy_physics(policy) or "brax")
+  physics = given if given is not None else (policy_physics(policy) or "brax")
   if physics not in ENV_PHYSICS_NAMES:
-    source = "--physics" if args.physics is not None else f"policy {policy}'s metadata physics"
+    source = "--physics" if given is not None else f"policy {policy}'s metadata physics"
     raise UsageError(f"{source}: unknown physics setting {physics!r}; choose one of {', '.join(ENV_PHYSICS_NAMES)}")
   return physics
 
@@ -246,7 +327,8 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
   if not (math.isfinite(args.epsilon) and args.epsilon >= 0):
     raise UsageError(f"--epsilon must be a finite number >= 0, got {args.epsilon}")
   _check_applicable(args)
-  preset = PRESETS[args.preset]
+  preset_name = resolve_preset(args.preset)
+  preset = PRESETS[preset_name]
   # "is not None", not "or": an explicit 0 must be refused below, not replaced by the preset
   population = (args.population if args.population is not None
                 else preset["population"] or _paper_population(args.env))
@@ -264,7 +346,9 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     raise UsageError(f"--generations must be >= 1, got {generations}")
   if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
     raise UsageError(f"--seconds must be > 0, got {args.seconds}")
-  rescore = args.rescore_rollouts if args.rescore_rollouts is not None else rollouts
+  # The preset's re-score size goes with its M: a run that sets its own M re-scores on as many by default.
+  rescore = (args.rescore_rollouts if args.rescore_rollouts is not None
+             else preset["rescore_rollouts"] if args.rollouts is None else rollouts)
   if rescore < 1:
     raise UsageError(f"--rescore-rollouts must be >= 1, got {rescore}")
   settings = {**_method_settings(args), **_evaluator_settings(args), **_video_settings(args)}
@@ -272,18 +356,23 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
   return RunConfig(env=args.env, policy=policy, method=args.method, epsilon=float(args.epsilon),
                    population=population, rollouts=rollouts, horizon=horizon, generations=generations,
                    seconds=args.seconds, seed=args.seed, chunk=chunk, rescore_rollouts=rescore,
-                   physics=_physics(args, policy), **settings)
+                   physics=resolve_physics(args.physics, policy), preset=preset_name, **settings)
 
 
 def prepare_out(args: argparse.Namespace, config: RunConfig) -> Path:
   """The result folder, checked for writability and for results it must not clobber."""
   out = args.out or Path("runs") / f"{config.env}-{config.method}-eps{config.epsilon:g}-seed{config.seed}"
-  if out.exists() and not out.is_dir():
-    raise UsageError(f"--out {out} exists and is not a folder")
   if (out / "result.json").exists() and not (args.overwrite or args.resume):
     raise UsageError(f"{out}/result.json exists; pass --overwrite to replace it or --resume to continue")
   if args.resume and not (out / "checkpoint" / "search.json").exists():
     raise UsageError(f"--resume: no checkpoint in {out}/checkpoint")
+  return writable_folder(out)
+
+
+def writable_folder(out: Path) -> Path:
+  """``out``, created if missing; UsageError if it is a file or cannot be written to."""
+  if out.exists() and not out.is_dir():
+    raise UsageError(f"--out {out} exists and is not a folder")
   try:
     out.mkdir(parents=True, exist_ok=True)
     probe = out / ".write-test"
@@ -328,35 +417,63 @@ def _progress_bar(config: RunConfig):
   return update
 
 
+def record_paired_test(result: dict, out: Path) -> dict:
+  """Adds ``rescore.paired_test`` (:func:`mjx_attack.audit.significance.paired_t_test` of the attacked against
+  δ = 0 on the same fresh rollouts) to ``result`` and to ``out/result.json`` (process 0 writes)."""
+  from mjx_attack import provenance, sharding
+  from mjx_attack.audit.significance import paired_t_test
+
+  rescore = result["rescore"]
+  rescore["paired_test"] = paired_t_test(rescore["baseline"]["returns"], rescore["attacked"]["returns"])
+  if sharding.is_main_process():
+    provenance.write_json(out / "result.json", result)
+  return result
+
+
+def summary_line(result: dict, out: Path) -> str:
+  """One line: the status, the search's best, the fresh re-score against δ = 0, its drop and p-value."""
+  from mjx_attack.audit.significance import format_p
+
+  fitness, test = result["fitness"], result["rescore"].get("paired_test") or {}
+  score = lambda value: "n/a (diverged)" if value is None else f"{value:.2f}"  # JSON null: no finite score
+  drop = test.get("relative_drop")
+  significance = "" if drop is None else f" (return {-drop:+.1%}, paired t-test {format_p(test.get('p_value'))})"
+  return (f"{result['status']}: best δ scores {score(fitness['search_best'])} in search; on "
+          f"{result['rescore']['num_rollouts']} fresh rollouts {score(fitness['rescored_attacked'])} vs "
+          f"{score(fitness['rescored_baseline'])} at δ = 0{significance}; wrote {out}/result.json")
+
+
 def main(argv: list[str] | None = None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
   try:
+    if args.distributed:
+      start_distributed(args)  # before anything touches a JAX backend
+    enable_cache(args.cache_dir)
     config = resolve_config(args)
     out = prepare_out(args, config)
     from mjx_attack.attack import run_attack
+    from mjx_attack.sharding import is_main_process
 
+    main_process = is_main_process()
     stop = StopFlag()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     result = run_attack(config, out, resume=args.resume, should_stop=lambda: stop.stopped,
-                        on_progress=_progress_bar(config))
+                        on_progress=_progress_bar(config) if main_process else None)
+    result = record_paired_test(result, out)
   except (UsageError, ValueError, FileNotFoundError) as error:
     print(f"error: {error}", file=sys.stderr)
     return 2
-  status = result["status"]
-  fitness = result["fitness"]
-  score = lambda value: "n/a (diverged)" if value is None else f"{value:.2f}"  # JSON null: no finite score
-  print(f"{status}: best δ scores {score(fitness['search_best'])} in search; on fresh rollouts "
-        f"{score(fitness['rescored_attacked'])} vs {score(fitness['rescored_baseline'])} at δ = 0; "
-        f"wrote {out}/result.json")
   video = result.get("video") or {}
-  if "path" in video:
-    print(f"wrote {video['path']}")
+  if main_process:
+    print(summary_line(result, out))
+    if "path" in video:
+      print(f"wrote {video['path']}")
   if "error" in video:
     print(f"error: video not written: {video['error']}", file=sys.stderr)
     return 1
-  return 130 if status == "interrupted" else 0
+  return 130 if result["status"] == "interrupted" else 0
 
 
 if __name__ == "__main__":
