@@ -20,16 +20,25 @@ half the robots stand, up to ``1 − 2^-levels`` once nearly all have fallen.
 The step function must keep a fallen rollout's results unchanged (the
 evaluator's masking does), since a fallen rollout outside the stepped prefix is
 simply not stepped.
+
+When it pays: :class:`CompactionPolicy` switches a search between the plain and
+the compacted evaluator chunk by chunk, from the living-step fraction the
+search measured last, at the crossover ``benchmarks/compaction.py`` measured
+(:data:`MEASURED_CROSSOVER`). The search's keys do not change with the switch,
+but its batch layout does, so single episodes (and so the trajectory) may move
+as with any other layout change.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class Rollout(NamedTuple):
@@ -134,3 +143,77 @@ def run_compacted(
   origin = jnp.arange(count, dtype=jnp.int32)
   (carry, _, origin), _ = jax.lax.scan(segment, (init, deltas, origin), jnp.arange(num_segments))
   return jax.tree.map(lambda x: x[jnp.argsort(origin)], carry)
+
+
+class Crossover(NamedTuple):
+  """A measured crossover: at or below ``living_fraction`` the compacted evaluator was faster (compile apart)."""
+
+  living_fraction: float
+  source: str  # the benchmark JSON holding it (``crossover.living_fraction``)
+  device: str  # what measured it, at which sizes
+
+
+# Per JAX backend: copy ``crossover.living_fraction`` of ``python -m benchmarks.compaction`` (``--quick`` on a
+# CPU) here when a device is measured; a backend not listed uses the CPU's, the only measurement so far: the
+# GPU is not measured yet (``python -m benchmarks.compaction`` on an H100 writes benchmarks/results/compaction.json;
+# add "gpu": Crossover(<its crossover.living_fraction>, "benchmarks/results/compaction.json", "H100, ...")).
+# On the 2-core CPU the compacted evaluator was >= 1.1× faster at every set, all robots standing included
+# (its segmented loop alone gains there), so its crossover is the most alive set measured, 100 %; its compile
+# (~5× the plain one's) took 110-340 evaluations to repay, which is why the CLI leaves it off on a CPU.
+MEASURED_CROSSOVER = {
+    "cpu": Crossover(1.0, "benchmarks/results/compaction_quick.json",
+                     "2-core CPU, toy sizes (8 candidates × M = 8 × T = 300, Compaction(50, 3))"),
+}
+
+PLAIN, COMPACTED = "plain", "compacted"  # the evaluators a CompactionPolicy picks between
+
+
+def measured_crossover(backend: str | None = None) -> Crossover:
+  """The crossover measured on ``backend`` (default: JAX's default backend), else the CPU's."""
+  return MEASURED_CROSSOVER.get(backend or jax.default_backend(), MEASURED_CROSSOVER["cpu"])
+
+
+def _default_threshold() -> float:
+  return measured_crossover().living_fraction
+
+
+@dataclasses.dataclass(frozen=True)
+class CompactionPolicy:
+  """When a search scores its next chunk with the compacted evaluator rather than the plain one.
+
+  The rule: compacted while the living-step fraction of the last generation
+  scored (the previous chunk's last) is at or below ``threshold``, plain above
+  it. Before any measurement (the first chunk, or an objective that reports
+  none) compacted only if ``threshold >= 1``, i.e. if it wins even with every
+  robot standing, so that neither evaluator is compiled for nothing. The
+  compacted evaluator costs about ``levels + 1`` times the plain compile, paid
+  the first time it is picked (the search's compile time counts it).
+
+  Attributes:
+    compaction: the compacted evaluator's segment and halvings.
+    threshold: living fraction in [0, 1]; default the crossover measured on
+      this backend (:func:`measured_crossover`). 1 compacts from the start,
+      0 only once no robot stands.
+  """
+
+  compaction: Compaction = Compaction()
+  threshold: float = dataclasses.field(default_factory=_default_threshold)
+
+  def __post_init__(self):
+    if not (isinstance(self.threshold, (int, float)) and math.isfinite(self.threshold)
+            and 0 <= self.threshold <= 1):
+      raise ValueError(f"compaction threshold must be a living fraction in [0, 1], got {self.threshold!r}")
+
+  def use_compacted(self, living_fraction: float | None) -> bool:
+    """The rule above for the last measured living fraction (None or NaN: not measured)."""
+    if living_fraction is None or not math.isfinite(living_fraction):
+      return self.threshold >= 1
+    return living_fraction <= self.threshold
+
+  def choose(self, history: dict) -> str:
+    """:data:`PLAIN` or :data:`COMPACTED` for the next chunk, from a search history
+    (:func:`mjx_attack.search.driver.history_arrays`; a sweep's lanes are averaged)."""
+    living = np.asarray(history.get("living_fraction", ()), np.float64)
+    last = living[-1] if len(living) else np.full(1, np.nan)
+    measured = float(np.mean(last)) if np.all(np.isfinite(last)) else None
+    return COMPACTED if self.use_compacted(measured) else PLAIN

@@ -1,18 +1,26 @@
-"""Compaction: the same results as the plain loop, with fallen rollouts' physics skipped.
+"""Compaction: the same results as the plain loop, with fallen rollouts' physics skipped; when to switch it on.
 
 The loop logic is tested on a toy step function that counts how often each
 rollout is stepped (no MJX, compiles in a second); one MJX test checks that the
-evaluator's results on the Ant are the plain loop's.
+evaluator's results on the Ant are the plain loop's. The automatic switch is
+tested on search histories (no compile) and against the benchmark it cites.
 """
 
 from __future__ import annotations
+
+import json
+import types
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_attack.compaction import Compaction, Rollout, prefix_sizes, run_compacted
+from mjx_attack.compaction import (COMPACTED, MEASURED_CROSSOVER, PLAIN, Compaction, CompactionPolicy, Rollout,
+                                   measured_crossover, prefix_sizes, run_compacted)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def toy_step(rollout: Rollout, delta: jax.Array) -> Rollout:
@@ -103,14 +111,106 @@ def test_evaluator_agrees_with_the_plain_loop(ant_env):
                                                        compaction=compaction, chunk_size=chunk_size))(key, deltas)
 
   plain = evaluate(None, None)
-  # Chunks of 4 over 9 rollouts (the padding path too), prefixes of 4, 2 and 1.
-  compacted = evaluate(Compaction(segment=5, levels=2), 4)
+  # Chunks of 4 over 9 rollouts (the padding path too), prefixes of 4 and 2 (one halving keeps the
+  # compile small; the toy tests above cover deeper halving).
+  compacted = evaluate(Compaction(segment=5, levels=1), 4)
   lengths = np.asarray(plain.lengths)
   assert lengths.min() < 10 and lengths.max() == 14, lengths  # robots fall in every segment, some stand
   np.testing.assert_array_equal(compacted.lengths, plain.lengths)
+  np.testing.assert_allclose(plain.living_fraction, lengths.sum(axis=1) / (3 * 14), rtol=1e-6)
   # XLA's CPU code for a batch depends on its size and row order, so the physics of one rollout
   # differs in the last bits between layouts (the plain loop against itself in chunks of 4 does
   # too), and this falling Ant amplifies that: ~2e-5 after 7 steps, whole units after 40. Hence
   # a short horizon and a loose tolerance; the toy tests above check the bookkeeping exactly.
   np.testing.assert_allclose(compacted.returns, plain.returns, rtol=1e-3, atol=1e-3)
   np.testing.assert_allclose(compacted.mean_speed, plain.mean_speed, rtol=1e-3, atol=1e-3)
+
+
+def history(*living) -> dict:
+  return {"living_fraction": np.asarray(living, np.float64)}
+
+
+def test_policy_compacts_at_or_below_the_threshold_and_waits_for_a_measurement():
+  policy = CompactionPolicy(Compaction(segment=10, levels=1), threshold=0.6)
+  assert policy.choose(history()) == PLAIN  # nothing measured yet: plain, unless compaction wins everywhere
+  assert policy.choose(history(0.9, 0.7)) == PLAIN
+  assert policy.choose(history(0.9, 0.6)) == COMPACTED  # the last generation decides, at the threshold too
+  assert policy.choose(history(0.3, 0.8)) == PLAIN  # and back: both stay compiled
+  assert policy.choose(history(0.5, np.nan)) == PLAIN  # an objective that reports none
+  assert policy.choose({}) == PLAIN
+  assert policy.choose(history([0.9, 0.7], [0.7, 0.4])) == COMPACTED  # a sweep: its lanes' batch, 0.55
+  always = CompactionPolicy(threshold=1.0)
+  assert always.choose(history()) == COMPACTED and always.choose(history(1.0)) == COMPACTED
+  assert CompactionPolicy(threshold=0.0).choose(history(0.01)) == PLAIN
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), "0.5"])
+def test_bad_threshold_is_a_clear_error(bad):
+  with pytest.raises(ValueError, match="compaction threshold must be a living fraction in \\[0, 1\\], got"):
+    CompactionPolicy(threshold=bad)
+
+
+def test_default_threshold_is_the_crossover_measured_in_the_benchmark_it_cites():
+  assert CompactionPolicy().threshold == measured_crossover().living_fraction
+  assert measured_crossover("no-such-backend") == MEASURED_CROSSOVER["cpu"]  # unmeasured: the CPU's
+  for backend, crossover in MEASURED_CROSSOVER.items():
+    measured = json.loads((ROOT / crossover.source).read_text())
+    assert measured["benchmark"] == "compaction" and measured["device"]["backend"] == backend
+    assert crossover.living_fraction == pytest.approx(measured["crossover"]["living_fraction"], abs=0.005)
+    assert (measured["compaction"]["segment"], measured["compaction"]["levels"]) == (50, 3)
+
+
+def test_benchmark_crossover_interpolates_the_first_crossing_from_the_alive_end():
+  from benchmarks.compaction import break_even_generations, crossover
+
+  # Speedups 0.8 at 100 % living, 1.2 at 60 %: speedup 1 halfway, at 80 %.
+  found = crossover([(0.6, 1.2), (1.0, 0.8), (0.3, 2.0)], required_speedup=1.0)
+  assert found["living_fraction"] == pytest.approx(0.8) and not found["faster_at_every_set"]
+  # A gain within the noise does not count: 1.05× at 90 % is not yet faster, 1.3× at 40 % is.
+  assert crossover([(0.9, 1.05), (0.4, 1.3)], required_speedup=1.1)["living_fraction"] == pytest.approx(0.8)
+  assert crossover([(0.9, 1.1), (0.4, 2.0)], required_speedup=1.1) == {
+      "living_fraction": 0.9, "required_speedup": 1.1, "faster_at_every_set": True, "faster_at_no_set": False}
+  assert crossover([(0.9, 0.7), (0.4, 0.9)])["living_fraction"] is None
+  assert break_even_generations(3.0, 1.0, 10.0) == 5.0 and break_even_generations(1.0, 1.5, 10.0) is None
+
+
+def run_config(**compaction):
+  """The fields of :class:`mjx_attack.run.RunConfig` the evaluator is built from (compaction off by default)."""
+  return types.SimpleNamespace(**{"horizon": 14, "rollout_chunk": None, "rollouts": 3, "compaction_segment": None,
+                                  "compaction_levels": None, **compaction})
+
+
+def test_attack_picks_off_on_or_automatic_compaction_from_its_config(ant_env):
+  from mjx_attack.attack import build_objective, compaction_setting, search_identity
+  from mjx_attack.search.driver import ObjectiveChoice
+
+  assert compaction_setting(run_config()) is None
+  on = run_config(compaction_segment=5, compaction_levels=1)
+  assert compaction_setting(on) == Compaction(5, 1) and not isinstance(build_objective(on, ant_env, jumpy_policy),
+                                                                       ObjectiveChoice)
+  auto = run_config(compaction_segment=5, compaction_levels=1, compaction_threshold=0.4)
+  assert compaction_setting(auto) == CompactionPolicy(Compaction(5, 1), 0.4)
+  objective = build_objective(auto, ant_env, jumpy_policy)
+  assert objective.names == (PLAIN, COMPACTED) and objective.choose(history(0.3)) == COMPACTED
+  assert all(o.rollouts_per_candidate == 3 and o.steps_per_rollout == 14 for o in objective.objectives.values())
+  # A checkpoint from before automatic compaction still resumes: the new field at its default is left out.
+  assert search_identity({"seed": 0, "compaction_threshold": None, "chunk": 2}) == {"seed": 0}
+  assert search_identity({"seed": 0, "compaction_threshold": 0.4}) == {"seed": 0, "compaction_threshold": 0.4}
+
+
+@pytest.mark.slow
+def test_automatic_compaction_switches_evaluators_inside_a_search(ant_env):
+  from mjx_attack.attack import build_objective
+  from mjx_attack.search import Budget, make_method, run_search
+
+  # The jumpy Ant falls within a few steps (~90 % of 14 steps standing): the first chunk (nothing measured)
+  # runs plain, the rest compacted.
+  config = run_config(compaction_segment=5, compaction_levels=1, compaction_threshold=0.95)
+  objective = build_objective(config, ant_env, jumpy_policy)
+  result = run_search(make_method("random", 8, 0.5, batch_size=2), objective, jax.random.PRNGKey(0),
+                      Budget(max_generations=3), generations_per_chunk=1)
+  np.testing.assert_array_equal(result.history["objective"], [0, 1, 1])
+  assert set(result.compile_seconds_by_objective) == {PLAIN, COMPACTED}
+  living = result.history["living_fraction"]
+  assert np.all((0 < living) & (living < 0.95)), living
+  np.testing.assert_array_equal(result.history["env_steps"], np.arange(1, 4) * 2 * 3 * 14)
