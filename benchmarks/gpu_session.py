@@ -67,7 +67,7 @@ PLANS: dict[str, list[Stage]] = {
     "bench": [
         Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
         Stage("generation", (_bench("generation"),), estimate_s=150),
-        Stage("compaction", (_bench("compaction"),), estimate_s=120),
+        Stage("compaction", (_bench("compaction"),), estimate_s=480),
         Stage("scaling", (_bench("scaling", "--horizon", "250"),), estimate_s=150),
     ],
     # Session 5: the search race (GPU contestants, and MuJoCo C on the GPU machine's cores).

@@ -222,7 +222,9 @@ def evaluate_perturbations(
     return jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
                        batch_size=chunk_size)
 
-  flat = sharding.shard_rollouts(rollouts, sharding.resolve_mesh(mesh))(flat_deltas, reset_keys)
+  # Jitted even when called eagerly: otherwise every MJX op of reset and of the code around the scan would
+  # be dispatched and compiled one by one (minutes on CPU); inside a caller's jit this is inlined.
+  flat = jax.jit(sharding.shard_rollouts(rollouts, sharding.resolve_mesh(mesh)))(flat_deltas, reset_keys)
 
   returns, lengths, diverged, speed_sum, fell, terms = jax.tree.map(
       lambda x: x.reshape(num_candidates, num_rollouts), flat)

@@ -43,7 +43,9 @@ Schema, version 2 (every key; nested dicts indented):
                           num_diverged, reward_terms {term: mean sum}, returns [M], lengths [M]
 ``history``               per generation (lists of equal length G): generation, best_fitness (best so far),
                           generation_best, num_diverged, evaluations, rollouts, env_steps (cumulative),
-                          elapsed_s (search seconds)
+                          elapsed_s (search seconds), living_fraction (of the stepped env steps, the share
+                          inside a living episode; NaN if the objective does not say), compacted (with
+                          automatic compaction: whether that generation ran the compacted evaluator)
 ``final_population``      [NP, N_a] DE's last population ([0, N_a] for random search and FD)
 ``timing``                ``compile_s``, ``search_s`` (after compilation; a resumed run's total), ``total_s``
                           (this process: search, re-score and writing)
