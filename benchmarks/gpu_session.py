@@ -56,6 +56,12 @@ PLANS: dict[str, list[Stage]] = {
         Stage("ant-seeds", tuple(_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=480),
         Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=150),
     ],
+    # Session 5, with little device time left: one Ant victim (does the recipe reach its targets?), then the
+    # evaluator-vs-raw-MJX benchmark at this commit (the one-device overhead after sharding).
+    "victims-probe": [
+        Stage("ant-seed0", (_ant_victim(0),), estimate_s=330),
+        Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
+    ],
     # Session 5: the Humanoid's other two seeds (the default recipe), side by side.
     "victims-humanoid": [
         Stage("humanoid-seeds", tuple(_train("--env", "humanoid", "--seed", str(seed),
