@@ -235,6 +235,13 @@ def _check_applicable(args: argparse.Namespace) -> None:
       raise UsageError(f"{flag} applies with --distributed only")
 
 
+def policy_argument(policy: str) -> str:
+  """``--policy`` as recorded and loaded: a shipped name as given, an existing folder as its absolute path
+  (the result says where it came from whatever the working folder; orbax also refuses relative paths)."""
+  path = Path(policy).expanduser()
+  return str(path.resolve()) if path.exists() else policy
+
+
 def resolve_physics(given: str | None, policy: str) -> str:
   """``--physics`` (``given``), else the policy's metadata (policy_physics, else physics), else 'brax'; checked."""
   from mjx_attack.envs import ENV_PHYSICS_NAMES
@@ -352,7 +359,7 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
   if rescore < 1:
     raise UsageError(f"--rescore-rollouts must be >= 1, got {rescore}")
   settings = {**_method_settings(args), **_evaluator_settings(args), **_video_settings(args)}
-  policy = args.policy or args.env
+  policy = policy_argument(args.policy or args.env)
   return RunConfig(env=args.env, policy=policy, method=args.method, epsilon=float(args.epsilon),
                    population=population, rollouts=rollouts, horizon=horizon, generations=generations,
                    seconds=args.seconds, seed=args.seed, chunk=chunk, rescore_rollouts=rescore,

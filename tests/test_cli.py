@@ -120,17 +120,17 @@ def test_killed_search_resumes_to_the_uninterrupted_result(tmp_path):
   assert resumed["history"]["best_fitness"] == expected["history"]["best_fitness"]
 
 
-def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys):
-  """Brax's Hopper, a tiny untrained PPO checkpoint in Brax's format, and the new flags, through the CLI."""
-  import jax
-
+def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys, monkeypatch):
+  """Brax's Hopper, a tiny untrained PPO checkpoint in Brax's format given by a relative path, and the new
+  flags, through the CLI."""
   from mjx_attack.envs import make_env
   from mjx_attack.policies import save_random_checkpoint
   from mjx_attack.results import TOP_LEVEL_KEYS
 
-  policy = save_random_checkpoint(tmp_path / "policy", jax.random.PRNGKey(0), make_env("hopper"), (8, 8), (8,))
+  save_random_checkpoint(tmp_path / "policy", jax.random.PRNGKey(0), make_env("hopper"), (8, 8), (8,))
+  monkeypatch.chdir(tmp_path)
   out = tmp_path / "hopper"
-  argv = ["--env", "hopper", "--policy", str(policy), "--physics", "native", "--population", "4", "--rollouts", "2",
+  argv = ["--env", "hopper", "--policy", "policy", "--physics", "native", "--population", "4", "--rollouts", "2",
           "--horizon", "5", "--generations", "1", "--chunk", "1", "--cr", "0.9", "--f-min", "0.4", "--f-max", "0.8",
           "--de-base", "population_best", "--rollout-chunk", "4", "--epsilon", "0.3", "--out", str(out)]
   assert main(argv) == 0
@@ -144,6 +144,7 @@ def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys)
               "native", 0.9, 0.4, 0.8, "population_best", 4, None, None)
   assert result["actuators"] == ["thigh_joint", "leg_joint", "foot_joint"]
   assert result["policy"]["algorithm"] == "ppo" and result["policy"]["trained_physics"] is None
+  assert result["config"]["policy"] == str((tmp_path / "policy").resolve())  # absolute, whatever the cwd
   assert max(abs(v) for v in result["best_delta"].values()) <= 0.3
   assert len(result["history"]["best_fitness"]) == 1 and result["history"]["env_steps"] == [8 * 2 * 5]
   assert len(result["final_population"]) == 4 and result["video"] is None
