@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo demo-results test test-all policies bench bench-quick reproduce reproduce-report reproduce-quick clean
+.PHONY: setup demo demo-results audit-quick test test-all policies bench bench-quick reproduce reproduce-report reproduce-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -25,6 +25,9 @@ demo-results: demo     ## copy the demo's result.json and video into benchmarks/
 	mkdir -p benchmarks/results/demo
 	cp $(DEMO_OUT)/result.json $(DEMO_OUT)/history.png benchmarks/results/demo/
 	cp $(DEMO_OUT)/attack.mp4 benchmarks/results/demo/ 2>/dev/null || cp $(DEMO_OUT)/attack.gif benchmarks/results/demo/
+
+audit-quick: setup     ## the one-command audit of the shipped Ant policy at CPU sizes (runs/audit-ant/report.md)
+	$(VENV)/bin/python -m mjx_attack.audit --env ant --policy ant --scale cpu --overwrite
 
 test: setup            ## the fast CPU test suite (what CI runs)
 	$(VENV)/bin/python -m pytest -q

@@ -1,0 +1,133 @@
+"""Runs one policy's audit with the reproduction's units and assembles ``audit.json``.
+
+Steps (each a unit of :mod:`mjx_attack.reproduce.units`, at the sizes of a
+:class:`~mjx_attack.reproduce.scale.RobotScale`): the ε sweep (DE at every ε of
+:data:`~mjx_attack.reproduce.scale.EPSILONS` as lanes of one search, until every
+lane stalls), the fresh re-score of δ = 0 and every ε's worst δ on shared
+initial states, and the joint attribution of the ε = 0.5 δ that scored lowest
+there (each actuator alone at ±ε, and the δ with each left out); then, for a
+robot with a MuJoCo C reference, the video of that δ.
+
+``audit.json`` (schema version 1) keeps the units in the reproduction's layout,
+so its figures and tables read it unchanged, plus what a reader wants first:
+
+``schema_version``, ``env``, ``policy`` (name or folder), ``algorithm``, ``physics``
+``scale_name`` ('cpu' or 'gpu'), ``scale`` (the RobotScale as a dict), ``search_seed``
+``epsilons``, ``compare_epsilon`` (0.5: the ε attributed), ``methods`` ([]: no comparison), ``actuators``
+``unattacked``            δ = 0 on the fresh rollouts (:func:`~mjx_attack.audit.summary.unattacked`)
+``epsilon_summary``       per ε: worst δ by actuator name, fresh scores, falls, paired t-test
+``first_clear_epsilon``   the smallest ε with a clear drop (paired p < 0.01), or null
+``strongest``             the rescore label of the attributed δ
+``video``                 what :func:`mjx_attack.video.write_attack_video` returned, or {``skipped``|``error``: why}
+``policies``              {'0': {sweeps {seed: sweep unit}, rescore, attribution, policy, physics}}
+``wall_s``, ``versions``, ``device``, ``commit``, ``host``, ``created``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_attack import provenance
+from mjx_attack.audit import summary
+from mjx_attack.envs import make_env
+from mjx_attack.policies import load_policy
+from mjx_attack.reproduce import plan, units
+from mjx_attack.reproduce.scale import COMPARE_EPSILON, EPSILONS, SCALES, RobotScale
+from mjx_attack.run import DEFAULT_VIDEO_HORIZON, DEFAULT_VIDEO_SEED, PAPER_POPULATION_PER_ACTUATOR
+from mjx_attack.search import PAPER_POPULATION_SIZE
+
+SCHEMA_VERSION = 1
+SCALE_NAMES = ("cpu", "gpu")
+POLICY_KEY = "0"  # the audited policy's key under 'policies' (the reproduction's figures are per policy seed)
+
+
+def audit_scale(scale_name: str, env_name: str, action_size: int, search_seed: int = 0) -> RobotScale:
+  """The audit's sizes: 'gpu' is the paper's (NP = 15 per actuator unless the paper gives it, M = 100,
+  T = 1000, 1000 fresh rollouts); 'cpu' a few minutes on a 2-core CPU (NP = 6, M = 4, T = 300, 32 fresh)."""
+  if scale_name == "gpu":
+    population = PAPER_POPULATION_SIZE.get(env_name, PAPER_POPULATION_PER_ACTUATOR * action_size)
+    return dataclasses.replace(SCALES["paper"]["ant"], population=population, policy_seeds=(0,),
+                               search_seeds=(search_seed,))
+  if scale_name == "cpu":
+    # T = 300 as the demo's: long enough that falling (not only slowing down) is what lowers the return most
+    return RobotScale(population=6, rollouts=4, horizon=300, sweep_max_generations=6, stall_window=2,
+                      stall_tolerance=0.01, compare_env_steps=1, rescore_rollouts=32, attribution_rollouts=8,
+                      policy_seeds=(0,), search_seeds=(search_seed,), chunk_generations=1)
+  raise ValueError(f"unknown audit scale {scale_name!r}; choose one of {', '.join(SCALE_NAMES)}")
+
+
+def load_audit_victim(env_name: str, policy, physics: str) -> units.Victim:
+  """The policy (a shipped name, a checkpoint folder or a JAX ``obs -> action`` function) on ``env_name``."""
+  env = make_env(env_name, physics=physics)
+  loaded = load_policy(policy, env)
+  label = "function" if loaded.path is None else str(policy)
+  return units.Victim(env_name, int(POLICY_KEY), label, physics, env, loaded)
+
+
+def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name: str = "custom",
+              video: bool = True, log: Callable[[str], None] = lambda line: None) -> dict:
+  """Runs every step into ``out`` (the sweep checkpoints under ``out/checkpoints`` and resumes from them)
+  and writes ``out/audit.json``; returns its dict (JSON-able)."""
+  started = time.perf_counter()
+  (search_seed,) = scale.search_seeds
+  # A function policy has no stable name for a checkpoint to be keyed by: no checkpoint then.
+  checkpoints = out / "checkpoints" / "sweep" if victim.loaded.path is not None else None
+  log(f"ε sweep {', '.join(map(str, EPSILONS))}: DE, NP = {scale.population}, M = {scale.rollouts}, "
+      f"T = {scale.horizon}, at most {scale.sweep_max_generations} generations")
+  sweep = units.sweep(victim, scale, search_seed, checkpoints)
+  log(f"  {sweep['history']['generation'][-1]} generations ({sweep['stopped_by']}) in {sweep['wall_s']:.0f} s")
+  labels = plan.sweep_labels(scale.search_seeds)  # label -> (search seed, ε index)
+  deltas = {label: np.asarray(sweep["best_delta"][k]) for label, (_, k) in labels.items()}
+  log(f"fresh re-score: δ = 0 and {len(deltas)} δ on {scale.rescore_rollouts} shared rollouts")
+  rescore = units.rescore(victim, scale, deltas)
+  strongest = plan.best_at_compare_epsilon(rescore, scale.search_seeds)
+  log(f"joint attribution at ε = {COMPARE_EPSILON}: {2 + 3 * victim.env.action_size} δ on "
+      f"{scale.attribution_rollouts} fresh rollouts")
+  attribution = units.attribution(victim, scale, np.asarray(rescore["scores"][strongest]["delta"]))
+  audit = {
+      "schema_version": SCHEMA_VERSION, "env": victim.env_name, "policy": victim.policy,
+      "algorithm": victim.loaded.algorithm, "physics": victim.physics, "scale_name": scale_name,
+      "scale": dataclasses.asdict(scale), "search_seed": search_seed, "epsilons": list(EPSILONS),
+      "compare_epsilon": COMPARE_EPSILON, "methods": [], "actuators": victim.actuators, "strongest": strongest,
+      "policies": {POLICY_KEY: {"sweeps": {str(search_seed): sweep}, "rescore": rescore,
+                                "attribution": attribution, "policy": victim.policy, "physics": victim.physics}},
+  }
+  audit = provenance.to_jsonable(audit)
+  rows = summary.epsilon_summary(audit)
+  audit.update(unattacked=summary.unattacked(audit), epsilon_summary=rows,
+               first_clear_epsilon=summary.first_clear_epsilon(rows))
+  audit["video"] = (_video(out, victim, np.asarray(rescore["scores"][strongest]["delta"]), log) if video
+                    else {"skipped": "video turned off (--no-video)"})
+  audit.update(wall_s=time.perf_counter() - started, **provenance.provenance())
+  provenance.write_json(out / "audit.json", audit)
+  if checkpoints is not None:
+    shutil.rmtree(out / "checkpoints", ignore_errors=True)
+  return provenance.to_jsonable(audit)
+
+
+def _video(out: Path, victim: units.Victim, delta: np.ndarray, log: Callable[[str], None]) -> dict:
+  """``out/attack.mp4`` of δ = 0 beside ``delta``, or why there is none (no MuJoCo C reference, no OpenGL)."""
+  from mjx_attack.reference import REFERENCE_ROBOTS
+
+  if victim.env_name not in REFERENCE_ROBOTS:
+    return {"skipped": f"{victim.env_name} has no MuJoCo C reference; videos are made for "
+                       f"{' and '.join(REFERENCE_ROBOTS)}"}
+  from mjx_attack.video import write_attack_video
+
+  log(f"video: δ = 0 beside the attributed δ, {DEFAULT_VIDEO_HORIZON} steps (MuJoCo C, rendered headless)")
+
+  batched = jax.jit(jax.vmap(victim.loaded.policy))  # the policy as audited (PPO, SAC or a function)
+  try:
+    return write_attack_video(out / "attack.mp4", victim.env_name,
+                              lambda obs: np.asarray(batched(jnp.asarray(obs))), delta, seed=DEFAULT_VIDEO_SEED,
+                              horizon=DEFAULT_VIDEO_HORIZON, physics=victim.env.physics)
+  except Exception as error:  # no OpenGL, no disk space, …: the audit stands, the video is reported
+    return {"error": f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"}

@@ -1,0 +1,251 @@
+"""The audit: its t-test against scipy, its report from a hand-made JSON (fast), and the CLI end to end on a
+registered toy robot (a handful of tiny compiles) and on Brax's Hopper (slow)."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+from scipy import special, stats
+
+from mjx_attack.audit import report, significance, summary
+from mjx_attack.audit.__main__ import main
+from mjx_attack.envs import make_env, register_env, unregister_env
+from mjx_attack.policies import load_policy, save_random_checkpoint
+from mjx_attack.reproduce import units
+
+EPSILONS = (0.1, 0.2, 0.3, 0.4, 0.5)
+
+
+# --------------------------------------------------------------------------- the paired t-test
+
+
+@pytest.mark.parametrize("count,shift", [(2, 40.0), (3, 5.0), (8, 40.0), (32, 40.0), (32, 0.5), (200, 10.0)])
+def test_paired_t_test_matches_scipy(count, shift):
+  rng = np.random.default_rng(count)
+  baseline = rng.normal(300.0, 50.0, count)
+  attacked = baseline - rng.normal(shift, 30.0, count)
+  ours = significance.paired_t_test(baseline, attacked)
+  theirs = stats.ttest_rel(baseline, attacked)
+  np.testing.assert_allclose(ours["t"], theirs.statistic, rtol=1e-10)
+  np.testing.assert_allclose(ours["p_value"], theirs.pvalue, rtol=1e-8)
+  assert ours["df"] == count - 1 and ours["num_rollouts"] == count
+  np.testing.assert_allclose(ours["relative_drop"], 1 - attacked.mean() / baseline.mean(), rtol=1e-12)
+
+
+def test_paired_t_test_far_tail_and_degenerate_cases():
+  rng = np.random.default_rng(0)
+  baseline = rng.normal(300.0, 5.0, 64)
+  attacked = baseline - 100.0 + rng.normal(0.0, 5.0, 64)  # p ~ 1e-60: still exact
+  np.testing.assert_allclose(significance.paired_t_test(baseline, attacked)["p_value"],
+                             stats.ttest_rel(baseline, attacked).pvalue, rtol=1e-7)
+  assert significance.paired_t_test([1.0, 2.0], [1.0, 2.0])["p_value"] == 1.0  # no difference at all
+  assert significance.paired_t_test([5.0, 6.0], [4.0, 5.0])["p_value"] == 0.0  # the same drop on every rollout
+  one = significance.paired_t_test([5.0], [4.0])
+  assert one["p_value"] is None and one["mean_drop"] == 1.0
+  assert significance.paired_t_test([5.0, np.nan], [4.0, 3.0])["p_value"] is None
+  with pytest.raises(ValueError, match="one attacked return per baseline return, got 2 and 3"):
+    significance.paired_t_test([1.0, 2.0], [1.0, 2.0, 3.0])
+  for a, b, x in [(0.5, 0.5, 0.3), (15.5, 0.5, 0.01), (2.0, 3.0, 0.9), (100.0, 0.5, 0.999)]:
+    np.testing.assert_allclose(significance.regularized_incomplete_beta(a, b, x),
+                               special.betainc(a, b, x), rtol=1e-10)
+
+
+# --------------------------------------------------------------------------- the report from a hand-made JSON
+
+
+def _score(delta, returns, fall_rate=0.0):
+  returns = np.asarray(returns, float)
+  terms = {name: float(returns.mean()) / 4 for name in ("reward_forward", "reward_ctrl", "reward_contact",
+                                                         "reward_survive")}  # they add up to the return
+  terms["reward_ctrl_applied"] = terms["reward_ctrl"]
+  return {"delta": list(delta), "returns": returns.tolist(), "lengths": [100] * returns.size,
+          "mean_return": float(returns.mean()), "std_return": float(returns.std()), "fall_rate": fall_rate,
+          "mean_time_to_fall_steps": 40.0 if fall_rate else None, "mean_forward_speed_m_per_s": 1.5,
+          "num_diverged": 0, "reward_terms": terms, "mean_return_applied_ctrl": float(returns.mean())}
+
+
+def hand_made_audit() -> dict:
+  """Two actuators; the drop grows 4 % per 0.1 of ε (clear, ≥ 10 %, from ε = 0.3 on); all on 8 rollouts."""
+  rng = np.random.default_rng(0)
+  base = 100.0 + rng.normal(0.0, 5.0, 8)
+  scores = {"none": _score([0.0, 0.0], base)}
+  for eps in EPSILONS:
+    scores[f"de_eps_{eps}_s0"] = _score([eps, -eps / 2], base * (1 - 0.4 * eps) + rng.normal(0, 0.5, 8), eps)
+  best = scores["de_eps_0.5_s0"]
+  attribution = {"none": scores["none"], "best": best}
+  for i, without in enumerate((90.0, 70.0)):  # leaving out actuator 0 recovers 10 % of 100, actuator 1 none
+    attribution.update({f"only_{i}+": {"mean_return": 95.0 - i}, f"only_{i}-": {"mean_return": 97.0 - i},
+                        f"without_{i}": {"mean_return": best["mean_return"] + (without - 80.0)}})
+  population = np.stack([rng.uniform(-eps, eps, (6, 2)) for eps in EPSILONS])  # [K, NP, D]
+  sweep = {"history": {"generation": [1, 2, 3], "best_fitness": [[90 - 10 * k - g for k in range(5)]
+                                                                  for g in range(3)]},
+           "final_population": population.tolist(), "in_search_fitness": [88.0 - 10 * k for k in range(5)],
+           "best_delta": [[eps, -eps / 2] for eps in EPSILONS], "stopped_by": "stalled", "wall_s": 1.0}
+  return {"schema_version": 1, "env": "toy", "policy": "toy-policy", "algorithm": "ppo", "physics": "brax",
+          "scale_name": "cpu", "scale": {"population": 6, "rollouts": 4, "horizon": 100, "sweep_max_generations": 6,
+                                         "rescore_rollouts": 8, "attribution_rollouts": 8},
+          "search_seed": 0, "epsilons": list(EPSILONS), "compare_epsilon": 0.5, "methods": [],
+          "actuators": ["hip", "knee"], "strongest": "de_eps_0.5_s0",
+          "policies": {"0": {"sweeps": {"0": sweep}, "rescore": {"scores": scores},
+                             "attribution": {"scores": attribution, "rollouts": 8}}},
+          "video": {"skipped": "toy has no MuJoCo C reference; videos are made for ant and humanoid"},
+          "wall_s": 90.0, "device": {"kind": "cpu"}, "commit": "abc"}
+
+
+def test_report_from_a_hand_made_audit(tmp_path):
+  audit = hand_made_audit()
+  rows = summary.epsilon_summary(audit)
+  none = audit["policies"]["0"]["rescore"]["scores"]["none"]["returns"]
+  for row in rows:
+    attacked = audit["policies"]["0"]["rescore"]["scores"][f"de_eps_{row['epsilon']}_s0"]["returns"]
+    np.testing.assert_allclose(row["paired_test"]["p_value"], stats.ttest_rel(none, attacked).pvalue, rtol=1e-8)
+    assert row["delta"] == {"hip": row["epsilon"], "knee": -row["epsilon"] / 2}
+  assert summary.first_clear_epsilon(rows) == 0.3  # 0.1 and 0.2 are significant but cost < 10 %
+
+  text = report.write_report(audit, tmp_path).read_text()
+  for figure in ("toy_sweep.png", "toy_epsilon_boxplot.png", "toy_population_p0.png"):
+    assert (tmp_path / figure).stat().st_size > 10_000 and f"]({figure})" in text
+  assert "The smallest ε with a clear drop (≥ 10% of the unattacked return with paired p < 0.01): **0.3**." in text
+  strongest = rows[-1]
+  attacked = audit["policies"]["0"]["rescore"]["scores"]["de_eps_0.5_s0"]["returns"]
+  p = significance.format_p(stats.ttest_rel(none, attacked).pvalue)
+  drop = -strongest["paired_test"]["relative_drop"]
+  assert f"to {strongest['mean_return']:.1f}** ({drop:+.1%}, {p}, 8 rollouts)" in text
+  assert "| ε = 0.5 | +0.500 | -0.250 |" in text and "| δ | hip | knee |" in text  # worst δ by actuator name
+  assert "| hip | +0.500 | 95.0 | 97.0 |" in text  # attribution: alone at ±ε
+  assert "Joints that matter (leaving one out recovers ≥ 5% of the unattacked return): hip." in text
+  assert "Where each drop goes" in text  # every reward term reported: the decomposition is drawn
+  assert "No video: toy has no MuJoCo C reference; videos are made for ant and humanoid." in text
+
+  # Terms that do not add up to the return are not split; an absent one that leaves the sum whole counts as 0.
+  for row in audit["policies"]["0"]["rescore"]["scores"].values():
+    terms = row["reward_terms"]
+    terms["reward_survive"] += terms.pop("reward_contact")
+  audit["video"] = {"path": str(tmp_path / "attack.mp4"), "horizon": 300,
+                    "fall_step": {"unattacked": None, "attacked": 41}}
+  text = report.write_report(audit, tmp_path).read_text()
+  assert "toy has no reward_contact term: 0 in these tables." in text and "Where each drop goes" in text
+  audit["policies"]["0"]["rescore"]["scores"]["none"]["reward_terms"]["reward_forward"] += 1.0
+  text = report.write_report(audit, tmp_path).read_text()
+  assert "Not split: the reward terms toy reports (" in text and "Where each drop goes" not in text
+  assert "[attack.mp4](attack.mp4)" in text and "unattacked it does not fall, attacked it falls at step 41" in text
+
+
+# --------------------------------------------------------------------------- the CLI on a registered toy robot
+
+
+class Cart:
+  """A cart pushed by two actuators (the second at half strength): v += 0.1·(a0 + a1/2) − 0.05·x, x += 0.1·v.
+
+  Reward 1 − |v| a step (a survive bonus minus a speed cost); the episode ends once |v| > 0.3. Plain JAX.
+  """
+
+  action_size, observation_size, actuator_names = 2, 2, ("left", "right")
+
+  def reset(self, key):
+    zero = jnp.zeros(())
+    obs = jnp.stack([jax.random.uniform(key, (), minval=-1.0, maxval=1.0), zero])
+    return State(None, obs, zero, zero, {"x_velocity": zero, "reward_forward": zero, "reward_survive": zero})
+
+  def step(self, state, action):
+    v = state.obs[1] + 0.1 * (action[0] + 0.5 * action[1]) - 0.05 * state.obs[0]
+    metrics = {"x_velocity": v, "reward_forward": -jnp.abs(v), "reward_survive": jnp.ones(())}
+    return state.replace(obs=jnp.stack([state.obs[0] + 0.1 * v, v]), reward=1.0 - jnp.abs(v),
+                         done=jnp.where(jnp.abs(v) > 0.3, 1.0, 0.0), metrics=metrics)
+
+
+@pytest.fixture
+def cart_policy(tmp_path):
+  register_env("audit_cart", lambda physics: Cart())
+  try:
+    # A wide untrained policy pushes hard: some rollouts end early, so δ changes the return.
+    yield save_random_checkpoint(tmp_path / "policy", jax.random.PRNGKey(3), make_env("audit_cart"), (4,), (4,))
+  finally:
+    unregister_env("audit_cart")
+
+
+def _python_loop_return(env, policy, delta, reset_key, horizon) -> float:
+  """One perturbed episode stepped eagerly, one env.step at a time: the evaluator's independent reference."""
+  state, total = env.reset(reset_key), 0.0
+  for _ in range(horizon):
+    action = policy(state.obs)
+    state = env.step(state, action + jnp.asarray(delta, jnp.float32) * action)
+    total += float(state.reward)
+    if float(state.done):
+      break
+  return total
+
+
+def test_audit_cli_on_a_registered_robot(tmp_path, cart_policy, capsys):
+  out = tmp_path / "audit"
+  argv = ["--env", "audit_cart", "--policy", str(cart_policy), "--scale", "cpu", "--out", str(out)]
+  assert main(argv) == 0
+  printed = capsys.readouterr().out
+  assert f"wrote {out / 'audit.json'} and {out / 'report.md'}" in printed
+  audit = json.loads((out / "audit.json").read_text())
+  assert audit["schema_version"] == 1 and audit["actuators"] == ["left", "right"] and audit["scale_name"] == "cpu"
+  assert {"versions", "device", "commit"} <= set(audit) and not (out / "checkpoints").exists()
+  rows = audit["epsilon_summary"]
+  assert [row["epsilon"] for row in rows] == list(EPSILONS)
+  for row in rows:
+    assert set(row["delta"]) == {"left", "right"} and max(map(abs, row["delta"].values())) <= row["epsilon"] + 1e-6
+  # The per-ε p-values are the t-test of the stored fresh returns, recomputed by scipy.
+  scores = audit["policies"]["0"]["rescore"]["scores"]
+  for row in rows:
+    expected = stats.ttest_rel(scores["none"]["returns"], scores[f"de_eps_{row['epsilon']}_s0"]["returns"]).pvalue
+    assert (row["paired_test"]["p_value"] is None) == math.isnan(expected)
+    if not math.isnan(expected):
+      np.testing.assert_allclose(row["paired_test"]["p_value"], expected, rtol=1e-6)
+  # The fresh return of the attributed δ on its first rollout, by a plain Python loop from the same reset key.
+  env = make_env("audit_cart")
+  strongest = scores[audit["strongest"]]
+  key = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), units.STREAMS["rescore"]),
+                         audit["scale"]["rescore_rollouts"])[0]
+  expected = _python_loop_return(env, load_policy(str(cart_policy), env).policy, strongest["delta"], key,
+                                 audit["scale"]["horizon"])
+  np.testing.assert_allclose(strongest["returns"][0], expected, rtol=1e-4)
+  attribution = audit["policies"]["0"]["attribution"]["scores"]
+  assert set(attribution) == {"none", "best", "only_0+", "only_0-", "without_0", "only_1+", "only_1-", "without_1"}
+  np.testing.assert_array_equal(attribution["only_1-"]["delta"], [0.0, -0.5])
+  assert audit["video"] == {"skipped": "audit_cart has no MuJoCo C reference; videos are made for ant and humanoid"}
+  text = (out / "report.md").read_text()
+  assert "## Joint attribution (ε = 0.5)" in text and "| left |" in text and "No video: audit_cart" in text
+
+  # A second audit into the same folder is refused (nothing touched) unless --overwrite.
+  before = (out / "audit.json").read_text()
+  assert main(argv) == 2
+  assert "audit.json exists; pass --overwrite" in capsys.readouterr().err
+  assert (out / "audit.json").read_text() == before
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--env", "swimmer", "--policy", "ant"], "unknown env 'swimmer'"),
+    (["--env", "hopper", "--policy", "/no/such/checkpoint"], "policy checkpoint not found"),
+    (["--env", "humanoid", "--policy", "ant"], "but the env has 244 and 17"),
+    (["--env", "ant", "--policy", "ant", "--physics", "fast"], "--physics: unknown physics setting 'fast'"),
+    (["--env", "ant", "--policy", "ant", "--seed", "-1"], "--seed must be >= 0"),
+])
+def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, argv, message):
+  out = tmp_path / "out"
+  assert main([*argv, "--out", str(out)]) == 2
+  error = capsys.readouterr().err.strip()
+  assert message in error and "\n" not in error, error
+  assert not (out / "audit.json").exists()
+
+
+@pytest.mark.slow
+def test_audit_cli_on_brax_hopper(tmp_path, capsys):
+  """Brax's Hopper with an untrained PPO checkpoint, end to end at the CPU scale (five MJX compiles)."""
+  policy = save_random_checkpoint(tmp_path / "policy", jax.random.PRNGKey(0), make_env("hopper"), (16, 16), (16,))
+  out = tmp_path / "hopper"
+  assert main(["--env", "hopper", "--policy", str(policy), "--physics", "native", "--scale", "cpu",
+               "--out", str(out)]) == 0
+  audit = json.loads((out / "audit.json").read_text())
+  assert audit["actuators"] == ["thigh_joint", "leg_joint", "foot_joint"] and audit["physics"] == "native"
+  assert len(audit["policies"]["0"]["attribution"]["scores"]) == 2 + 3 * 3
+  assert audit["video"]["skipped"].startswith("hopper has no MuJoCo C reference")
+  assert "Where the return goes" in (out / "report.md").read_text()
