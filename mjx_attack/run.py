@@ -414,12 +414,16 @@ def _progress_bar(config: RunConfig):
 
   def update(snapshot):
     nonlocal bar
-    if bar is None:
-      bar = tqdm(total=total, unit=unit, desc=f"{config.method} {config.env} ε={config.epsilon:g}", file=sys.stderr)
-    bar.n = snapshot["generation"] if config.generations else min(snapshot["elapsed_s"], total)
+    done = snapshot["generation"] if config.generations else min(snapshot["elapsed_s"], total)
+    if bar is None:  # its rate counts from here: the first chunk's compilation is not a generation's cost
+      bar = tqdm(total=total, initial=done, unit=unit, desc=f"{config.method} {config.env} ε={config.epsilon:g}",
+                 file=sys.stderr)
+    bar.n = done
     best = snapshot["logs"]["best_fitness"][-1] if snapshot["logs"]["best_fitness"] else float("nan")
     bar.set_postfix(best=f"{best:.1f}")
     bar.refresh()
+    if bar.n >= total:  # the search is done: stop the clock before the re-score and the video
+      bar.close()
 
   return update
 

@@ -245,17 +245,6 @@ def test_compilation_cache_is_on_by_default_and_configurable(tmp_path, monkeypat
     jax.config.update("jax_compilation_cache_dir", saved)
 
 
-def test_a_second_run_into_the_same_folder_replaces_the_first_with_overwrite(tmp_path, capsys):
-  """`make demo` twice in a row: the second run must not fail on the first one's result and checkpoint."""
-  out = tmp_path / "demo"
-  argv = [*TINY, "--generations", "1", "--out", str(out), "--overwrite"]
-  assert main(argv) == 0
-  first = json.loads((out / "result.json").read_text())["created"]
-  assert main(argv) == 0
-  assert json.loads((out / "result.json").read_text())["created"] >= first
-  assert capsys.readouterr().out.count("complete: ") == 2
-
-
 def test_failed_video_keeps_the_result_and_exits_1(tmp_path, capsys, monkeypatch):
   from mjx_attack import video
 
@@ -290,3 +279,15 @@ def test_video_flag_writes_the_attack_video(tmp_path, capsys):
   assert (video["horizon"], video["seed"], video["env"]) == (4, 3, "ant")
   assert video["delta"] == list(result["best_delta"].values())  # the attack the search found
   assert f"wrote {video['path']}" in capsys.readouterr().out
+
+
+def test_a_second_run_into_the_same_folder_replaces_the_first_with_overwrite(tmp_path, capsys):
+  """`make demo` twice in a row: the second run must not fail on the first one's result and checkpoint."""
+  out = tmp_path / "demo"
+  # test_failed_video's search and re-score (the video aside), compiled before this runs: cached already
+  argv = [*TINY, "--epsilon", "10", "--generations", "1", "--out", str(out), "--overwrite"]
+  assert main(argv) == 0
+  first = json.loads((out / "result.json").read_text())["created"]
+  assert main(argv) == 0
+  assert json.loads((out / "result.json").read_text())["created"] >= first
+  assert capsys.readouterr().out.count("complete: ") == 2
