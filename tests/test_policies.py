@@ -67,6 +67,7 @@ def test_shipped_ant_policy_loads_and_walks(ant_env):
   assert not bool(jnp.any(evaluation.diverged))
 
 
+@pytest.mark.slow  # a Humanoid compile (~1 min on CI); its checkpoint and metadata load in the fast test above
 def test_shipped_humanoid_policy_loads_and_walks():
   env = make_env("humanoid")
   victim = load_policy("humanoid", env)

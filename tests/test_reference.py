@@ -13,7 +13,10 @@ from mjx_attack.policies import load_policy
 HORIZON = 8
 
 
-@pytest.mark.parametrize("env_name, physics", [("ant", "newton4"), ("humanoid", "brax")])
+@pytest.mark.parametrize("env_name, physics", [
+    ("ant", "newton4"),
+    pytest.param("humanoid", "brax", marks=pytest.mark.slow),  # ~3 min on CI; its quality is scored in MuJoCo C
+])
 def test_reference_episode_matches_the_engine(env_name, physics):
   """A short perturbed episode of the shipped policy from the engine's own initial state."""
   env = make_env(env_name, physics=physics)

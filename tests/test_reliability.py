@@ -119,7 +119,7 @@ def _fresh_key(seed: int) -> jax.Array:
 # --------------------------------------------------------------------------- 1. divergence
 
 
-@pytest.mark.parametrize("epsilon", [5.0, 10.0])
+@pytest.mark.parametrize("epsilon", [pytest.param(5.0, marks=pytest.mark.slow), 10.0])  # 5.0: CI time
 def test_large_epsilon_de_search_completes_and_never_selects_a_diverged_delta(search, rescore, epsilon):
   result = search("de", epsilon)
   history = result.history
