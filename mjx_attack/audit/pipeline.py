@@ -88,10 +88,11 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
   deltas = {label: np.asarray(sweep["best_delta"][k]) for label, (_, k) in labels.items()}
   log(f"fresh re-score: δ = 0 and {len(deltas)} δ on {scale.rescore_rollouts} shared rollouts")
   rescore = units.rescore(victim, scale, deltas)
-  strongest = plan.best_at_compare_epsilon(rescore, scale.search_seeds)
+  strongest = plan.best_at_compare_epsilon(rescore, scale.search_seeds)  # the ε = 0.5 δ lowest on fresh rollouts
+  attacked = np.asarray(rescore["scores"][strongest]["delta"])
   log(f"joint attribution at ε = {COMPARE_EPSILON}: {2 + 3 * victim.env.action_size} δ on "
       f"{scale.attribution_rollouts} fresh rollouts")
-  attribution = units.attribution(victim, scale, np.asarray(rescore["scores"][strongest]["delta"]))
+  attribution = units.attribution(victim, scale, attacked)
   audit = {
       "schema_version": SCHEMA_VERSION, "env": victim.env_name, "policy": victim.policy,
       "algorithm": victim.loaded.algorithm, "physics": victim.physics, "scale_name": scale_name,
@@ -104,8 +105,7 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
   rows = summary.epsilon_summary(audit)
   audit.update(unattacked=summary.unattacked(audit), epsilon_summary=rows,
                first_clear_epsilon=summary.first_clear_epsilon(rows))
-  audit["video"] = (_video(out, victim, np.asarray(rescore["scores"][strongest]["delta"]), log) if video
-                    else {"skipped": "video turned off (--no-video)"})
+  audit["video"] = _video(out, victim, attacked, log) if video else {"skipped": "video turned off (--no-video)"}
   audit.update(wall_s=time.perf_counter() - started, **provenance.provenance())
   provenance.write_json(out / "audit.json", audit)
   if checkpoints is not None:
