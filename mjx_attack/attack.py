@@ -51,7 +51,8 @@ from mjx_attack.search.driver import ObjectiveChoice
 RESCORE_KEY = 2**31 - 1  # folded into the seed: rollouts the search never sees
 # Settings that change neither the search's trajectory nor its state: a resume may change them. Under
 # automatic compaction "chunk" is not among them: the evaluator is picked per chunk.
-RESUMABLE_FIELDS = ("generations", "seconds", "chunk", "rescore_rollouts", "video", "video_horizon", "video_seed")
+RESUMABLE_FIELDS = ("generations", "seconds", "chunk", "rescore_rollouts", "video", "video_horizon", "video_seed",
+                    "preset")  # the preset only fills in sizes, which are in the identity themselves
 # Settings added after checkpoints existed, left out of the identity while at these values, so a checkpoint
 # from before them still resumes.
 LATER_FIELDS = {"compaction_threshold": None}

@@ -183,7 +183,7 @@ def load_policy(policy: str | Path | Policy | LoadedPolicy, env: Env | None = No
     return policy
   if callable(policy):
     return _wrap_function(policy, env)
-  root = resolve_policy_path(policy)
+  root = resolve_policy_path(policy).resolve()  # orbax refuses relative paths
   folder = _checkpoint_dir(root)
   algorithm = _algorithm(folder)
   config_file = CONFIG_FILES[algorithm]
@@ -280,5 +280,6 @@ def save_random_checkpoint(folder: str | Path, key: jax.Array, env: Env, hidden_
   policy_key, value_key = jax.random.split(key)
   normalizer = running_statistics.init_state(specs.Array((env.observation_size,), jnp.float32))
   params = (normalizer, network.policy_network.init(policy_key), network.value_network.init(value_key))
-  ppo_checkpoint.save(Path(folder), 0, params, config)
-  return Path(folder) / f"{0:012d}"
+  folder = Path(folder).resolve()  # orbax refuses relative paths
+  ppo_checkpoint.save(folder, 0, params, config)
+  return folder / f"{0:012d}"

@@ -11,11 +11,13 @@ Schema, version 2 (every key; nested dicts indented):
 ``schema_version``        2
 ``status``                'complete', or 'interrupted' (Ctrl-C/SIGTERM: a partial result; ``--resume`` continues)
 ``stopped_by``            what ended the search: 'generations', 'count budget', 'seconds', 'interrupted'
-``config``                the run's settings, :class:`mjx_attack.run.RunConfig` as a dict: env, policy,
+``config``                the run's settings, :class:`mjx_attack.run.RunConfig` as a dict: env, policy, preset
+                          (the one that filled in the sizes: 'cpu' or 'paper', 'auto' resolved by backend),
                           method, epsilon, population, rollouts (M), horizon (T), generations, seconds, seed,
                           chunk (generations per jitted call), rescore_rollouts, physics (its name),
                           crossover_rate, f_low, f_high, de_base (DE; else null), fd_step, fd_learning_rate
                           (FD; else null), compaction_segment, compaction_levels (null: compaction off),
+                          compaction_threshold (automatic compaction: compact while the living fraction <= it),
                           rollout_chunk (rollouts stepped at once; null: all), video, video_horizon, video_seed
 ``seed``                  the run's PRNG seed (= config.seed)
 ``physics``               the solver setting the robot was stepped in (:class:`mjx_attack.physics.PhysicsSetting`):
@@ -41,6 +43,9 @@ Schema, version 2 (every key; nested dicts indented):
                           fall_rate, mean_time_to_fall_steps (null if none fell), mean_episode_length,
                           mean_forward_speed_m_per_s (null if the env reports no x_velocity),
                           num_diverged, reward_terms {term: mean sum}, returns [M], lengths [M]
+``rescore.paired_test``   (the CLI) a paired t-test of the attacked vs δ = 0 fresh returns (same initial states):
+                          test ('paired t'), num_rollouts, mean_drop,
+                          relative_drop, t, df, p_value (two-sided)
 ``history``               per generation (lists of equal length G): generation, best_fitness (best so far),
                           generation_best, num_diverged, evaluations, rollouts, env_steps (cumulative),
                           elapsed_s (search seconds), living_fraction (of the stepped env steps, the share

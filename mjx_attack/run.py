@@ -72,6 +72,7 @@ class RunConfig:
   fd_learning_rate: float | None = None  # FD's step α
   compaction_segment: int | None = None  # None: compaction off
   compaction_levels: int | None = None
+  compaction_threshold: float | None = None  # automatic compaction: compact while living fraction <= this
   rollout_chunk: int | None = None  # rollouts stepped at once; None: all of a generation
   video: bool = False
   video_horizon: int | None = None
@@ -133,11 +134,17 @@ def build_parser() -> argparse.ArgumentParser:
   fd.add_argument("--fd-step", type=float, help="difference step h > 0 (default 0.05)")
   fd.add_argument("--fd-learning-rate", type=float, help="step α > 0 of each normalized update (default 0.05)")
   evaluator = p.add_argument_group("evaluator")
-  evaluator.add_argument("--compaction", action="store_true",
-                         help="step only the living rollouts (pays when most robots fall early; more compile)")
-  evaluator.add_argument("--compaction-segment", type=int, help="with --compaction: steps between re-sorts (default 50)")
+  evaluator.add_argument("--compaction", nargs="?", const="on", default="off", choices=("off", "on", "auto"),
+                         help="step only the living rollouts: on (pays when most robots fall early; more compile), "
+                         "or auto (compact a chunk while the last generation's living-step fraction is at or below "
+                         "--compaction-threshold; the compacted program is compiled when first used)")
+  evaluator.add_argument("--compaction-threshold", type=float, help="with --compaction auto: the living-step fraction "
+                         "in [0, 1] at or below which chunks are compacted (default: the backend's measured crossover, "
+                         "mjx_attack.compaction.MEASURED_CROSSOVER)")
+  evaluator.add_argument("--compaction-segment", type=int,
+                         help="with --compaction on or auto: steps between re-sorts (default 50)")
   evaluator.add_argument("--compaction-levels", type=int,
-                         help="with --compaction: halvings of the stepped batch, >= 0 (default 3)")
+                         help="with --compaction on or auto: halvings of the stepped batch, >= 0 (default 3)")
   evaluator.add_argument("--rollout-chunk", type=int, help="at most this many rollouts stepped at once, bounding "
                          "device memory (default: all NP×M of a generation; not --chunk, which counts generations)")
   video = p.add_argument_group("video (ant and humanoid: robots with a MuJoCo C reference)")
@@ -225,8 +232,10 @@ def _check_applicable(args: argparse.Namespace) -> None:
     if _given(args, flag) and args.method not in methods:
       raise UsageError(f"{flag} applies to --method {' or '.join(methods)} only, not {args.method}")
   for flag in ("--compaction-segment", "--compaction-levels"):
-    if _given(args, flag) and not args.compaction:
-      raise UsageError(f"{flag} applies with --compaction only")
+    if _given(args, flag) and args.compaction == "off":
+      raise UsageError(f"{flag} applies with --compaction on or auto only")
+  if _given(args, "--compaction-threshold") and args.compaction != "auto":
+    raise UsageError("--compaction-threshold applies with --compaction auto only")
   for flag in ("--video-horizon", "--video-seed"):
     if _given(args, flag) and not args.video:
       raise UsageError(f"{flag} applies with --video only")
@@ -291,7 +300,7 @@ def _method_settings(args: argparse.Namespace) -> dict:
 
 def _evaluator_settings(args: argparse.Namespace) -> dict:
   settings = {}
-  if args.compaction:
+  if args.compaction != "off":
     segment = 50 if args.compaction_segment is None else args.compaction_segment
     levels = 3 if args.compaction_levels is None else args.compaction_levels
     if segment < 1:
@@ -299,6 +308,14 @@ def _evaluator_settings(args: argparse.Namespace) -> dict:
     if levels < 0:
       raise UsageError(f"--compaction-levels must be >= 0, got {levels}")
     settings.update(compaction_segment=segment, compaction_levels=levels)
+  if args.compaction == "auto":
+    from mjx_attack.compaction import measured_crossover
+
+    threshold = (measured_crossover().living_fraction if args.compaction_threshold is None
+                 else args.compaction_threshold)
+    if not (math.isfinite(threshold) and 0 <= threshold <= 1):
+      raise UsageError(f"--compaction-threshold must be a living fraction in [0, 1], got {threshold}")
+    settings["compaction_threshold"] = float(threshold)
   if args.rollout_chunk is not None and args.rollout_chunk < 1:
     raise UsageError(f"--rollout-chunk must be >= 1, got {args.rollout_chunk}")
   settings["rollout_chunk"] = args.rollout_chunk

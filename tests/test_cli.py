@@ -155,9 +155,8 @@ def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys,
   assert abs(terms - baseline["mean_return"]) < 1e-4 * max(1.0, abs(baseline["mean_return"]))
 
 
-# Documented in run.py (RunConfig.preset, record_paired_test); the line in results.py's schema is its owner's
-# to add. Listed here so the gap is visible, and only these may be missing.
-PENDING_IN_RESULTS_SCHEMA = {"config.preset", "rescore.paired_test"}
+# Keys written but not yet documented in mjx_attack/results.py (none: the schema test below must see them all).
+PENDING_IN_RESULTS_SCHEMA: set[str] = set()
 
 
 def test_result_schema_documents_every_key():
@@ -193,6 +192,18 @@ def test_auto_preset_is_cpu_on_a_cpu_and_the_papers_on_a_gpu(monkeypatch):
   assert (on_gpu.preset, on_gpu.population, on_gpu.rollouts, on_gpu.horizon, on_gpu.generations,
           on_gpu.rescore_rollouts) == ("paper", 255, 100, 1000, 30, 1000)
   assert _config(["--preset", "cpu"]).preset == "cpu"  # an explicit preset is kept on a GPU
+
+
+def test_compaction_modes_resolve_to_config_fields():
+  from mjx_attack.compaction import measured_crossover
+
+  off, on = _config([]), _config(["--compaction"])
+  assert (off.compaction_segment, off.compaction_levels, off.compaction_threshold) == (None, None, None)
+  assert (on.compaction_segment, on.compaction_levels, on.compaction_threshold) == (50, 3, None)
+  auto = _config(["--compaction", "auto", "--compaction-levels", "2"])
+  assert (auto.compaction_segment, auto.compaction_levels) == (50, 2)
+  assert auto.compaction_threshold == measured_crossover().living_fraction
+  assert _config(["--compaction", "auto", "--compaction-threshold", "0.4"]).compaction_threshold == 0.4
 
 
 def test_distributed_initializes_jax_before_anything_else(tmp_path, capsys, monkeypatch):

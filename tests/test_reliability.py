@@ -461,7 +461,11 @@ CLI_CASES = [
                  id="population-for-fd"),
     # Evaluator, physics, robot and video.
     pytest.param(lambda out: ["--compaction-segment", "10", "--overwrite"],
-                 "--compaction-segment applies with --compaction only", id="compaction-segment-alone"),
+                 "--compaction-segment applies with --compaction on or auto only", id="compaction-segment-alone"),
+    pytest.param(lambda out: ["--compaction", "--compaction-threshold", "0.5", "--overwrite"],
+                 "--compaction-threshold applies with --compaction auto only", id="compaction-threshold-without-auto"),
+    pytest.param(lambda out: ["--compaction", "auto", "--compaction-threshold", "1.5", "--overwrite"],
+                 r"--compaction-threshold must be a living fraction in \[0, 1\], got 1.5", id="compaction-threshold-range"),
     pytest.param(lambda out: ["--compaction", "--compaction-segment", "0", "--overwrite"],
                  "--compaction-segment must be >= 1 step, got 0", id="compaction-segment-0"),
     pytest.param(lambda out: ["--compaction", "--compaction-levels", "-1", "--overwrite"],
