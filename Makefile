@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo demo-results audit-quick test test-all policies bench bench-quick reproduce reproduce-report reproduce-quick clean
+.PHONY: setup demo demo-results audit-quick test test-all policies gpu-session bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -39,6 +39,24 @@ test-all: setup        ## every test, slow ones included
 policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)
 	$(PY) -m mjx_attack.train --env ant
 	$(PY) -m mjx_attack.train --env humanoid
+
+PLAN ?= victims-ant
+STATE ?= .gpu_state
+OUT ?= .gpu_out
+gpu-session:           ## one <= 9-minute call of a GPU plan (PLAN=victims-ant|victims-humanoid|bench|race), resumable from STATE
+	$(PY) -m benchmarks.gpu_session --plan $(PLAN) --state $(STATE) --out $(OUT) --budget-s 500
+
+race:                  ## the search race at the paper's sizes (GPU; MuJoCo C contestants on every core)
+	$(PY) -m benchmarks.search_race
+
+race-quick:            ## the search race at toy sizes (CPU smoke test)
+	$(PY) -m benchmarks.search_race --quick --out runs/race-quick
+
+harden:                ## the defenses and their fresh evaluation for Ant at ε = 0.3 (GPU, resumable pieces: exit 3 = again)
+	$(PY) -m mjx_attack.harden --env ant --epsilon 0.3 --scale gpu --out runs/harden-ant --resume
+
+harden-quick:          ## the same at toy sizes (CPU smoke test)
+	$(PY) -m mjx_attack.harden --env ant --epsilon 0.3 --scale cpu --out runs/harden-quick --resume --max-minutes 0
 
 bench:                 ## all benchmarks at paper sizes (GPU, ~10 min; scaling at T = 250 to fit one session)
 	$(PY) -m benchmarks.engine --repeats 2
