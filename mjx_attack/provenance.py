@@ -91,10 +91,18 @@ def write_atomic(path: str | Path, text: str) -> None:
       handle.write(text)
       handle.flush()
       os.fsync(handle.fileno())
+    os.chmod(temp, default_file_mode())  # mkstemp makes it 0600; a result file is as readable as any other
     os.replace(temp, path)
   except BaseException:
     Path(temp).unlink(missing_ok=True)
     raise
+
+
+def default_file_mode() -> int:
+  """The mode ``open()`` would give a new file: 0666 less the process's umask."""
+  umask = os.umask(0)
+  os.umask(umask)
+  return 0o666 & ~umask
 
 
 def write_json(path: str | Path, payload: dict) -> None:

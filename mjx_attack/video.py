@@ -26,6 +26,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from mjx_attack import provenance
 from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting
 from mjx_attack.reference import ReferenceRobot, make_reference, numpy_policy
 from mjx_attack.rendering import CAMERA_DISTANCE, extend_floor, render_frames, select_gl_backend
@@ -163,6 +164,7 @@ def mp4_encoder() -> str | None:
 def _temp_beside(path: Path) -> Path:
   fd, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
   os.close(fd)
+  os.chmod(temp, provenance.default_file_mode())  # mkstemp makes it 0600
   return Path(temp)
 
 
