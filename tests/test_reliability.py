@@ -12,14 +12,14 @@
    NP too small, M or T ≤ 0, δ of the wrong size, outside the box or NaN, a missing, garbage,
    corrupt or truncated policy checkpoint, a policy for another robot, budgets without or
    with negative limits, a missing, corrupt or mismatched search checkpoint, …) and
-   36 CLI cases (``CLI_CASES``, each with --overwrite or --resume over an existing
+   38 CLI cases (``CLI_CASES``, each with --overwrite or --resume over an existing
    result.json that must survive: bad sizes, policies and checkpoints, a resume with a
    budget below what it already ran, DE's CR / F range / base and FD's step / rate out of
-   range or given for another method, compaction, rollout chunk, physics and video flags
+   range or given for another method, compaction (incl. its automatic threshold), rollout chunk, physics and video flags
    out of range or without the flag they refine, robots without a policy or a video) here,
    on top of the 15 CLI cases of ``tests/test_cli.py`` (12 bad arguments, existing
    result.json without --overwrite, --out that is a file, read-only --out):
-   82 distinct cases in all.
+   84 distinct cases in all.
 6. Resume extends a finished run: a 1-generation CLI run resumed with --generations 3
    ends where a 3-generation library run ends.
 3. Atomic writes: a failed serialization, a failed write or a failed rename leaves the old
