@@ -20,6 +20,7 @@ def _load(path):
   return result
 
 
+@pytest.mark.slow  # ~1.5 min with a warm compile cache; the search race's quick run stays in CI
 def test_generation_quick(tmp_path):
   from benchmarks import generation
 
