@@ -8,6 +8,7 @@ signal, as the threat model requires.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 
 import jax
@@ -180,7 +181,7 @@ def step_reward(
   return reward, terms
 
 
-class PaperRobot(PhysicsMixin, RewardTermsMixin, AbstractObservationSize):
+class PaperRobot(PhysicsMixin, RewardTermsMixin, AbstractObservationSize, abc.ABC):
   """Base of the paper's robots: a Brax locomotion env (the next class in the MRO) with the paper's reward.
 
   Holds what Ant and Humanoid share: the constructor (reward weights handed to
@@ -203,12 +204,13 @@ class PaperRobot(PhysicsMixin, RewardTermsMixin, AbstractObservationSize):
     """The MuJoCo ctrl [N_a] for a (perturbed) action [N_a]; the control cost is charged on it."""
     return action
 
+  @abc.abstractmethod  # PaperRobot is mixed into Brax's PipelineEnv, an ABC: a robot lacking these cannot be built
   def _position(self, data) -> jax.Array:
     """[3] the point whose +x velocity is rewarded."""
-    raise NotImplementedError
 
+  @abc.abstractmethod
   def _observe(self, data, ctrl: jax.Array) -> jax.Array:
-    raise NotImplementedError
+    """[N_s] the observation of ``data`` after a step under ``ctrl``."""
 
   def _extra_metrics(self, terms: dict[str, jax.Array]) -> dict[str, jax.Array]:
     """Brax's own names for some terms, kept so Brax's training metrics still read."""
