@@ -43,7 +43,7 @@ Schema, version 2 (every key; nested dicts indented):
                           fall_rate, mean_time_to_fall_steps (null if none fell), mean_episode_length,
                           mean_forward_speed_m_per_s (null if the env reports no x_velocity),
                           num_diverged, reward_terms {term: mean sum}, returns [M], lengths [M]
-``rescore.paired_test``   (the CLI) a paired t-test of the attacked vs δ = 0 fresh returns (same initial states):
+``rescore.paired_test``   a paired t-test of the attacked vs δ = 0 fresh returns (same initial states):
                           test ('paired t'), num_rollouts, mean_drop,
                           relative_drop, t, df, p_value (two-sided)
 ``history``               per generation (lists of equal length G): generation, best_fitness (best so far),
@@ -68,6 +68,7 @@ import dataclasses
 import numpy as np
 
 from mjx_attack import provenance
+from mjx_attack.audit.significance import paired_t_test
 
 SCHEMA_VERSION = 2
 TOP_LEVEL_KEYS = ("schema_version", "status", "stopped_by", "config", "seed", "physics", "policy", "actuators",
@@ -111,7 +112,8 @@ def attack_result(config, physics, victim, names: tuple[str, ...], search, attac
           "rescored_attacked": attacked["mean_return"],
           "rescored_baseline": baseline["mean_return"],
       },
-      "rescore": {"num_rollouts": config.rescore_rollouts, "attacked": attacked, "baseline": baseline},
+      "rescore": {"num_rollouts": config.rescore_rollouts, "attacked": attacked, "baseline": baseline,
+                  "paired_test": paired_t_test(baseline["returns"], attacked["returns"])},
       "history": search.history,
       "final_population": np.asarray(getattr(search.state, "population", np.zeros((0, len(names))))),
       "timing": {"compile_s": search.compile_seconds, "search_s": search.search_seconds, "total_s": total_seconds},

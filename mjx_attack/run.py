@@ -445,19 +445,6 @@ def _progress_bar(config: RunConfig):
   return update
 
 
-def record_paired_test(result: dict, out: Path) -> dict:
-  """Adds ``rescore.paired_test`` (:func:`mjx_attack.audit.significance.paired_t_test` of the attacked against
-  δ = 0 on the same fresh rollouts) to ``result`` and to ``out/result.json`` (process 0 writes)."""
-  from mjx_attack import provenance, sharding
-  from mjx_attack.audit.significance import paired_t_test
-
-  rescore = result["rescore"]
-  rescore["paired_test"] = paired_t_test(rescore["baseline"]["returns"], rescore["attacked"]["returns"])
-  if sharding.is_main_process():
-    provenance.write_json(out / "result.json", result)
-  return result
-
-
 def summary_line(result: dict, out: Path) -> str:
   """One line: the status, the search's best, the fresh re-score against δ = 0, its drop and p-value."""
   from mjx_attack.audit.significance import format_p
@@ -489,7 +476,6 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     result = run_attack(config, out, resume=args.resume, should_stop=lambda: stop.stopped,
                         on_progress=_progress_bar(config) if main_process else None)
-    result = record_paired_test(result, out)
   except (UsageError, ValueError, FileNotFoundError) as error:
     print(f"error: {error}", file=sys.stderr)
     return 2
