@@ -168,7 +168,11 @@ class EvosaxCarry:
 
 
 def _evosax_strategy(config: RaceConfig, dimension: int):
-  from evosax.algorithms import DifferentialEvolution
+  try:
+    from evosax.algorithms import DifferentialEvolution
+  except ImportError as error:  # an optional dependency: say which install brings it
+    raise SystemExit(f"the evosax contestant needs evosax ({error}): pip install -e '.[bench]', "
+                     "or leave it out with --contestants engine,engine_compacted,scipy,one_core") from None
 
   strategy = DifferentialEvolution(population_size=config.population, solution=jnp.zeros(dimension))
   params = strategy.default_params.replace(elitism=True, crossover_rate=0.7, differential_weight_min=0.5,

@@ -71,15 +71,18 @@ def test_scaling_quick(tmp_path):
 def test_search_race_quick(tmp_path):
   from benchmarks import search_race
 
-  # target 2 × unattacked: at T = 20 nothing falls, so only a loose target is reached (exercises the ratios)
-  search_race.main(["--quick", "--target", "2", "--out", str(tmp_path)])
+  # target 2 × unattacked: at T = 20 nothing falls, so only a loose target is reached (exercises the ratios).
+  # engine_compacted is the engine contestant on the compacted evaluator (tests/test_compaction.py checks that
+  # evaluator); leaving it out here saves a CI compile of it.
+  raced = [name for name in search_race.CONTESTANTS if name != "engine_compacted"]
+  search_race.main(["--quick", "--target", "2", "--out", str(tmp_path), "--contestants", ",".join(raced)])
   result = _load(tmp_path / "search_race_quick.json")
   assert (tmp_path / "search_race_quick.png").stat().st_size > 0
   held_out = result["held_out"]
   assert held_out["rollouts"] == result["config"]["held_out"] and held_out["candidates"] == len(held_out["deltas"])
   assert held_out["returns"][0] == held_out["unattacked_return"] and not any(held_out["deltas"][0])
   contestants = result["contestants"]
-  assert list(contestants) == list(search_race.CONTESTANTS)
+  assert list(contestants) == raced
   for name, contestant in contestants.items():
     assert contestant["config"] == result["config"], name
     curve = contestant["curve"]
@@ -94,4 +97,4 @@ def test_search_race_quick(tmp_path):
     assert contestant["time_to_target"]["seconds"] == seconds[0], name
   engine, one_core = contestants["engine"]["curve"], contestants["one_core"]["curve"]
   assert [p["best_delta"] for p in one_core] == [p["best_delta"] for p in engine]  # extrapolated, not searched
-  assert contestants["engine_compacted"]["setup_s"] > 0 and contestants["evosax"]["setup_s"] > 0
+  assert contestants["evosax"]["setup_s"] > 0
