@@ -29,11 +29,16 @@ demo-results: demo     ## copy the demo's result.json and video into benchmarks/
 audit-quick: setup     ## the one-command audit of the shipped Ant policy at CPU sizes (runs/audit-ant/report.md)
 	$(VENV)/bin/python -m mjx_attack.audit --env ant --policy ant --scale cpu --overwrite
 
+# Two pytest workers (a test file stays on one worker, sharing its compiled fixtures): the suite is bound by
+# single-threaded XLA compilation, so on CI's 2 cores it takes 15.5 instead of 22 minutes.
+TEST_WORKERS ?= 2
+PYTEST = $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+
 test: setup            ## the fast CPU test suite (what CI runs)
-	$(VENV)/bin/python -m pytest -q
+	$(PYTEST)
 
 test-all: setup        ## every test, slow ones included
-	MJX_ATTACK_SLOW=1 $(VENV)/bin/python -m pytest -q
+	MJX_ATTACK_SLOW=1 $(PYTEST)
 
 # --- GPU targets: run where `python3` already has the dependencies ---------------
 policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)

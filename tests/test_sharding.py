@@ -105,19 +105,24 @@ def test_only_process_zero_writes_checkpoints(tmp_path, monkeypatch):
 # --- several devices, in a subprocess -----------------------------------------------------------------
 
 
-def test_four_devices_evaluator_search_and_resume_on_three(tmp_path):
-  found = run_helper(4, "toy", "evaluator", "search", "--out", str(tmp_path / "checkpoint"), "--resume-on", "3")
+def test_four_devices_evaluator_and_search(tmp_path):
+  found = run_helper(4, "toy", "evaluator", "search", "--out", str(tmp_path / "checkpoint"), "--resume-on")
   assert found["device_count"] == 4
   # The mechanism, exactly: a row-wise toy function, every batch size 1..9 on 4, 3 and 2 devices.
   assert found["toy"]["max_abs_difference"] == 0.0 and found["toy"]["outputs_replicated"]
   # The evaluator: 15 rollouts padded to 16, against one device.
   assert_agrees(found["evaluator"]["4"])
-  # DE end to end on 4 devices (50 rollouts a generation, padded to 52), replicated state,
-  # and the checkpoint after generation 2 resumed on 3 devices (padded to 51).
+  # DE end to end on 4 devices (50 rollouts a generation, padded to 52), replicated state.
   search = found["search"]
   assert search["stopped_by"] == "generations" and search["replicated_state"] and np.isfinite(search["best_fitness"])
   assert search["history_best"][-1] <= search["history_best"][0]
-  assert_same_search(found["resumed"]["3"], search)
+
+
+@pytest.mark.slow
+def test_a_four_device_search_resumes_on_three(tmp_path):
+  # The checkpoint after generation 2 resumed on 3 devices (padded to 51) continues the same search.
+  found = run_helper(4, "search", "--out", str(tmp_path / "checkpoint"), "--resume-on", "3")
+  assert_same_search(found["resumed"]["3"], found["search"])
 
 
 @pytest.mark.slow
