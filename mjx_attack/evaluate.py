@@ -7,6 +7,7 @@ episode lengths, divergence flags), never trajectories.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import jax
@@ -156,6 +157,43 @@ def _compacted_in_chunks(env: Env, policy: Policy, horizon: int, deltas: jax.Arr
   return jax.tree.map(lambda x: x.reshape((chunks * chunk_size,) + x.shape[2:])[:count], out)
 
 
+def _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh):
+  """``(flat_deltas [N, N_a], reset_keys [N]) -> five [N] results``, jitted and split over ``mesh``.
+
+  Jitted even when called eagerly: otherwise every MJX op of reset and of the code
+  around the scan would be dispatched and compiled one by one (minutes on CPU);
+  inside a caller's jit it is inlined.
+  """
+
+  def rollouts(flat_deltas, reset_keys):  # N: this device's share
+    if compaction is not None:
+      return _compacted_in_chunks(env, policy, horizon, flat_deltas, reset_keys, compaction, chunk_size)
+    if chunk_size is None or chunk_size >= flat_deltas.shape[0]:
+      return jax.vmap(lambda d, k: _results(_rollout(env, policy, horizon, d, k)))(flat_deltas, reset_keys)
+    return jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
+                       batch_size=chunk_size)
+
+  return jax.jit(sharding.shard_rollouts(rollouts, mesh))
+
+
+_cached_rollouts_fn = functools.lru_cache(maxsize=16)(_rollouts_fn)
+
+
+def _jitted_rollouts(env, policy, horizon, chunk_size, compaction, mesh):
+  """:func:`_rollouts_fn`, the same jitted function for the same robot, policy and sizes.
+
+  Eager callers (a re-score, a quality check, a loop in a notebook) then trace
+  and compile once per shape, not once per call (seconds of MJX tracing even
+  when the persistent compilation cache holds the executable). Held by identity
+  of ``env`` and ``policy``; an unhashable policy (e.g. a dataclass of arrays)
+  gets a fresh function each call.
+  """
+  try:
+    return _cached_rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh)
+  except TypeError:  # unhashable env or policy
+    return _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh)
+
+
 def evaluate_perturbations(
     key: jax.Array,
     env: Env,
@@ -214,17 +252,8 @@ def evaluate_perturbations(
     reset_keys = jax.random.split(key, flat_count)
   flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)  # [P*M, N_a], candidate-major
 
-  def rollouts(flat_deltas, reset_keys):  # [N, N_a], [N] keys -> five [N] results (N: this device's share)
-    if compaction is not None:
-      return _compacted_in_chunks(env, policy, horizon, flat_deltas, reset_keys, compaction, chunk_size)
-    if chunk_size is None or chunk_size >= flat_deltas.shape[0]:
-      return jax.vmap(lambda d, k: _results(_rollout(env, policy, horizon, d, k)))(flat_deltas, reset_keys)
-    return jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
-                       batch_size=chunk_size)
-
-  # Jitted even when called eagerly: otherwise every MJX op of reset and of the code around the scan would
-  # be dispatched and compiled one by one (minutes on CPU); inside a caller's jit this is inlined.
-  flat = jax.jit(sharding.shard_rollouts(rollouts, sharding.resolve_mesh(mesh)))(flat_deltas, reset_keys)
+  run = _jitted_rollouts(env, policy, horizon, chunk_size, compaction, sharding.resolve_mesh(mesh))
+  flat = run(flat_deltas, reset_keys)
 
   returns, lengths, diverged, speed_sum, fell, terms = jax.tree.map(
       lambda x: x.reshape(num_candidates, num_rollouts), flat)

@@ -92,10 +92,19 @@ def test_nonfinite_rollouts_are_flagged_not_scored(ant_env, random_ant_policy):
   assert np.isfinite(float(evaluation.mean_return[0])) and np.isnan(float(evaluation.mean_return[1]))
   assert np.all(np.isfinite(np.asarray(evaluation.returns)))  # never a NaN/inf score leaks
 
-  nan_policy = lambda obs: jnp.full((8,), jnp.nan)
-  evaluation = evaluate_perturbations(
-      jax.random.PRNGKey(0), ant_env, nan_policy, jnp.zeros((1, 8)), num_rollouts=2, horizon=4)
-  assert bool(jnp.all(evaluation.diverged)) and np.all(np.asarray(evaluation.lengths) == 0)
+  traces = []
+
+  def nan_policy(obs):
+    traces.append(obs.shape)  # runs once per trace, not per call of the compiled function
+    return jnp.full((8,), jnp.nan)
+
+  for seed in (0, 1):  # eager calls, same robot, policy and sizes: the second reuses the first's compiled function
+    evaluation = evaluate_perturbations(
+        jax.random.PRNGKey(seed), ant_env, nan_policy, jnp.zeros((1, 8)), num_rollouts=2, horizon=4)
+    assert bool(jnp.all(evaluation.diverged)) and np.all(np.asarray(evaluation.lengths) == 0)
+    if seed == 0:
+      traced = len(traces)
+  assert traced > 0 and len(traces) == traced
 
 
 def test_invalid_inputs_raise_clear_errors(ant_env, random_ant_policy):
