@@ -84,14 +84,28 @@ def select_gl_backend() -> str:
   return backend
 
 
-def open_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
-  """A ``mujoco.Renderer`` on the selected GL backend; a larger offscreen buffer (on a copy) if needed."""
+# Shadow-map texels per side for video frames. MuJoCo's default (4096) costs most of a software-OpenGL frame
+# (OSMesa on a CPU); at a few hundred pixels per frame 1024 looks the same.
+VIDEO_SHADOW_SIZE = 1024
+
+
+def open_renderer(model: mujoco.MjModel, height: int, width: int,
+                  shadow_size: int | None = VIDEO_SHADOW_SIZE) -> mujoco.Renderer:
+  """A ``mujoco.Renderer`` on the selected GL backend, on a copy of ``model`` if it needs changes.
+
+  The copy gets a larger offscreen buffer if the frame needs one, and a shadow map of
+  at most ``shadow_size`` texels per side (None keeps the model's).
+  """
   select_gl_backend()
-  buffer = model.vis.global_
-  if width > buffer.offwidth or height > buffer.offheight:
-    model = copy.deepcopy(model)  # the buffer's size is read from the model
+  buffer, quality = model.vis.global_, model.vis.quality
+  larger = width > buffer.offwidth or height > buffer.offheight
+  smaller_shadows = shadow_size is not None and quality.shadowsize > shadow_size
+  if larger or smaller_shadows:
+    model = copy.deepcopy(model)  # the renderer reads these from the model
     model.vis.global_.offwidth = max(width, buffer.offwidth)
     model.vis.global_.offheight = max(height, buffer.offheight)
+    if smaller_shadows:
+      model.vis.quality.shadowsize = shadow_size
   return mujoco.Renderer(model, height, width)
 
 
