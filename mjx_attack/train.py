@@ -176,6 +176,8 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   from mjx_attack.policies import deterministic_policy, load_policy
 
   _compat.install_brax_compat()
+  out = Path(out).resolve()  # orbax saves only to absolute paths
+  candidates_dir = Path(candidates_dir).resolve() if candidates_dir is not None else None
   config = recipe.ppo
   train_env = make_env(recipe.env, physics=recipe.physics, **recipe.train_reward_overrides)
   network_config = ppo_checkpoint.network_config(

@@ -1,0 +1,61 @@
+"""Victim training: the recipe the CLI builds, and one tiny PPO run end to end (slow)."""
+
+import dataclasses
+import json
+
+import pytest
+
+from mjx_attack import train
+from mjx_attack.harden.plan import TINY_PPO
+
+
+def _recipe(*argv):
+  parser = train.build_parser()
+  return train.recipe_from_args(parser.parse_args(list(argv)), parser)
+
+
+def test_cli_flags_become_the_recorded_recipe():
+  recipe = _recipe("--env", "ant", "--init-from", "ant", "--physics", "newton4", "--train-healthy-z", "0.2", "0.9",
+                   "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99")
+  assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
+  assert (recipe.ppo.num_timesteps, recipe.ppo.num_evals, recipe.ppo.discounting) == (3_300_000, 6, 0.99)
+  assert recipe.train_reward_overrides == {**train.TRAIN_REWARD_OVERRIDES, "healthy_z_range": (0.2, 0.9)}
+  # metadata.json round-trips to the same recipe (how --from-metadata retrains a shipped policy)
+  assert train.Recipe.from_metadata(json.loads(json.dumps(recipe.to_json()))) == recipe
+  finetuned = _recipe("--env", "ant", "--finetune-physics", "newton4", "--finetune-steps", "1000")
+  assert (finetuned.physics, finetuned.policy_physics) == ("brax", "newton4")
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--env", "ant", "--train-healthy-z", "0.9", "0.2"], "needs LOW < HIGH"),
+    (["--env", "ant", "--finetune-physics", "newton4"], "go together"),
+    (["--env", "ant", "--steps", "0"], "--steps must be >= 1"),
+    (["--env", "ant", "--num-evals", "1"], "--num-evals must be >= 2"),
+    (["--env", "ant", "--discounting", "1.5"], "--discounting must be in (0, 1]"),
+    (["--steps", "10"], "give --env or --from-metadata"),
+])
+def test_bad_recipe_flags_are_refused(capsys, argv, message):
+  with pytest.raises(SystemExit) as exit_info:
+    _recipe(*argv)
+  assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candidates(tmp_path, monkeypatch):
+  from mjx_attack.envs import make_env
+  from mjx_attack.policies import load_policy
+
+  recipe = dataclasses.replace(train.default_recipe("ant"), ppo=TINY_PPO)
+  (tmp_path / "metadata.json").write_text(json.dumps(recipe.to_json()))
+  monkeypatch.chdir(tmp_path)  # orbax saves only to absolute paths: relative ones must be resolved first
+  assert train.main(["--from-metadata", "metadata.json", "--train-healthy-z", "0.2", "0.9", "--out", "victim",
+                     "--candidates-dir", "candidates", "--rollouts-per-batch", "4", "--fresh-batches", "1",
+                     "--horizon", "20"]) == 0
+  metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
+  quality = json.loads((tmp_path / "victim" / "quality.json").read_text())
+  assert metadata["train_reward_overrides"]["healthy_z_range"] == [0.2, 0.9] and metadata["physics"] == "brax"
+  assert quality["selection"]["chosen_step"] in quality["selection"]["steps"]
+  assert quality["training_physics"]["num_rollouts"] == 4 and quality["physics"] == "brax"
+  assert len(list((tmp_path / "candidates").iterdir())) == len(quality["selection"]["steps"])
+  load_policy(tmp_path / "victim", make_env("ant"))
+  assert not (tmp_path / "victim.partial").exists()
