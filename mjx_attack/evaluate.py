@@ -179,15 +179,18 @@ def _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh):
 _cached_rollouts_fn = functools.lru_cache(maxsize=16)(_rollouts_fn)
 
 
-def _jitted_rollouts(env, policy, horizon, chunk_size, compaction, mesh):
+def _jitted_rollouts(env, policy, horizon, chunk_size, compaction, mesh, *, tracing: bool):
   """:func:`_rollouts_fn`, the same jitted function for the same robot, policy and sizes.
 
   Eager callers (a re-score, a quality check, a loop in a notebook) then trace
   and compile once per shape, not once per call (seconds of MJX tracing even
   when the persistent compilation cache holds the executable). Held by identity
-  of ``env`` and ``policy``; an unhashable policy (e.g. a dataclass of arrays)
-  gets a fresh function each call.
+  of ``env`` and ``policy``. Not cached inside a caller's trace (there it is
+  inlined, and the policy is often a closure over that trace's values) or for an
+  unhashable policy (e.g. a dataclass of arrays).
   """
+  if tracing:
+    return _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh)
   try:
     return _cached_rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh)
   except TypeError:  # unhashable env or policy
@@ -252,7 +255,8 @@ def evaluate_perturbations(
     reset_keys = jax.random.split(key, flat_count)
   flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)  # [P*M, N_a], candidate-major
 
-  run = _jitted_rollouts(env, policy, horizon, chunk_size, compaction, sharding.resolve_mesh(mesh))
+  tracing = isinstance(flat_deltas, jax.core.Tracer) or isinstance(reset_keys, jax.core.Tracer)
+  run = _jitted_rollouts(env, policy, horizon, chunk_size, compaction, sharding.resolve_mesh(mesh), tracing=tracing)
   flat = run(flat_deltas, reset_keys)
 
   returns, lengths, diverged, speed_sum, fell, terms = jax.tree.map(
