@@ -35,6 +35,18 @@ def test_every_shipped_policy_loads_by_name_with_its_metadata():
     assert (resolve_policy_path(name) / "quality.json").is_file(), name
 
 
+def test_candidate_policies_load_and_record_how_they_were_made_and_scored():
+  """``policies/candidates/``: trained victims that are not (yet) shipped seeds, loaded by path."""
+  folders = sorted((resolve_policy_path("ant").parents[1] / "candidates").iterdir())
+  assert folders
+  for folder in folders:
+    victim = load_policy(folder)
+    metadata, quality = victim.metadata, json.loads((folder / "quality.json").read_text())
+    assert metadata["commit"] and metadata["commit_note"] and metadata["policy_physics"] == quality["physics"]
+    assert quality["training_physics"]["num_rollouts"] >= FRESH_ROLLOUTS
+    assert quality["mujoco_c"]["converged"]["num_rollouts"] >= FRESH_ROLLOUTS
+
+
 def _quality(name: str) -> dict:
   return json.loads((resolve_policy_path(name) / "quality.json").read_text())
 
