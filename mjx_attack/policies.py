@@ -280,6 +280,12 @@ def save_random_checkpoint(folder: str | Path, key: jax.Array, env: Env, hidden_
   policy_key, value_key = jax.random.split(key)
   normalizer = running_statistics.init_state(specs.Array((env.observation_size,), jnp.float32))
   params = (normalizer, network.policy_network.init(policy_key), network.value_network.init(value_key))
-  folder = Path(folder).resolve()  # orbax refuses relative paths
-  ppo_checkpoint.save(folder, 0, params, config)
-  return folder / f"{0:012d}"
+  return save_ppo_checkpoint(folder, 0, params, config)
+
+
+def save_ppo_checkpoint(folder: str | Path, step: int, params, config) -> Path:
+  """Brax's ``ppo.checkpoint.save`` of ``params`` at ``step`` into ``folder`` (relative paths too: orbax
+  refuses them); returns the step folder."""
+  folder = Path(folder).resolve()
+  ppo_checkpoint.save(folder, step, params, config)
+  return folder / f"{step:012d}"

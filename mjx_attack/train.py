@@ -173,11 +173,9 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   from brax.training.agents.ppo import networks as ppo_networks
   from brax.training.agents.ppo import train as ppo
 
-  from mjx_attack.policies import deterministic_policy, load_policy
+  from mjx_attack.policies import deterministic_policy, load_policy, save_ppo_checkpoint
 
   _compat.install_brax_compat()
-  out = Path(out).resolve()  # orbax saves only to absolute paths
-  candidates_dir = Path(candidates_dir).resolve() if candidates_dir is not None else None
   config = recipe.ppo
   train_env = make_env(recipe.env, physics=recipe.physics, **recipe.train_reward_overrides)
   network_config = ppo_checkpoint.network_config(
@@ -202,7 +200,7 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
       candidates.append((step_offset + int(step), jax.device_get(params)))
       if candidates_dir is not None:  # at once: a run killed later still leaves its candidates;
         # normalizer and policy only: all a victim needs (the value net is 10x larger)
-        ppo_checkpoint.save(candidates_dir, candidates[-1][0], candidates[-1][1][:2], network_config)
+        save_ppo_checkpoint(candidates_dir, candidates[-1][0], candidates[-1][1][:2], network_config)
 
     ppo_env = env if defense is None else defense.wrap(env)
     _, params, _ = ppo.train(environment=ppo_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
@@ -241,7 +239,7 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   staging = out.with_name(out.name + ".partial")
   shutil.rmtree(staging, ignore_errors=True)
   staging.mkdir(parents=True)
-  ppo_checkpoint.save(staging, step, params, network_config)
+  save_ppo_checkpoint(staging, step, params, network_config)
   load_policy(staging, env)  # the saved checkpoint loads and fits the env
   metadata = {
       **recipe.to_json(),

@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks import cpu_baseline
 from mjx_attack.envs import make_env
-from mjx_attack.policies import load_policy, resolve_policy_path, shipped_policy_names
+from mjx_attack.policies import SHIPPED_POLICIES_DIR, load_policy, resolve_policy_path, shipped_policy_names
 from mjx_attack.train import SPEED_FLOORS
 
 # Issue "Victims worth attacking": reach T in >= 95 % of fresh unattacked episodes in the training physics,
@@ -37,7 +37,7 @@ def test_every_shipped_policy_loads_by_name_with_its_metadata():
 
 def test_candidate_policies_load_and_record_how_they_were_made_and_scored():
   """``policies/candidates/``: trained victims that are not (yet) shipped seeds, loaded by path."""
-  folders = sorted((resolve_policy_path("ant").parents[1] / "candidates").iterdir())
+  folders = sorted((SHIPPED_POLICIES_DIR / "candidates").iterdir())
   assert folders
   for folder in folders:
     victim = load_policy(folder)
