@@ -44,8 +44,10 @@ def _bench(name: str, *args: str) -> tuple[str, ...]:
 
 
 def _ant_victim(seed: int) -> tuple[str, ...]:
-  """The Ant victim recipe: Brax physics with γ = 0.99, then a 10M-step fine-tune in ``newton4``."""
-  return _train("--env", "ant", "--seed", str(seed), "--discounting", "0.99", "--finetune-physics", "newton4",
+  """The Ant victim recipe: Brax physics with γ = 0.99, then a 10M-step fine-tune in ``newton4``; training
+  episodes end above z = 0.9 (the CPU fine-tune of seed 0 this way: 52 % -> 89 % reach T in ``newton4``)."""
+  return _train("--env", "ant", "--seed", str(seed), "--discounting", "0.99", "--train-healthy-z", "0.2", "0.9",
+                "--finetune-physics", "newton4",
                 "--finetune-steps", "10000000", "--finetune-evals", "5",
                 "--out", f"{{state}}/ant-seed{seed}", "--candidates-dir", f"{{state}}/cand-ant-seed{seed}")
 

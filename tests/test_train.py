@@ -59,3 +59,17 @@ def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candi
   assert len(list((tmp_path / "candidates").iterdir())) == len(quality["selection"]["steps"])
   load_policy(tmp_path / "victim", make_env("ant"))
   assert not (tmp_path / "victim.partial").exists()
+
+
+def test_every_gpu_plan_trains_a_valid_recipe():
+  """A flag the parser refuses would cost a whole GPU call: build each planned training's recipe here."""
+  from benchmarks.gpu_session import PLANS
+
+  trainings = [command for stage in (s for plan in PLANS.values() for s in plan) for command in stage.commands
+               if command[1:3] == ("-m", "mjx_attack.train")]
+  recipes = [_recipe(*command[3:]) for command in trainings]
+  assert {recipe.env for recipe in recipes} == {"ant", "humanoid"}
+  ant_victims = [recipe for recipe in recipes if recipe.env == "ant"]
+  assert {recipe.seed for recipe in ant_victims} == {0, 1, 2}
+  for recipe in ant_victims:
+    assert recipe.policy_physics == "newton4" and recipe.train_reward_overrides["healthy_z_range"] == (0.2, 0.9)
