@@ -52,6 +52,17 @@ def _ant_victim(seed: int) -> tuple[str, ...]:
                 "--out", f"{{state}}/ant-seed{seed}", "--candidates-dir", f"{{state}}/cand-ant-seed{seed}")
 
 
+def _choose_ant_victim(seed: int) -> tuple[str, ...]:
+  """Finishes ``_ant_victim(seed)`` from the candidates and log it left in the state folder."""
+  return _ant_victim(seed) + ("--choose-from", f"{{state}}/cand-ant-seed{seed}",
+                              "--train-log", f"{{state}}/logs/ant-seeds-{seed}.log")
+
+
+def _humanoid_victim(seed: int) -> tuple[str, ...]:
+  return _train("--env", "humanoid", "--seed", str(seed), "--out", f"{{state}}/humanoid-seed{seed}",
+                "--candidates-dir", f"{{state}}/cand-humanoid-seed{seed}")
+
+
 PLANS: dict[str, list[Stage]] = {
     # Session 4: Ant victims that also walk under a converged solve, three seeds side by side.
     "victims-ant": [
@@ -64,12 +75,16 @@ PLANS: dict[str, list[Stage]] = {
         Stage("ant-seed0", (_ant_victim(0),), estimate_s=330),
         Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
     ],
+    # Session 7: the three Ant victims of "victims-ant" trained, then were killed at the deadline while scoring:
+    # choose and score from their saved candidates, beside the Humanoid's other two seeds.
+    "victims-finish": [
+        Stage("ant-choose-humanoid-seeds",
+              tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)) + tuple(_humanoid_victim(seed) for seed in (1, 2)),
+              estimate_s=500),
+    ],
     # Session 5: the Humanoid's other two seeds (the default recipe), side by side.
     "victims-humanoid": [
-        Stage("humanoid-seeds", tuple(_train("--env", "humanoid", "--seed", str(seed),
-                                             "--out", f"{{state}}/humanoid-seed{seed}",
-                                             "--candidates-dir", f"{{state}}/cand-humanoid-seed{seed}")
-                                      for seed in (1, 2)), estimate_s=500),
+        Stage("humanoid-seeds", tuple(_humanoid_victim(seed) for seed in (1, 2)), estimate_s=500),
     ],
     # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).
     "bench": [

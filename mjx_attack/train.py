@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import shutil
 import sys
 import time
@@ -168,12 +169,11 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   ``candidates_dir``, if given, also receives every candidate checkpoint as it comes.
   ``defense``, if given, wraps the env PPO trains on (see :class:`Defense`).
   """
-  from brax.training.acme import running_statistics
   from brax.training.agents.ppo import checkpoint as ppo_checkpoint
   from brax.training.agents.ppo import networks as ppo_networks
   from brax.training.agents.ppo import train as ppo
 
-  from mjx_attack.policies import deterministic_policy, load_policy, save_ppo_checkpoint
+  from mjx_attack.policies import load_policy, save_ppo_checkpoint
 
   _compat.install_brax_compat()
   config = recipe.ppo
@@ -220,10 +220,35 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     total_steps += recipe.finetune.num_timesteps
   wall_clock = time.perf_counter() - start
 
+  def save(folder: Path, step: int, params) -> None:
+    save_ppo_checkpoint(folder, step, params, network_config)
+
+  timing = {"train_wall_clock_s": wall_clock, "train_env_steps_per_s": total_steps / wall_clock,
+            "train_env_steps_per_s_after_first_eval": _steady_rate([e for e in evaluations
+                                                                    if e["phase"] == recipe.physics])}
+  return choose_and_save(recipe, out, candidates, save, scoring, evaluations=evaluations, timing=timing,
+                         log=log, defense=defense)
+
+
+def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable, scoring: ScoringConfig, *,
+                    evaluations: list[dict], timing: dict, log=lambda line: None,
+                    defense: Defense | None = None) -> dict:
+  """Chooses among ``candidates`` ([(step, params)]), re-scores the pick on fresh rollouts and writes ``out``.
+
+  ``save(folder, step, params)`` writes the pick's checkpoint; ``timing`` goes into the metadata as is.
+  Nothing is written to ``out`` until everything is done (a ``.partial`` folder is renamed).
+  """
+  from brax.training.acme import running_statistics
+  from brax.training.agents.ppo import networks as ppo_networks
+
+  from mjx_attack.policies import deterministic_policy, load_policy
+
+  if not candidates:
+    raise ValueError(f"no candidate checkpoints to choose from for {recipe.env} seed {recipe.seed}")
   # Score on the paper's reward and Gym's termination, in the policy's training physics.
   env = make_env(recipe.env, physics=recipe.policy_physics)
   # The network exactly as ppo.train builds it (default factory, normalized observations).
-  network = ppo_networks.make_ppo_networks(train_env.observation_size, train_env.action_size,
+  network = ppo_networks.make_ppo_networks(env.observation_size, env.action_size,
                                            preprocess_observations_fn=running_statistics.normalize)
   scorer = quality.make_scorer(env, lambda params: deterministic_policy(network, params),
                                num_rollouts=scoring.rollouts_per_batch, horizon=scoring.horizon)
@@ -239,14 +264,12 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   staging = out.with_name(out.name + ".partial")
   shutil.rmtree(staging, ignore_errors=True)
   staging.mkdir(parents=True)
-  save_ppo_checkpoint(staging, step, params, network_config)
+  save(staging, step, params)
   load_policy(staging, env)  # the saved checkpoint loads and fits the env
   metadata = {
       **recipe.to_json(),
       "chosen_step": step,
-      "train_wall_clock_s": wall_clock,
-      "train_env_steps_per_s": total_steps / wall_clock,
-      "train_env_steps_per_s_after_first_eval": _steady_rate([e for e in evaluations if e["phase"] == recipe.physics]),
+      **timing,
       "evaluations": evaluations,
       **({"defense": defense.description} if defense is not None else {}),
       **provenance.provenance(),
@@ -270,6 +293,55 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     shutil.rmtree(out)
   staging.rename(out)
   return {**metadata, "quality": quality_json}
+
+
+def choose_from_candidates(recipe: Recipe, candidates_dir: Path, out: Path, scoring: ScoringConfig = ScoringConfig(),
+                           *, train_log: Path | None = None, log=lambda line: None) -> dict:
+  """Finishes a training run that was stopped after saving its candidates (``--candidates-dir``).
+
+  Chooses and scores as :func:`train` does, among the checkpoints in ``candidates_dir``
+  (their step folders); the pick's folder is copied into ``out`` unchanged. The
+  evaluations come from ``train_log`` (the run's printed progress) if given, and the
+  wall-clock is then the time to the last evaluation.
+  """
+  from mjx_attack.policies import load_policy
+
+  env = make_env(recipe.env, physics=recipe.policy_physics)
+  steps = sorted(folder for folder in Path(candidates_dir).iterdir() if folder.is_dir() and folder.name.isdigit())
+  candidates = [(int(folder.name), load_policy(folder, env).params) for folder in steps]
+  evaluations = parse_train_log(train_log.read_text(), recipe) if train_log is not None else []
+  if train_log is not None and not evaluations:
+    raise ValueError(f"{train_log} has no progress lines of {recipe.env} seed {recipe.seed}")
+  wall_clock = evaluations[-1]["elapsed_s"] if evaluations else None
+  total_steps = recipe.ppo.num_timesteps + (recipe.finetune.num_timesteps if recipe.finetune is not None else 0)
+  timing = {"train_wall_clock_s": wall_clock,
+            "train_env_steps_per_s": total_steps / wall_clock if wall_clock else None,
+            "train_env_steps_per_s_after_first_eval": _steady_rate([e for e in evaluations
+                                                                    if e["phase"] == recipe.physics]),
+            "train_wall_clock_note": "the run was stopped after its last candidate was saved and before its scoring; "
+                                     "wall-clock to its last evaluation, as its log printed it; the choice and the "
+                                     "scores were made later by train --choose-from"}
+  by_step = dict(zip((step for step, _ in candidates), steps))
+
+  def copy(folder: Path, step: int, params) -> None:
+    shutil.copytree(by_step[step], Path(folder) / by_step[step].name)
+
+  return choose_and_save(recipe, out, candidates, copy, scoring, evaluations=evaluations, timing=timing, log=log)
+
+
+_PROGRESS = re.compile(r"^\[(?P<env>\S+) seed (?P<seed>\d+) (?P<phase>\S+)\] step\s+(?P<step>[\d,]+)\s+eval reward\s+"
+                       r"(?P<reward>\S+)\s+(?P<elapsed>\S+) s$")
+
+
+def parse_train_log(text: str, recipe: Recipe) -> list[dict]:
+  """The evaluations a training run printed (its progress lines for ``recipe``'s robot and seed)."""
+  evaluations = []
+  for line in text.splitlines():
+    match = _PROGRESS.match(line.strip())
+    if match and match["env"] == recipe.env and int(match["seed"]) == recipe.seed:
+      evaluations.append({"phase": match["phase"], "step": int(match["step"].replace(",", "")),
+                          "eval_episode_reward": float(match["reward"]), "elapsed_s": float(match["elapsed"])})
+  return evaluations
 
 
 def _steady_rate(evaluations: list[dict]) -> float | None:
@@ -297,6 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--finetune-evals", type=int, default=FineTune.num_evals, help="candidates of the second phase")
   p.add_argument("--out", type=Path, help="policy folder (default: policies/<env>/seed<seed>)")
   p.add_argument("--candidates-dir", type=Path, help="also save every candidate checkpoint here")
+  p.add_argument("--choose-from", type=Path, metavar="CANDIDATES_DIR",
+                 help="do not train: choose among the candidates a stopped run of this recipe saved, score, save")
+  p.add_argument("--train-log", type=Path, help="with --choose-from: that run's printed progress (its evaluations)")
   p.add_argument("--rollouts-per-batch", type=int, default=ScoringConfig.rollouts_per_batch)
   p.add_argument("--fresh-batches", type=int, default=ScoringConfig.fresh_batches)
   p.add_argument("--horizon", type=int, default=ScoringConfig.horizon, help="T of the quality scoring")
@@ -359,10 +434,24 @@ def main(argv: list[str] | None = None) -> int:
   scoring = ScoringConfig(rollouts_per_batch=args.rollouts_per_batch, fresh_batches=args.fresh_batches,
                           horizon=args.horizon)
   out = args.out or Path(__file__).resolve().parents[1] / "policies" / recipe.env / f"seed{recipe.seed}"
-  result = train(recipe, out, scoring, candidates_dir=args.candidates_dir, log=lambda line: print(line, flush=True))
+  printer = lambda line: print(line, flush=True)  # noqa: E731
+  if args.choose_from is not None:
+    if not args.choose_from.is_dir():
+      parser.error(f"--choose-from: no such folder {args.choose_from}")
+    if args.train_log is not None and not args.train_log.is_file():
+      parser.error(f"--train-log: no such file {args.train_log}")
+    try:
+      result = choose_from_candidates(recipe, args.choose_from, out, scoring, train_log=args.train_log, log=printer)
+    except (ValueError, FileNotFoundError) as error:  # no candidates, a corrupt one, a log of another run
+      parser.error(f"--choose-from: {error}")
+  else:
+    if args.train_log is not None:
+      parser.error("--train-log goes with --choose-from")
+    result = train(recipe, out, scoring, candidates_dir=args.candidates_dir, log=printer)
   q = result["quality"]["training_physics"]
   low, high = q["fraction_reaching_horizon_wilson95"]
-  print(f"[{recipe.env} seed {recipe.seed}] saved {out}: {result['train_wall_clock_s']:.0f} s, return "
+  wall = result["train_wall_clock_s"]
+  print(f"[{recipe.env} seed {recipe.seed}] saved {out}: {'?' if wall is None else f'{wall:.0f}'} s, return "
         f"{q['mean_return']:.1f}, reached T {q['fraction_reaching_horizon']:.1%} [{low:.1%}, {high:.1%}] of "
         f"{q['num_rollouts']}, speed {q['mean_forward_speed_m_per_s']:.2f} m/s")
   return 0

@@ -73,3 +73,37 @@ def test_every_gpu_plan_trains_a_valid_recipe():
   assert {recipe.seed for recipe in ant_victims} == {0, 1, 2}
   for recipe in ant_victims:
     assert recipe.policy_physics == "newton4" and recipe.train_reward_overrides["healthy_z_range"] == (0.2, 0.9)
+
+
+def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):
+  """``train --choose-from``: a run killed after saving its candidates is chosen, scored and saved later."""
+  import jax
+
+  from mjx_attack.envs import make_env
+  from mjx_attack.policies import load_policy, save_random_checkpoint
+
+  env = make_env("ant")
+  for step, seed in ((1000, 1), (2000, 2)):  # two "candidates" of different params
+    path = save_random_checkpoint(tmp_path / "candidates", jax.random.PRNGKey(seed), env, (32,) * 4)  # PPO's
+    path.rename(tmp_path / "candidates" / f"{step:012d}")
+  log = tmp_path / "train.log"
+  log.write_text("Failed to import warp\n"
+                 "[ant seed 0 brax] step           0  eval reward     -12.0     38.1 s\n"
+                 "[ant seed 3 brax] step       1,000  eval reward      99.0     40.0 s\n"  # another run's line
+                 "[ant seed 0 brax] step       1,000  eval reward     154.4     87.5 s\n"
+                 "[ant seed 0 brax] step       2,000  eval reward     816.6    123.3 s\n")
+  assert train.main(["--env", "ant", "--choose-from", str(tmp_path / "candidates"), "--train-log", str(log),
+                     "--out", str(tmp_path / "victim"), "--rollouts-per-batch", "4", "--fresh-batches", "1",
+                     "--horizon", "20"]) == 0
+  metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
+  quality = json.loads((tmp_path / "victim" / "quality.json").read_text())
+  assert [e["step"] for e in metadata["evaluations"]] == [0, 1000, 2000]
+  assert metadata["train_wall_clock_s"] == 123.3 and "stopped" in metadata["train_wall_clock_note"]
+  assert quality["selection"]["steps"] == [1000, 2000] and quality["training_physics"]["num_rollouts"] == 4
+  chosen = quality["selection"]["chosen_step"]
+  assert [p.name for p in (tmp_path / "victim").iterdir() if p.is_dir()] == [f"{chosen:012d}"]
+  load_policy(tmp_path / "victim", env)
+  with pytest.raises(SystemExit):  # a log without this run's lines is refused, nothing is written
+    train.main(["--env", "ant", "--seed", "5", "--choose-from", str(tmp_path / "candidates"), "--train-log", str(log),
+                "--out", str(tmp_path / "other")])
+  assert not (tmp_path / "other").exists()
