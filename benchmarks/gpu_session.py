@@ -82,6 +82,11 @@ PLANS: dict[str, list[Stage]] = {
               tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)) + tuple(_humanoid_victim(seed) for seed in (1, 2)),
               estimate_s=500),
     ],
+    # Session 7, with ~6 minutes of device time left: one Humanoid seed (its candidates survive a kill at the
+    # deadline; `train --choose-from` finishes it on the CPU).
+    "victims-humanoid-one": [
+        Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330),
+    ],
     # Session 5: the Humanoid's other two seeds (the default recipe), side by side.
     "victims-humanoid": [
         Stage("humanoid-seeds", tuple(_humanoid_victim(seed) for seed in (1, 2)), estimate_s=500),
