@@ -82,6 +82,10 @@ PLANS: dict[str, list[Stage]] = {
               tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)) + tuple(_humanoid_victim(seed) for seed in (1, 2)),
               estimate_s=500),
     ],
+    # Session 7, with ~5 minutes of device time left: only the Ant victims' choice and scores.
+    "victims-ant-choose": [
+        Stage("ant-choose", tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=200),
+    ],
     # Session 7, with ~6 minutes of device time left: one Humanoid seed (its candidates survive a kill at the
     # deadline; `train --choose-from` finishes it on the CPU).
     "victims-humanoid-one": [
