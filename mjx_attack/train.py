@@ -344,6 +344,15 @@ def parse_train_log(text: str, recipe: Recipe) -> list[dict]:
   return evaluations
 
 
+def record_training_run(folder: Path, device_kind: str, commit: str) -> dict:
+  """Adds where a finished-later run trained (``--choose-from`` writes its metadata elsewhere) to its
+  ``metadata.json`` as ``training_run``; the file's own ``device``/``commit`` stay the writer's."""
+  path = Path(folder) / "metadata.json"
+  metadata = {**json.loads(path.read_text()), "training_run": {"device_kind": device_kind, "commit": commit}}
+  provenance.write_json(path, metadata)
+  return metadata
+
+
 def _steady_rate(evaluations: list[dict]) -> float | None:
   """Env-steps/s between the second and the last evaluation (compilation and warm-up left out)."""
   if len(evaluations) < 3:
@@ -372,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--choose-from", type=Path, metavar="CANDIDATES_DIR",
                  help="do not train: choose among the candidates a stopped run of this recipe saved, score, save")
   p.add_argument("--train-log", type=Path, help="with --choose-from: that run's printed progress (its evaluations)")
+  p.add_argument("--trained-on", nargs=2, metavar=("DEVICE_KIND", "COMMIT"),
+                 help="with --choose-from: the device and commit that run trained on (metadata's training_run)")
   p.add_argument("--rollouts-per-batch", type=int, default=ScoringConfig.rollouts_per_batch)
   p.add_argument("--fresh-batches", type=int, default=ScoringConfig.fresh_batches)
   p.add_argument("--horizon", type=int, default=ScoringConfig.horizon, help="T of the quality scoring")
@@ -444,9 +455,11 @@ def main(argv: list[str] | None = None) -> int:
       result = choose_from_candidates(recipe, args.choose_from, out, scoring, train_log=args.train_log, log=printer)
     except (ValueError, FileNotFoundError) as error:  # no candidates, a corrupt one, a log of another run
       parser.error(f"--choose-from: {error}")
+    if args.trained_on is not None:
+      result = {**result, **record_training_run(out, *args.trained_on)}
   else:
-    if args.train_log is not None:
-      parser.error("--train-log goes with --choose-from")
+    if args.train_log is not None or args.trained_on is not None:
+      parser.error("--train-log and --trained-on go with --choose-from")
     result = train(recipe, out, scoring, candidates_dir=args.candidates_dir, log=printer)
   q = result["quality"]["training_physics"]
   low, high = q["fraction_reaching_horizon_wilson95"]

@@ -94,8 +94,9 @@ def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):
                  "[ant seed 0 brax] step       2,000  eval reward     816.6    123.3 s\n")
   assert train.main(["--env", "ant", "--choose-from", str(tmp_path / "candidates"), "--train-log", str(log),
                      "--out", str(tmp_path / "victim"), "--rollouts-per-batch", "4", "--fresh-batches", "1",
-                     "--horizon", "20"]) == 0
+                     "--horizon", "20", "--trained-on", "NVIDIA H100 80GB HBM3", "abc123"]) == 0
   metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
+  assert metadata["training_run"] == {"device_kind": "NVIDIA H100 80GB HBM3", "commit": "abc123"}
   quality = json.loads((tmp_path / "victim" / "quality.json").read_text())
   assert [e["step"] for e in metadata["evaluations"]] == [0, 1000, 2000]
   assert metadata["train_wall_clock_s"] == 123.3 and "stopped" in metadata["train_wall_clock_note"]
