@@ -82,6 +82,11 @@ PLANS: dict[str, list[Stage]] = {
               tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)) + tuple(_humanoid_victim(seed) for seed in (1, 2)),
               estimate_s=500),
     ],
+    # Session 7, with ~5 minutes of device time left: the price of each physics setting for the Ant.
+    "physics-cost-ant": [
+        Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out", "{state}/bench"),),
+              estimate_s=150),
+    ],
     # Session 7, with ~5 minutes of device time left: only the Ant victims' choice and scores.
     "victims-ant-choose": [
         Stage("ant-choose", tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=200),
