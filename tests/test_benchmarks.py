@@ -98,3 +98,26 @@ def test_search_race_quick(tmp_path):
   engine, one_core = contestants["engine"]["curve"], contestants["one_core"]["curve"]
   assert [p["best_delta"] for p in one_core] == [p["best_delta"] for p in engine]  # extrapolated, not searched
   assert contestants["evosax"]["setup_s"] > 0
+
+
+def test_side_by_side_compares_steady_rates_and_wall_clock(tmp_path):
+  from benchmarks import side_by_side
+
+  def policy(name, seconds, device):  # evaluations every 10M steps, the first one after 20 s of compilation
+    folder = tmp_path / name
+    folder.mkdir()
+    evaluations = [{"phase": "brax", "step": 10_000_000 * i, "elapsed_s": 20.0 + seconds * i} for i in range(4)]
+    evaluations.append({"phase": "finetune-newton4", "step": 40_000_000, "elapsed_s": 999.0})  # not this phase
+    (folder / "metadata.json").write_text(json.dumps({
+        "physics": "brax", "ppo_config": {"num_timesteps": 30_000_000, "num_envs": 4096},
+        "device": {"kind": "cpu"}, "training_run": {"device_kind": device}, "evaluations": evaluations}))
+    return str(folder)
+
+  side_by_side.main(["--alone", policy("alone", 10.0, "H100"), "--together", policy("a", 20.0, "H100"),
+                     policy("b", 25.0, "H100"), "--out", str(tmp_path / "out")])
+  result = _load(tmp_path / "out" / "side_by_side.json")
+  summary = result["summary"]
+  assert result["alone"]["steady_env_steps_per_s"] == pytest.approx(1e6)  # 20M steps in 20 s
+  assert summary["together_aggregate_steady_env_steps_per_s"] == pytest.approx(0.5e6 + 0.4e6)
+  assert summary["together_wall_clock_s"] == 95.0 and summary["one_after_another_wall_clock_s"] == 100.0
+  assert [t["device_kind"] for t in result["together"]] == ["H100", "H100"]
