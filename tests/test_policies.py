@@ -52,18 +52,17 @@ def _quality(name: str) -> dict:
 
 
 # Known misses, each with its measured numbers; strict: the test fails once the policy is replaced and passes.
-KNOWN_MISSES = {
-    "ant/seed0": "the first shipped Ant reaches T in 85.7 % (MJX, Brax physics) and 56.9 % (MuJoCo C, converged) "
-                 "of 1000 fresh episodes; its replacement is trained by benchmarks/gpu_session.py --plan victims-ant",
-}
+# (The first shipped Ant was one until it was replaced: policies/candidates/ant-seed0-v1-brax.)
+KNOWN_MISSES: dict[str, str] = {}
 
 
 @pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xfail(reason=KNOWN_MISSES[name], strict=True))
                                   if name in KNOWN_MISSES else name for name in shipped_policy_names()])
 def test_shipped_policy_meets_its_targets_on_fresh_rollouts(name):
   quality = _quality(name)
-  if "training_physics" not in quality or "converged" not in quality.get("mujoco_c", {}):
-    pytest.skip(f"{name}: quality.json predates fresh and converged scoring (100 rollouts only); retrain pending")
+  assert "training_physics" in quality and "converged" in quality.get("mujoco_c", {}), (
+      f"{name}: quality.json lacks the fresh or the converged MuJoCo C score "
+      "(python -m mjx_attack.quality --policy NAME --physics converged brax --episodes 1000 --write)")
   env_name = name.split("/")[0]
   training, converged = quality["training_physics"], quality["mujoco_c"]["converged"]
   assert training["num_rollouts"] >= FRESH_ROLLOUTS and converged["num_rollouts"] >= FRESH_ROLLOUTS
