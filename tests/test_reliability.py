@@ -30,7 +30,8 @@
    CLI reproduces the library run with the same seed exactly, and another key differs.
 
 Sizes are tiny (NP = 3, M = 2, T = 10, one generation per chunk) and equal to the CLI's
-(``TINY`` below), so the few compiled programs are shared through the persistent cache.
+(``TINY`` below; ``AS_LIBRARY`` adds the library side's physics), so the few compiled programs are
+shared through the persistent cache.
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ from mjx_attack.search.base import BestSoFar
 
 POPULATION, ROLLOUTS, HORIZON, GENERATIONS = 3, 2, 10, 3
 TINY = ["--population", str(POPULATION), "--rollouts", str(ROLLOUTS), "--horizon", str(HORIZON), "--chunk", "1"]
+# The library side's make_env("ant") physics (the CLI's default is the policy's own: newton4 for the Ant).
+AS_LIBRARY = [*TINY, "--physics", "brax"]
 HUGE_EPSILON = 1e25  # (1 + δ)·a overflows the squared-torque control cost: every rollout diverges
 SHIPPED_ANT = _checkpoint_dir(resolve_policy_path("ant"))
 
@@ -207,7 +210,7 @@ def test_driver_counts_diverged_rollouts_from_an_evaluation():
 def test_cli_at_epsilon_10_reports_diverged_counts_and_matches_the_library(tmp_path, capsys, search, rescore,
                                                                             restore_signals):
   out = tmp_path / "eps10"
-  assert main([*TINY, "--epsilon", "10", "--generations", str(GENERATIONS), "--seed", "0", "--out", str(out)]) == 0
+  assert main([*AS_LIBRARY, "--epsilon", "10", "--generations", str(GENERATIONS), "--seed", "0", "--out", str(out)]) == 0
   assert "wrote" in capsys.readouterr().out
   result = json.loads((out / "result.json").read_text())
   assert result["status"] == "complete" and result["config"]["epsilon"] == 10.0
@@ -683,7 +686,7 @@ def test_same_key_same_device_gives_identical_results(search):
 
 def test_resume_extends_a_finished_run_to_the_longer_runs_result(tmp_path, capsys, search, restore_signals):
   out = tmp_path / "extend"
-  argv = [*TINY, "--epsilon", "10", "--seed", "0", "--out", str(out)]
+  argv = [*AS_LIBRARY, "--epsilon", "10", "--seed", "0", "--out", str(out)]
   assert main([*argv, "--generations", "1"]) == 0
   first = json.loads((out / "result.json").read_text())
   assert first["status"] == "complete" and len(first["history"]["best_fitness"]) == 1

@@ -28,10 +28,12 @@ def gl_backend():
 
 @pytest.fixture(scope="module")
 def ant():
-  from mjx_attack.policies import load_policy
+  """The first shipped Ant in its Brax physics: STRONG δ throws it above its healthy range within HORIZON steps
+  (the shipped one, which walks on a converged solve, does not fall that soon)."""
+  from mjx_attack.policies import SHIPPED_POLICIES_DIR, load_policy
 
   robot = reference.make_reference("ant", "brax")
-  return robot, load_policy("ant")
+  return robot, load_policy(SHIPPED_POLICIES_DIR / "candidates" / "ant-seed0-v1-brax")
 
 
 def _reference_falls(robot, victim, delta):
