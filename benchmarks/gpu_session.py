@@ -53,7 +53,8 @@ def _ant_victim(seed: int) -> tuple[str, ...]:
 
 
 def _choose_ant_victim(seed: int) -> tuple[str, ...]:
-  """Finishes ``_ant_victim(seed)`` from the candidates and log it left in the state folder."""
+  """Finishes ``_ant_victim(seed)`` from the candidates and log it left in the state folder ("ant-seeds" ran
+  seeds 0, 1, 2 as its commands 0, 1, 2)."""
   return _ant_victim(seed) + ("--choose-from", f"{{state}}/cand-ant-seed{seed}",
                               "--train-log", f"{{state}}/logs/ant-seeds-{seed}.log")
 
@@ -64,9 +65,11 @@ def _humanoid_victim(seed: int) -> tuple[str, ...]:
 
 
 PLANS: dict[str, list[Stage]] = {
-    # Session 4: Ant victims that also walk under a converged solve, three seeds side by side.
+    # Session 4: Ant victims that also walk under a converged solve, three seeds side by side. Ran in session 7
+    # (H100): PPO done after 481-560 s, then killed at the deadline while scoring; "victims-finish" or
+    # `train --choose-from` (CPU, 14 min a seed) finishes such a run from its candidates and logs.
     "victims-ant": [
-        Stage("ant-seeds", tuple(_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=480),
+        Stage("ant-seeds", tuple(_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=540),
         Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=150),
     ],
     # Session 5, with little device time left: one Ant victim (does the recipe reach its targets?), then the
@@ -96,9 +99,15 @@ PLANS: dict[str, list[Stage]] = {
     "victims-humanoid-one": [
         Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330),
     ],
-    # Session 5: the Humanoid's other two seeds (the default recipe), side by side.
+    # Session 5: the Humanoid's other two seeds (the default recipe), side by side; if the deadline stops their
+    # scoring, "victims-humanoid-choose" in the next call finishes them from their candidates.
     "victims-humanoid": [
         Stage("humanoid-seeds", tuple(_humanoid_victim(seed) for seed in (1, 2)), estimate_s=500),
+    ],
+    "victims-humanoid-choose": [
+        Stage("humanoid-choose", tuple(_humanoid_victim(seed) + (  # a stage's logs are numbered by command
+            "--choose-from", f"{{state}}/cand-humanoid-seed{seed}", "--train-log", f"{{state}}/logs/humanoid-seeds-{i}.log")
+            for i, seed in enumerate((1, 2))), estimate_s=150),
     ],
     # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).
     "bench": [
