@@ -157,11 +157,12 @@ class Crossover(NamedTuple):
 # CPU) here when a device is measured; a backend not listed uses the CPU's, the only measurement so far: the
 # GPU is not measured yet (``python -m benchmarks.compaction`` on an H100 writes benchmarks/results/compaction.json;
 # add "gpu": Crossover(<its crossover.living_fraction>, "benchmarks/results/compaction.json", "H100, ...")).
-# On the 2-core CPU the compacted evaluator was >= 1.1× faster at every set, the most alive ones included
-# (its segmented loop alone gains there), so its crossover is taken as 100 %; its compile (3-5× the plain
-# one's) took 89-340 evaluations to repay, which is why the CLI leaves it off on a CPU.
+# On the 2-core CPU the compacted evaluator was >= 1.1× faster at every set, the most alive one included
+# (its segmented loop alone gains there), so its crossover is the most alive set measured, 99.4 % living;
+# its compile (3-5× the plain one's) took 89-340 evaluations to repay, which is why the CLI leaves it off
+# on a CPU.
 MEASURED_CROSSOVER = {
-    "cpu": Crossover(1.0, "benchmarks/results/compaction_quick.json",
+    "cpu": Crossover(0.994, "benchmarks/results/compaction_quick.json",
                      "2-core CPU, toy sizes (8 candidates × M = 8 × T = 300, Compaction(50, 3))"),
 }
 
