@@ -52,13 +52,6 @@ def _ant_victim(seed: int) -> tuple[str, ...]:
                 "--out", f"{{state}}/ant-seed{seed}", "--candidates-dir", f"{{state}}/cand-ant-seed{seed}")
 
 
-def _choose_ant_victim(seed: int) -> tuple[str, ...]:
-  """Finishes ``_ant_victim(seed)`` from the candidates and log it left in the state folder ("ant-seeds" ran
-  seeds 0, 1, 2 as its commands 0, 1, 2)."""
-  return _ant_victim(seed) + ("--choose-from", f"{{state}}/cand-ant-seed{seed}",
-                              "--train-log", f"{{state}}/logs/ant-seeds-{seed}.log")
-
-
 def _humanoid_victim(seed: int) -> tuple[str, ...]:
   return _train("--env", "humanoid", "--seed", str(seed), "--out", f"{{state}}/humanoid-seed{seed}",
                 "--candidates-dir", f"{{state}}/cand-humanoid-seed{seed}")
@@ -66,8 +59,8 @@ def _humanoid_victim(seed: int) -> tuple[str, ...]:
 
 PLANS: dict[str, list[Stage]] = {
     # Session 4: Ant victims that also walk under a converged solve, three seeds side by side. Ran in session 7
-    # (H100): PPO done after 481-560 s, then killed at the deadline while scoring; "victims-finish" or
-    # `train --choose-from` (CPU, 14 min a seed) finishes such a run from its candidates and logs.
+    # (H100): PPO done after 481-560 s, then killed at the deadline while scoring; `train --choose-from`
+    # (CPU, 14 min a seed) finished them from their candidates and logs.
     "victims-ant": [
         Stage("ant-seeds", tuple(_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=540),
         Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=150),
@@ -78,21 +71,10 @@ PLANS: dict[str, list[Stage]] = {
         Stage("ant-seed0", (_ant_victim(0),), estimate_s=330),
         Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
     ],
-    # Session 7: the three Ant victims of "victims-ant" trained, then were killed at the deadline while scoring:
-    # choose and score from their saved candidates, beside the Humanoid's other two seeds.
-    "victims-finish": [
-        Stage("ant-choose-humanoid-seeds",
-              tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)) + tuple(_humanoid_victim(seed) for seed in (1, 2)),
-              estimate_s=500),
-    ],
     # Session 7, with ~5 minutes of device time left: the price of each physics setting for the Ant.
     "physics-cost-ant": [
         Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out", "{state}/bench"),),
               estimate_s=150),
-    ],
-    # Session 7, with ~5 minutes of device time left: only the Ant victims' choice and scores.
-    "victims-ant-choose": [
-        Stage("ant-choose", tuple(_choose_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=200),
     ],
     # Session 7, with ~6 minutes of device time left: one Humanoid seed (its candidates survive a kill at the
     # deadline; `train --choose-from` finishes it on the CPU).

@@ -20,20 +20,20 @@ import json
 from pathlib import Path
 
 from benchmarks import common
+from mjx_attack.train import steady_rate
 
 
 def phase_timing(folder: Path) -> dict:
   metadata = json.loads((folder / "metadata.json").read_text())
   phase = metadata.get("physics", "brax")
   evaluations = [e for e in metadata["evaluations"] if e.get("phase", phase) == phase]
-  if len(evaluations) < 3:
+  rate = steady_rate(evaluations)  # the one train records as train_env_steps_per_s_after_first_eval
+  if rate is None:
     raise SystemExit(f"{folder}: fewer than 3 evaluations of its {phase} phase in metadata.json")
-  first, last = evaluations[1], evaluations[-1]
   device = metadata.get("training_run", {}).get("device_kind") or metadata["device"]["kind"]
   return {"policy": str(folder), "phase": phase, "num_timesteps": metadata["ppo_config"]["num_timesteps"],
           "num_envs": metadata["ppo_config"]["num_envs"], "device_kind": device,
-          "steady_env_steps_per_s": (last["step"] - first["step"]) / (last["elapsed_s"] - first["elapsed_s"]),
-          "phase_wall_clock_s": last["elapsed_s"]}
+          "steady_env_steps_per_s": rate, "phase_wall_clock_s": evaluations[-1]["elapsed_s"]}
 
 
 def main(argv=None) -> None:

@@ -209,7 +209,6 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
 
   restore = load_policy(recipe.init_from, train_env).params if recipe.init_from is not None else None
   params = run_phase(train_env, config, restore, 0, recipe.physics, keep_candidates=recipe.finetune is None)
-  total_steps = config.num_timesteps
   if recipe.finetune is not None:
     finetune_env = make_env(recipe.env, physics=recipe.finetune.physics, **recipe.train_reward_overrides)
     finetune_config = dataclasses.replace(config, num_timesteps=recipe.finetune.num_timesteps,
@@ -217,17 +216,13 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     base_steps = evaluations[-1]["step"] if evaluations else config.num_timesteps  # PPO rounds steps up
     run_phase(finetune_env, finetune_config, params, base_steps, f"finetune-{recipe.finetune.physics}",
               keep_candidates=True)
-    total_steps += recipe.finetune.num_timesteps
   wall_clock = time.perf_counter() - start
 
   def save(folder: Path, step: int, params) -> None:
     save_ppo_checkpoint(folder, step, params, network_config)
 
-  timing = {"train_wall_clock_s": wall_clock, "train_env_steps_per_s": total_steps / wall_clock,
-            "train_env_steps_per_s_after_first_eval": _steady_rate([e for e in evaluations
-                                                                    if e["phase"] == recipe.physics])}
-  return choose_and_save(recipe, out, candidates, save, scoring, evaluations=evaluations, timing=timing,
-                         log=log, defense=defense)
+  return choose_and_save(recipe, out, candidates, save, scoring, evaluations=evaluations,
+                         timing=_timing(recipe, evaluations, wall_clock), log=log, defense=defense)
 
 
 def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable, scoring: ScoringConfig, *,
@@ -296,13 +291,16 @@ def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable,
 
 
 def choose_from_candidates(recipe: Recipe, candidates_dir: Path, out: Path, scoring: ScoringConfig = ScoringConfig(),
-                           *, train_log: Path | None = None, log=lambda line: None) -> dict:
+                           *, train_log: Path | None = None, trained_on: tuple[str, str] | None = None,
+                           log=lambda line: None) -> dict:
   """Finishes a training run that was stopped after saving its candidates (``--candidates-dir``).
 
   Chooses and scores as :func:`train` does, among the checkpoints in ``candidates_dir``
   (their step folders); the pick's folder is copied into ``out`` unchanged. The
   evaluations come from ``train_log`` (the run's printed progress) if given, and the
-  wall-clock is then the time to the last evaluation.
+  wall-clock is then the time to the last evaluation. ``trained_on`` (device kind,
+  commit) names where the run trained, as metadata's ``training_run``; the
+  metadata's own ``device``/``commit`` stay the writer's.
   """
   from mjx_attack.policies import load_policy
 
@@ -312,15 +310,11 @@ def choose_from_candidates(recipe: Recipe, candidates_dir: Path, out: Path, scor
   evaluations = parse_train_log(train_log.read_text(), recipe) if train_log is not None else []
   if train_log is not None and not evaluations:
     raise ValueError(f"{train_log} has no progress lines of {recipe.env} seed {recipe.seed}")
-  wall_clock = evaluations[-1]["elapsed_s"] if evaluations else None
-  total_steps = recipe.ppo.num_timesteps + (recipe.finetune.num_timesteps if recipe.finetune is not None else 0)
-  timing = {"train_wall_clock_s": wall_clock,
-            "train_env_steps_per_s": total_steps / wall_clock if wall_clock else None,
-            "train_env_steps_per_s_after_first_eval": _steady_rate([e for e in evaluations
-                                                                    if e["phase"] == recipe.physics]),
+  timing = {**_timing(recipe, evaluations, evaluations[-1]["elapsed_s"] if evaluations else None),
             "train_wall_clock_note": "the run was stopped after its last candidate was saved and before its scoring; "
                                      "wall-clock to its last evaluation, as its log printed it; the choice and the "
-                                     "scores were made later by train --choose-from"}
+                                     "scores were made later by train --choose-from",
+            **({"training_run": {"device_kind": trained_on[0], "commit": trained_on[1]}} if trained_on else {})}
   by_step = dict(zip((step for step, _ in candidates), steps))
 
   def copy(folder: Path, step: int, params) -> None:
@@ -344,16 +338,16 @@ def parse_train_log(text: str, recipe: Recipe) -> list[dict]:
   return evaluations
 
 
-def record_training_run(folder: Path, device_kind: str, commit: str) -> dict:
-  """Adds where a finished-later run trained (``--choose-from`` writes its metadata elsewhere) to its
-  ``metadata.json`` as ``training_run``; the file's own ``device``/``commit`` stay the writer's."""
-  path = Path(folder) / "metadata.json"
-  metadata = {**json.loads(path.read_text()), "training_run": {"device_kind": device_kind, "commit": commit}}
-  provenance.write_json(path, metadata)
-  return metadata
+def _timing(recipe: Recipe, evaluations: list[dict], wall_clock: float | None) -> dict:
+  """Metadata's training wall-clock and env-steps/s (overall, and steady over the first phase)."""
+  total_steps = recipe.ppo.num_timesteps + (recipe.finetune.num_timesteps if recipe.finetune is not None else 0)
+  return {"train_wall_clock_s": wall_clock,
+          "train_env_steps_per_s": total_steps / wall_clock if wall_clock else None,
+          "train_env_steps_per_s_after_first_eval": steady_rate([e for e in evaluations
+                                                                 if e["phase"] == recipe.physics])}
 
 
-def _steady_rate(evaluations: list[dict]) -> float | None:
+def steady_rate(evaluations: list[dict]) -> float | None:
   """Env-steps/s between the second and the last evaluation (compilation and warm-up left out)."""
   if len(evaluations) < 3:
     return None
@@ -452,11 +446,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.train_log is not None and not args.train_log.is_file():
       parser.error(f"--train-log: no such file {args.train_log}")
     try:
-      result = choose_from_candidates(recipe, args.choose_from, out, scoring, train_log=args.train_log, log=printer)
+      result = choose_from_candidates(recipe, args.choose_from, out, scoring, train_log=args.train_log,
+                                      trained_on=args.trained_on, log=printer)
     except (ValueError, FileNotFoundError) as error:  # no candidates, a corrupt one, a log of another run
       parser.error(f"--choose-from: {error}")
-    if args.trained_on is not None:
-      result = {**result, **record_training_run(out, *args.trained_on)}
   else:
     if args.train_log is not None or args.trained_on is not None:
       parser.error("--train-log and --trained-on go with --choose-from")
