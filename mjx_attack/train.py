@@ -204,10 +204,15 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
 
     ppo_env = env if defense is None else defense.wrap(env)
     _, params, _ = ppo.train(environment=ppo_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
-                             restore_params=restore, **dataclasses.asdict(phase_config))
+                             restore_params=restore, restore_value_fn=restore is not None and len(restore) > 2,
+                             **dataclasses.asdict(phase_config))
     return params
 
   restore = load_policy(recipe.init_from, train_env).params if recipe.init_from is not None else None
+  init_record = {}
+  if restore is not None:  # a policy saved without its value net (normalizer and policy only) fine-tunes with a new one
+    init_record = {"init_value_function": "restored" if len(restore) > 2 else "fresh (init_from has no value net)"}
+    log(f"[{recipe.env} seed {recipe.seed}] from {recipe.init_from}: value function {init_record['init_value_function']}")
   params = run_phase(train_env, config, restore, 0, recipe.physics, keep_candidates=recipe.finetune is None)
   if recipe.finetune is not None:
     finetune_env = make_env(recipe.env, physics=recipe.finetune.physics, **recipe.train_reward_overrides)
@@ -222,15 +227,16 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     save_ppo_checkpoint(folder, step, params, network_config)
 
   return choose_and_save(recipe, out, candidates, save, scoring, evaluations=evaluations,
-                         timing=_timing(recipe, evaluations, wall_clock), log=log, defense=defense)
+                         run_record={**_timing(recipe, evaluations, wall_clock), **init_record}, log=log, defense=defense)
 
 
 def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable, scoring: ScoringConfig, *,
-                    evaluations: list[dict], timing: dict, log=lambda line: None,
+                    evaluations: list[dict], run_record: dict, log=lambda line: None,
                     defense: Defense | None = None) -> dict:
   """Chooses among ``candidates`` ([(step, params)]), re-scores the pick on fresh rollouts and writes ``out``.
 
-  ``save(folder, step, params)`` writes the pick's checkpoint; ``timing`` goes into the metadata as is.
+  ``save(folder, step, params)`` writes the pick's checkpoint; ``run_record`` (how the run went: timing, where
+  it trained, how it started) goes into the metadata as is.
   Nothing is written to ``out`` until everything is done (a ``.partial`` folder is renamed).
   """
   from brax.training.acme import running_statistics
@@ -264,7 +270,7 @@ def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable,
   metadata = {
       **recipe.to_json(),
       "chosen_step": step,
-      **timing,
+      **run_record,
       "evaluations": evaluations,
       **({"defense": defense.description} if defense is not None else {}),
       **provenance.provenance(),
@@ -320,7 +326,7 @@ def choose_from_candidates(recipe: Recipe, candidates_dir: Path, out: Path, scor
   def copy(folder: Path, step: int, params) -> None:
     shutil.copytree(by_step[step], Path(folder) / by_step[step].name)
 
-  return choose_and_save(recipe, out, candidates, copy, scoring, evaluations=evaluations, timing=timing, log=log)
+  return choose_and_save(recipe, out, candidates, copy, scoring, evaluations=evaluations, run_record=timing, log=log)
 
 
 _PROGRESS = re.compile(r"^\[(?P<env>\S+) seed (?P<seed>\d+) (?P<phase>\S+)\] step\s+(?P<step>[\d,]+)\s+eval reward\s+"

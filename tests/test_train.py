@@ -48,12 +48,15 @@ def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candi
   recipe = dataclasses.replace(train.default_recipe("ant"), ppo=TINY_PPO)
   (tmp_path / "metadata.json").write_text(json.dumps(recipe.to_json()))
   monkeypatch.chdir(tmp_path)  # orbax saves only to absolute paths: relative ones must be resolved first
-  assert train.main(["--from-metadata", "metadata.json", "--train-healthy-z", "0.2", "0.9", "--out", "victim",
+  # from the shipped Ant, saved without its value net: PPO fine-tunes it with a fresh one
+  assert train.main(["--from-metadata", "metadata.json", "--init-from", "ant", "--train-healthy-z", "0.2", "0.9",
+                     "--out", "victim",
                      "--candidates-dir", "candidates", "--rollouts-per-batch", "4", "--fresh-batches", "1",
                      "--horizon", "20"]) == 0
   metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
   quality = json.loads((tmp_path / "victim" / "quality.json").read_text())
   assert metadata["train_reward_overrides"]["healthy_z_range"] == [0.2, 0.9] and metadata["physics"] == "brax"
+  assert metadata["init_from"] == "ant" and metadata["init_value_function"].startswith("fresh")
   assert quality["selection"]["chosen_step"] in quality["selection"]["steps"]
   assert quality["training_physics"]["num_rollouts"] == 4 and quality["physics"] == "brax"
   assert len(list((tmp_path / "candidates").iterdir())) == len(quality["selection"]["steps"])
