@@ -369,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--steps", type=int, help="environment steps (default: the robot's PPO config)")
   p.add_argument("--num-evals", type=int, help="evaluations (candidate checkpoints) during training")
   p.add_argument("--discounting", type=float, help="PPO's γ")
+  p.add_argument("--learning-rate", type=float, help="PPO's Adam learning rate (e.g. lower for a fine-tune)")
   p.add_argument("--physics", choices=PHYSICS_NAMES, help=f"training physics (default {DEFAULT_PHYSICS})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
@@ -414,6 +415,10 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if not 0 < args.discounting <= 1:
       parser.error(f"--discounting must be in (0, 1], got {args.discounting}")
     ppo_changes["discounting"] = args.discounting
+  if args.learning_rate is not None:
+    if not args.learning_rate > 0:
+      parser.error(f"--learning-rate must be > 0, got {args.learning_rate}")
+    ppo_changes["learning_rate"] = args.learning_rate
   changes = {"ppo": dataclasses.replace(recipe.ppo, **ppo_changes)}
   if args.seed is not None:
     changes["seed"] = args.seed

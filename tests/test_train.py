@@ -16,9 +16,10 @@ def _recipe(*argv):
 
 def test_cli_flags_become_the_recorded_recipe():
   recipe = _recipe("--env", "ant", "--init-from", "ant", "--physics", "newton4", "--train-healthy-z", "0.2", "0.9",
-                   "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99")
+                   "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4")
   assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
   assert (recipe.ppo.num_timesteps, recipe.ppo.num_evals, recipe.ppo.discounting) == (3_300_000, 6, 0.99)
+  assert recipe.ppo.learning_rate == 1e-4
   assert recipe.train_reward_overrides == {**train.TRAIN_REWARD_OVERRIDES, "healthy_z_range": (0.2, 0.9)}
   # metadata.json round-trips to the same recipe (how --from-metadata retrains a shipped policy)
   assert train.Recipe.from_metadata(json.loads(json.dumps(recipe.to_json()))) == recipe
@@ -32,6 +33,7 @@ def test_cli_flags_become_the_recorded_recipe():
     (["--env", "ant", "--steps", "0"], "--steps must be >= 1"),
     (["--env", "ant", "--num-evals", "1"], "--num-evals must be >= 2"),
     (["--env", "ant", "--discounting", "1.5"], "--discounting must be in (0, 1]"),
+    (["--env", "ant", "--learning-rate", "0"], "--learning-rate must be > 0"),
     (["--steps", "10"], "give --env or --from-metadata"),
 ])
 def test_bad_recipe_flags_are_refused(capsys, argv, message):
