@@ -81,6 +81,13 @@ PLANS: dict[str, list[Stage]] = {
     "victims-humanoid-one": [
         Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330),
     ],
+    # Session 8, with ~12 minutes of device time left after refused starts: one Humanoid seed alone (its
+    # scoring fits the call), then the Ant's physics price if the call has room.
+    "humanoid-one-physics-cost": [
+        Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330),
+        Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out", "{state}/bench"),),
+              estimate_s=150),
+    ],
     # Session 5: the Humanoid's other two seeds (the default recipe), side by side; if the deadline stops their
     # scoring, "victims-humanoid-choose" in the next call finishes them from their candidates.
     "victims-humanoid": [
