@@ -48,8 +48,9 @@ policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)
 PLAN ?= victims-ant
 STATE ?= .gpu_state
 OUT ?= .gpu_out
-gpu-session:           ## one <= 9-minute call of a GPU plan (PLAN=victims-ant|victims-humanoid|bench|race), resumable from STATE
-	$(PY) -m benchmarks.gpu_session --plan $(PLAN) --state $(STATE) --out $(OUT) --budget-s 500
+RESUME ?=
+gpu-session:           ## one <= 9-minute call of a GPU plan (PLAN=victims-ant|victims-humanoid|bench|race), RESUME=<an earlier call's archives>
+	$(PY) -m benchmarks.gpu_session --plan $(PLAN) --state $(STATE) --out $(OUT) --budget-s 500 $(if $(RESUME),--resume-from $(RESUME))
 
 race:                  ## the search race at the paper's sizes (GPU; MuJoCo C contestants on every core)
 	$(PY) -m benchmarks.search_race

@@ -1,14 +1,16 @@
 """A session's GPU work as one resumable plan, run in calls of at most ~9 minutes.
 
-    python -m benchmarks.gpu_session --plan victims --state .gpu_state --out $OUT --budget-s 500
+    python -m benchmarks.gpu_session --plan bench --state /tmp/state --out $OUT --budget-s 500 [--resume-from DIR]
 
 A plan is a list of stages; a stage is one or more commands run side by side
 (each its own process, the GPU's memory split between them). Stages run in
 order; one whose estimate no longer fits the call's budget waits for the next
-call. What a stage writes goes under the state folder, which is tarred into
-``$OUT/state.tgz`` at the end of every call (also after a failure) and carried
-into the next call (``tar xzf`` it into ``--state``): finished stages are
-skipped, so the plan resumes where it stopped.
+call. What a stage writes goes under the state folder, which is packed into
+``$OUT`` at the end of every call (also after a failure): ``state.tgz``, and one
+``cand-*.tgz`` per folder of training candidates, so that no archive outgrows
+what a call returns (16 MiB a file, 8 files). Carried into the next call and
+given as ``--resume-from``, they are unpacked into ``--state``: finished stages
+are skipped, so the plan resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -141,15 +143,52 @@ def run_stage(stage: Stage, state: Path, log_dir: Path, deadline: float) -> dict
           "commands": [" ".join(argv) for _, _, argv in procs]}
 
 
+MAX_ARCHIVES = 8  # files a device call returns
+
+
+def pack_state(state: Path, out: Path) -> list[Path]:
+  """Packs ``state`` into ``out``: each candidates folder (``cand-*``) in its own archive (the first
+  ``MAX_ARCHIVES - 1`` of them; more stay in ``state.tgz``), the rest in ``state.tgz``. Returns the
+  archives written. Never refuses: it runs after a failure too, and what it does not pack is lost."""
+  out.mkdir(parents=True, exist_ok=True)
+  candidates = sorted(entry for entry in state.iterdir() if entry.is_dir() and entry.name.startswith("cand-"))
+  separate = candidates[:MAX_ARCHIVES - 1]
+  archives = []
+  for folder in separate:
+    archives.append(out / f"{folder.name}.tgz")
+    with tarfile.open(archives[-1], "w:gz") as tar:
+      tar.add(folder, arcname=folder.name)
+  archives.append(out / "state.tgz")
+  with tarfile.open(archives[-1], "w:gz") as tar:
+    for entry in sorted(state.iterdir()):
+      if entry not in separate:
+        tar.add(entry, arcname=entry.name)
+  return archives
+
+
+def unpack_state(archives: Path, state: Path) -> None:
+  """Unpacks every ``*.tgz`` that :func:`pack_state` wrote into ``archives`` back into ``state``."""
+  found = sorted(Path(archives).glob("*.tgz"))
+  if not found:
+    raise FileNotFoundError(f"no *.tgz state archives in {archives}")
+  state.mkdir(parents=True, exist_ok=True)
+  for archive in found:
+    with tarfile.open(archive) as tar:
+      tar.extractall(state, filter="data")
+
+
 def main(argv: list[str] | None = None) -> int:
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--plan", required=True, choices=sorted(PLANS))
   p.add_argument("--state", type=Path, required=True, help="folder carried from call to call")
-  p.add_argument("--out", type=Path, required=True, help="where state.tgz goes ($OUT)")
+  p.add_argument("--out", type=Path, required=True, help="where the state's archives go ($OUT)")
+  p.add_argument("--resume-from", type=Path, help="folder of an earlier call's archives, unpacked into --state first")
   p.add_argument("--budget-s", type=float, default=500, help="start no stage that would end after this")
   p.add_argument("--deadline-s", type=float, default=560, help="kill what still runs after this (state is saved)")
   args = p.parse_args(argv)
   start = time.perf_counter()
+  if args.resume_from is not None:
+    unpack_state(args.resume_from, args.state)
   args.state.mkdir(parents=True, exist_ok=True)
   log_dir = args.state / "logs"
   log_dir.mkdir(exist_ok=True)
@@ -175,10 +214,8 @@ def main(argv: list[str] | None = None) -> int:
       if any(code != 0 for code in done[stage.name]["codes"]):
         status = 1
   finally:
-    args.out.mkdir(parents=True, exist_ok=True)
-    with tarfile.open(args.out / "state.tgz", "w:gz") as tar:
-      tar.add(args.state, arcname=".")
-    print(f"[session] state -> {args.out / 'state.tgz'} ({(args.out / 'state.tgz').stat().st_size / 1e6:.1f} MB)")
+    for archive in pack_state(args.state, args.out):
+      print(f"[session] state -> {archive} ({archive.stat().st_size / 1e6:.1f} MB)")
   return status
 
 

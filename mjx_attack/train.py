@@ -198,9 +198,10 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
       if not keep_candidates or (int(step) == 0 and (restore is None or defense is not None)):
         return
       candidates.append((step_offset + int(step), jax.device_get(params)))
-      if candidates_dir is not None:  # at once: a run killed later still leaves its candidates;
-        # normalizer and policy only: all a victim needs (the value net is 10x larger)
-        save_ppo_checkpoint(candidates_dir, candidates[-1][0], candidates[-1][1][:2], network_config)
+      if candidates_dir is not None:  # at once: a run killed later still leaves its candidates, value net
+        # included: a pick fine-tuned later keeps its critic (with a fresh one, session 8's CPU fine-tunes of
+        # two Ant picks lost return for 5M steps and chose their start)
+        save_ppo_checkpoint(candidates_dir, candidates[-1][0], candidates[-1][1], network_config)
 
     ppo_env = env if defense is None else defense.wrap(env)
     _, params, _ = ppo.train(environment=ppo_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
