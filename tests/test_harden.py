@@ -306,7 +306,7 @@ def test_adversarial_rounds_run_pause_and_resume(tmp_path):
   defense = round_1["defense"]
   assert defense["kind"] == "attack_population_gains" and defense["epsilon"] == 0.3
   np.testing.assert_allclose(defense["population"], first["rounds"][0]["attack"]["final_population"])
-  assert np.max(np.abs(defense["population"])) <= 0.3
+  assert np.max(np.abs(defense["population"])) <= np.float32(0.3)  # clipped in float32
 
   second = run_adversarial("ant", "ant", config, out, pacer=Pacer(max_units=1))  # only the attack on policy_01
   assert len(second["rounds"]) == 2 and second["rounds"][1]["training"] is None
@@ -341,7 +341,9 @@ def test_evaluate_robustness_pauses_resumes_and_attacks_every_policy_alike(tmp_p
   assert list(copy["attacked"]) == ["0.1", "0.2", "0.3", "0.4", "0.5"]
   for eps in copy["attacked"]:
     assert copy["attacked"][eps]["mean_return"] == original["attacked"][eps]["mean_return"]
-    assert copy["transferred_from_reference"][eps]["mean_return"] == copy["attacked"][eps]["mean_return"]
+    # the same δ, keys and rollouts in another batch shape: equal up to float32 rounding (newton4's solve)
+    np.testing.assert_allclose(copy["transferred_from_reference"][eps]["mean_return"],
+                               copy["attacked"][eps]["mean_return"], rtol=1e-5)
     assert np.max(np.abs(copy["attacked"][eps]["best_delta"])) <= float(eps) + 1e-6
   assert copy["price_of_robustness"]["return_drop_fraction"] == 0.0
   assert copy["mujoco_c_converged"]["engine"] == "MuJoCo C" and copy["mujoco_c_converged"]["physics"] == "converged"
