@@ -59,6 +59,11 @@ def _humanoid_victim(seed: int) -> tuple[str, ...]:
                 "--candidates-dir", f"{{state}}/cand-humanoid-seed{seed}")
 
 
+# Stages that more than one plan runs.
+PHYSICS_COST_ANT = Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out",
+                                               "{state}/bench"),), estimate_s=150)
+HUMANOID_SEED1 = Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330)
+
 PLANS: dict[str, list[Stage]] = {
     # Session 4: Ant victims that also walk under a converged solve, three seeds side by side. Ran in session 7
     # (H100): PPO done after 481-560 s, then killed at the deadline while scoring; `train --choose-from`
@@ -74,22 +79,13 @@ PLANS: dict[str, list[Stage]] = {
         Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
     ],
     # Session 7, with ~5 minutes of device time left: the price of each physics setting for the Ant.
-    "physics-cost-ant": [
-        Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out", "{state}/bench"),),
-              estimate_s=150),
-    ],
+    "physics-cost-ant": [PHYSICS_COST_ANT],
     # Session 7, with ~6 minutes of device time left: one Humanoid seed (its candidates survive a kill at the
     # deadline; `train --choose-from` finishes it on the CPU).
-    "victims-humanoid-one": [
-        Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330),
-    ],
+    "victims-humanoid-one": [HUMANOID_SEED1],
     # Session 8, with ~12 minutes of device time left after refused starts: one Humanoid seed alone (its
     # scoring fits the call), then the Ant's physics price if the call has room.
-    "humanoid-one-physics-cost": [
-        Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330),
-        Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out", "{state}/bench"),),
-              estimate_s=150),
-    ],
+    "humanoid-one-physics-cost": [HUMANOID_SEED1, PHYSICS_COST_ANT],
     # Session 5: the Humanoid's other two seeds (the default recipe), side by side; if the deadline stops their
     # scoring, "victims-humanoid-choose" in the next call finishes them from their candidates.
     "victims-humanoid": [

@@ -205,15 +205,16 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
 
     ppo_env = env if defense is None else defense.wrap(env)
     _, params, _ = ppo.train(environment=ppo_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
-                             restore_params=restore, restore_value_fn=restore is not None and len(restore) > 2,
+                             restore_params=restore, restore_value_fn=_has_value_net(restore),
                              **dataclasses.asdict(phase_config))
     return params
 
   restore = load_policy(recipe.init_from, train_env).params if recipe.init_from is not None else None
   init_record = {}
   if restore is not None:  # a policy saved without its value net (normalizer and policy only) fine-tunes with a new one
-    init_record = {"init_value_function": "restored" if len(restore) > 2 else "fresh (init_from has no value net)"}
-    log(f"[{recipe.env} seed {recipe.seed}] from {recipe.init_from}: value function {init_record['init_value_function']}")
+    value_function = "restored" if _has_value_net(restore) else "fresh (init_from has no value net)"
+    init_record = {"init_value_function": value_function}
+    log(f"[{recipe.env} seed {recipe.seed}] from {recipe.init_from}: value function {value_function}")
   params = run_phase(train_env, config, restore, 0, recipe.physics, keep_candidates=recipe.finetune is None)
   if recipe.finetune is not None:
     finetune_env = make_env(recipe.env, physics=recipe.finetune.physics, **recipe.train_reward_overrides)
@@ -228,7 +229,8 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     save_ppo_checkpoint(folder, step, params, network_config)
 
   return choose_and_save(recipe, out, candidates, save, scoring, evaluations=evaluations,
-                         run_record={**_timing(recipe, evaluations, wall_clock), **init_record}, log=log, defense=defense)
+                         run_record={**_timing(recipe, evaluations, wall_clock), **init_record}, log=log,
+                         defense=defense)
 
 
 def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable, scoring: ScoringConfig, *,
@@ -317,7 +319,7 @@ def choose_from_candidates(recipe: Recipe, candidates_dir: Path, out: Path, scor
   evaluations = parse_train_log(train_log.read_text(), recipe) if train_log is not None else []
   if train_log is not None and not evaluations:
     raise ValueError(f"{train_log} has no progress lines of {recipe.env} seed {recipe.seed}")
-  timing = {**_timing(recipe, evaluations, evaluations[-1]["elapsed_s"] if evaluations else None),
+  run_record = {**_timing(recipe, evaluations, evaluations[-1]["elapsed_s"] if evaluations else None),
             "train_wall_clock_note": "the run was stopped after its last candidate was saved and before its scoring; "
                                      "wall-clock to its last evaluation, as its log printed it; the choice and the "
                                      "scores were made later by train --choose-from",
@@ -327,7 +329,7 @@ def choose_from_candidates(recipe: Recipe, candidates_dir: Path, out: Path, scor
   def copy(folder: Path, step: int, params) -> None:
     shutil.copytree(by_step[step], Path(folder) / by_step[step].name)
 
-  return choose_and_save(recipe, out, candidates, copy, scoring, evaluations=evaluations, run_record=timing, log=log)
+  return choose_and_save(recipe, out, candidates, copy, scoring, evaluations=evaluations, run_record=run_record, log=log)
 
 
 _PROGRESS = re.compile(r"^\[(?P<env>\S+) seed (?P<seed>\d+) (?P<phase>\S+)\] step\s+(?P<step>[\d,]+)\s+eval reward\s+"
@@ -343,6 +345,11 @@ def parse_train_log(text: str, recipe: Recipe) -> list[dict]:
       evaluations.append({"phase": match["phase"], "step": int(match["step"].replace(",", "")),
                           "eval_episode_reward": float(match["reward"]), "elapsed_s": float(match["elapsed"])})
   return evaluations
+
+
+def _has_value_net(params) -> bool:
+  """PPO params as saved: (normalizer, policy) for a victim copied from candidates, or (…, value) too."""
+  return params is not None and len(params) > 2
 
 
 def _timing(recipe: Recipe, evaluations: list[dict], wall_clock: float | None) -> dict:
