@@ -98,6 +98,10 @@ class Recipe:
     init_from: a policy (name or folder) to fine-tune instead of starting from
       scratch, or None.
     finetune: an optional second phase in another physics.
+    critic_warmup_steps: PPO steps that train only the value function (the
+      policy frozen, see :func:`frozen_policy_networks`) before the first phase;
+      for an ``init_from`` saved without its value net, whose fresh critic would
+      otherwise steer the first updates.
   """
 
   env: str
@@ -107,6 +111,7 @@ class Recipe:
   train_reward_overrides: dict = dataclasses.field(default_factory=lambda: dict(TRAIN_REWARD_OVERRIDES))
   init_from: str | None = None
   finetune: FineTune | None = None
+  critic_warmup_steps: int = 0
 
   @property
   def policy_physics(self) -> str:
@@ -117,7 +122,7 @@ class Recipe:
     return {"env": self.env, "seed": self.seed, "ppo_config": dataclasses.asdict(self.ppo), "physics": self.physics,
             "train_reward_overrides": self.train_reward_overrides, "init_from": self.init_from,
             "finetune": dataclasses.asdict(self.finetune) if self.finetune is not None else None,
-            "policy_physics": self.policy_physics}
+            "policy_physics": self.policy_physics, "critic_warmup_steps": self.critic_warmup_steps}
 
   @classmethod
   def from_metadata(cls, metadata: dict) -> "Recipe":
@@ -128,7 +133,8 @@ class Recipe:
     finetune = metadata.get("finetune")
     return cls(env=metadata["env"], seed=int(metadata["seed"]), ppo=PPOConfig(**metadata["ppo_config"]),
                physics=metadata.get("physics", DEFAULT_PHYSICS), train_reward_overrides=overrides,
-               init_from=metadata.get("init_from"), finetune=FineTune(**finetune) if finetune else None)
+               init_from=metadata.get("init_from"), finetune=FineTune(**finetune) if finetune else None,
+               critic_warmup_steps=int(metadata.get("critic_warmup_steps", 0)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,6 +161,22 @@ class Defense:
 
   wrap: Callable  # brax Env -> brax Env
   description: dict
+
+
+def frozen_policy_networks(*args, **kwargs):
+  """Brax's PPO networks with the policy's gradient stopped: PPO trains only the value function.
+
+  Adam turns a zero gradient into a zero update, so the policy params leave
+  ``ppo.train`` as they came (the observation normalizer still takes in the new
+  rollouts' statistics). Same signature as ``ppo_networks.make_ppo_networks``.
+  """
+  from brax.training.agents.ppo import networks as ppo_networks
+
+  networks = ppo_networks.make_ppo_networks(*args, **kwargs)
+  policy = networks.policy_network
+  frozen = dataclasses.replace(policy, apply=lambda processor_params, policy_params, obs: policy.apply(
+      processor_params, jax.lax.stop_gradient(policy_params), obs))
+  return networks.replace(policy_network=frozen)
 
 
 def default_recipe(env_name: str, seed: int = 0) -> Recipe:
@@ -184,7 +206,8 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
   evaluations, candidates = [], []  # candidates: (step, params) of every evaluation of the last phase
   start = time.perf_counter()
 
-  def run_phase(env, phase_config: PPOConfig, restore, step_offset: int, label: str, keep_candidates: bool):
+  def run_phase(env, phase_config: PPOConfig, restore, step_offset: int, label: str, keep_candidates: bool,
+                network_factory=ppo_networks.make_ppo_networks):
     def progress(step, metrics):
       reward = float(metrics.get("eval/episode_reward", float("nan")))
       elapsed = time.perf_counter() - start
@@ -206,7 +229,7 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     ppo_env = env if defense is None else defense.wrap(env)
     _, params, _ = ppo.train(environment=ppo_env, seed=recipe.seed, progress_fn=progress, policy_params_fn=keep,
                              restore_params=restore, restore_value_fn=_has_value_net(restore),
-                             **dataclasses.asdict(phase_config))
+                             network_factory=network_factory, **dataclasses.asdict(phase_config))
     return params
 
   restore = load_policy(recipe.init_from, train_env).params if recipe.init_from is not None else None
@@ -215,12 +238,20 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     value_function = "restored" if _has_value_net(restore) else "fresh (init_from has no value net)"
     init_record = {"init_value_function": value_function}
     log(f"[{recipe.env} seed {recipe.seed}] from {recipe.init_from}: value function {value_function}")
-  params = run_phase(train_env, config, restore, 0, recipe.physics, keep_candidates=recipe.finetune is None)
+  step_offset = 0
+  if recipe.critic_warmup_steps:
+    warmup = dataclasses.replace(config, num_timesteps=recipe.critic_warmup_steps, num_evals=2)
+    restore = run_phase(train_env, warmup, restore, 0, "critic-warmup", keep_candidates=False,
+                        network_factory=frozen_policy_networks)
+    step_offset = evaluations[-1]["step"]  # PPO rounds steps up
+    init_record["critic_warmup"] = {"steps": step_offset, "physics": recipe.physics, "policy": "frozen"}
+  params = run_phase(train_env, config, restore, step_offset, recipe.physics,
+                     keep_candidates=recipe.finetune is None)
   if recipe.finetune is not None:
     finetune_env = make_env(recipe.env, physics=recipe.finetune.physics, **recipe.train_reward_overrides)
     finetune_config = dataclasses.replace(config, num_timesteps=recipe.finetune.num_timesteps,
                                           num_evals=recipe.finetune.num_evals)
-    base_steps = evaluations[-1]["step"] if evaluations else config.num_timesteps  # PPO rounds steps up
+    base_steps = evaluations[-1]["step"] if evaluations else step_offset + config.num_timesteps  # rounded up
     run_phase(finetune_env, finetune_config, params, base_steps, f"finetune-{recipe.finetune.physics}",
               keep_candidates=True)
   wall_clock = time.perf_counter() - start
@@ -354,7 +385,8 @@ def _has_value_net(params) -> bool:
 
 def _timing(recipe: Recipe, evaluations: list[dict], wall_clock: float | None) -> dict:
   """Metadata's training wall-clock and env-steps/s (overall, and steady over the first phase)."""
-  total_steps = recipe.ppo.num_timesteps + (recipe.finetune.num_timesteps if recipe.finetune is not None else 0)
+  total_steps = (recipe.critic_warmup_steps + recipe.ppo.num_timesteps
+                 + (recipe.finetune.num_timesteps if recipe.finetune is not None else 0))
   return {"train_wall_clock_s": wall_clock,
           "train_env_steps_per_s": total_steps / wall_clock if wall_clock else None,
           "train_env_steps_per_s_after_first_eval": steady_rate([e for e in evaluations
@@ -382,6 +414,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
   p.add_argument("--init-from", help="start from this policy (name or folder) instead of from scratch")
+  p.add_argument("--critic-warmup-steps", type=int,
+                 help="with --init-from: first train only the value function this many steps, the policy frozen")
   p.add_argument("--finetune-physics", choices=PHYSICS_NAMES, help="add a second PPO phase in this physics")
   p.add_argument("--finetune-steps", type=int, help="environment steps of the second phase")
   p.add_argument("--finetune-evals", type=int, default=FineTune.num_evals, help="candidates of the second phase")
@@ -434,6 +468,13 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     changes["physics"] = args.physics
   if args.init_from is not None:
     changes["init_from"] = args.init_from
+  if args.critic_warmup_steps is not None:
+    if args.critic_warmup_steps < 1:
+      parser.error(f"--critic-warmup-steps must be >= 1, got {args.critic_warmup_steps}")
+    changes["critic_warmup_steps"] = args.critic_warmup_steps
+  if (changes.get("critic_warmup_steps", recipe.critic_warmup_steps)
+      and changes.get("init_from", recipe.init_from) is None):
+    parser.error("--critic-warmup-steps needs --init-from (a policy to keep frozen while its critic learns)")
   if args.train_healthy_z is not None:
     low, high = args.train_healthy_z
     if not low < high:

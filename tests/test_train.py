@@ -16,7 +16,9 @@ def _recipe(*argv):
 
 def test_cli_flags_become_the_recorded_recipe():
   recipe = _recipe("--env", "ant", "--init-from", "ant", "--physics", "newton4", "--train-healthy-z", "0.2", "0.9",
-                   "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4")
+                   "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4",
+                   "--critic-warmup-steps", "1000000")
+  assert recipe.critic_warmup_steps == 1_000_000
   assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
   assert (recipe.ppo.num_timesteps, recipe.ppo.num_evals, recipe.ppo.discounting) == (3_300_000, 6, 0.99)
   assert recipe.ppo.learning_rate == 1e-4
@@ -35,6 +37,8 @@ def test_cli_flags_become_the_recorded_recipe():
     (["--env", "ant", "--discounting", "1.5"], "--discounting must be in (0, 1]"),
     (["--env", "ant", "--learning-rate", "0"], "--learning-rate must be > 0"),
     (["--steps", "10"], "give --env or --from-metadata"),
+    (["--env", "ant", "--critic-warmup-steps", "1000"], "needs --init-from"),
+    (["--env", "ant", "--init-from", "ant", "--critic-warmup-steps", "0"], "must be >= 1"),
 ])
 def test_bad_recipe_flags_are_refused(capsys, argv, message):
   with pytest.raises(SystemExit) as exit_info:
@@ -42,8 +46,36 @@ def test_bad_recipe_flags_are_refused(capsys, argv, message):
   assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_frozen_policy_networks_train_only_the_value_function():
+  """The critic warm-up's networks: PPO's loss reaches the value params, never the policy's."""
+  import jax
+  import jax.numpy as jnp
+  from brax.training.acme import running_statistics, specs
+
+  networks = train.frozen_policy_networks(5, 3, preprocess_observations_fn=running_statistics.normalize)
+  normalizer = running_statistics.init_state(specs.Array((5,), jnp.float32))
+  policy, value = networks.policy_network.init(jax.random.PRNGKey(0)), networks.value_network.init(jax.random.PRNGKey(1))
+  obs = jnp.linspace(-1.0, 1.0, 10).reshape(2, 5)
+
+  def loss(policy, value):
+    return jnp.sum(networks.policy_network.apply(normalizer, policy, obs) ** 2) + jnp.sum(
+        networks.value_network.apply(normalizer, value, obs) ** 2)
+
+  policy_grad, value_grad = jax.grad(loss, argnums=(0, 1))(policy, value)
+  assert all(not jnp.any(g) for g in jax.tree.leaves(policy_grad))
+  assert any(jnp.any(g) for g in jax.tree.leaves(value_grad))
+  # the forward pass is the plain network's
+  from brax.training.agents.ppo import networks as ppo_networks
+  reference = ppo_networks.make_ppo_networks(5, 3, preprocess_observations_fn=running_statistics.normalize)
+  assert jnp.array_equal(networks.policy_network.apply(normalizer, policy, obs),
+                         reference.policy_network.apply(normalizer, policy, obs))
+
+
 @pytest.mark.slow
 def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candidates(tmp_path, monkeypatch):
+  import jax
+  import numpy as np
+
   from mjx_attack.envs import make_env
   from mjx_attack.policies import load_policy
 
@@ -52,13 +84,22 @@ def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candi
   monkeypatch.chdir(tmp_path)  # orbax saves only to absolute paths: relative ones must be resolved first
   # from the shipped Ant, saved without its value net: PPO fine-tunes it with a fresh one
   assert train.main(["--from-metadata", "metadata.json", "--init-from", "ant", "--train-healthy-z", "0.2", "0.9",
-                     "--out", "victim",
+                     "--critic-warmup-steps", "400", "--out", "victim",
                      "--candidates-dir", "candidates", "--rollouts-per-batch", "4", "--fresh-batches", "1",
                      "--horizon", "20"]) == 0
   metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
   quality = json.loads((tmp_path / "victim" / "quality.json").read_text())
   assert metadata["train_reward_overrides"]["healthy_z_range"] == [0.2, 0.9] and metadata["physics"] == "brax"
   assert metadata["init_from"] == "ant" and metadata["init_value_function"].startswith("fresh")
+  warmup = metadata["critic_warmup"]
+  assert warmup["steps"] >= 400 and warmup["policy"] == "frozen" and metadata["critic_warmup_steps"] == 400
+  assert [e["phase"] for e in metadata["evaluations"]][:2] == ["critic-warmup"] * 2
+  assert min(e["step"] for e in metadata["evaluations"] if e["phase"] == "brax") == warmup["steps"]
+  # the warm-up left the policy as it came: the first candidate (that phase's output) has the shipped policy
+  from brax.training.agents.ppo import checkpoint as ppo_checkpoint
+  start = ppo_checkpoint.load(str(tmp_path / "candidates" / f"{warmup['steps']:012d}"))
+  shipped = load_policy("ant", make_env("ant")).params
+  assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(start[1]), jax.tree.leaves(shipped[1])))
   assert quality["selection"]["chosen_step"] in quality["selection"]["steps"]
   assert quality["training_physics"]["num_rollouts"] == 4 and quality["physics"] == "brax"
   assert len(list((tmp_path / "candidates").iterdir())) == len(quality["selection"]["steps"])
