@@ -211,10 +211,15 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     def progress(step, metrics):
       reward = float(metrics.get("eval/episode_reward", float("nan")))
       elapsed = time.perf_counter() - start
-      evaluations.append({"phase": label, "step": step_offset + int(step), "eval_episode_reward": reward,
-                          "elapsed_s": elapsed})
+      evaluation = {"phase": label, "step": step_offset + int(step), "eval_episode_reward": reward,
+                    "elapsed_s": elapsed}
+      v_loss = ""
+      if "training/v_loss" in metrics:  # the critic's loss in the training epoch before (none at step 0)
+        evaluation["training_v_loss"] = float(metrics["training/v_loss"])
+        v_loss = f"  v_loss {evaluation['training_v_loss']:.4g}"
+      evaluations.append(evaluation)
       log(f"[{recipe.env} seed {recipe.seed} {label}] step {step_offset + int(step):>11,}  eval reward "
-          f"{reward:9.1f}  {elapsed:7.1f} s")
+          f"{reward:9.1f}  {elapsed:7.1f} s{v_loss}")
 
     def keep(step, make_policy, params):
       # never the untrained network; under a defense never the restored, undefended one either
@@ -364,7 +369,7 @@ def choose_from_candidates(recipe: Recipe, candidates_dir: Path, out: Path, scor
 
 
 _PROGRESS = re.compile(r"^\[(?P<env>\S+) seed (?P<seed>\d+) (?P<phase>\S+)\] step\s+(?P<step>[\d,]+)\s+eval reward\s+"
-                       r"(?P<reward>\S+)\s+(?P<elapsed>\S+) s$")
+                       r"(?P<reward>\S+)\s+(?P<elapsed>\S+) s(?:\s+v_loss\s+(?P<v_loss>\S+))?$")
 
 
 def parse_train_log(text: str, recipe: Recipe) -> list[dict]:
@@ -374,7 +379,8 @@ def parse_train_log(text: str, recipe: Recipe) -> list[dict]:
     match = _PROGRESS.match(line.strip())
     if match and match["env"] == recipe.env and int(match["seed"]) == recipe.seed:
       evaluations.append({"phase": match["phase"], "step": int(match["step"].replace(",", "")),
-                          "eval_episode_reward": float(match["reward"]), "elapsed_s": float(match["elapsed"])})
+                          "eval_episode_reward": float(match["reward"]), "elapsed_s": float(match["elapsed"]),
+                          **({"training_v_loss": float(match["v_loss"])} if match["v_loss"] else {})})
   return evaluations
 
 

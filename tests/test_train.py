@@ -137,7 +137,7 @@ def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):
                  "[ant seed 0 brax] step           0  eval reward     -12.0     38.1 s\n"
                  "[ant seed 3 brax] step       1,000  eval reward      99.0     40.0 s\n"  # another run's line
                  "[ant seed 0 brax] step       1,000  eval reward     154.4     87.5 s\n"
-                 "[ant seed 0 brax] step       2,000  eval reward     816.6    123.3 s\n")
+                 "[ant seed 0 brax] step       2,000  eval reward     816.6    123.3 s  v_loss 12.5\n")
   assert train.main(["--env", "ant", "--choose-from", str(tmp_path / "candidates"), "--train-log", str(log),
                      "--out", str(tmp_path / "victim"), "--rollouts-per-batch", "4", "--fresh-batches", "1",
                      "--horizon", "20", "--trained-on", "NVIDIA H100 80GB HBM3", "abc123"]) == 0
@@ -145,6 +145,7 @@ def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):
   assert metadata["training_run"] == {"device_kind": "NVIDIA H100 80GB HBM3", "commit": "abc123"}
   quality = json.loads((tmp_path / "victim" / "quality.json").read_text())
   assert [e["step"] for e in metadata["evaluations"]] == [0, 1000, 2000]
+  assert metadata["evaluations"][-1]["training_v_loss"] == 12.5 and "training_v_loss" not in metadata["evaluations"][0]
   assert metadata["train_wall_clock_s"] == 123.3 and "stopped" in metadata["train_wall_clock_note"]
   assert quality["selection"]["steps"] == [1000, 2000] and quality["training_physics"]["num_rollouts"] == 4
   chosen = quality["selection"]["chosen_step"]
