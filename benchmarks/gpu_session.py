@@ -45,12 +45,12 @@ def _bench(name: str, *args: str) -> tuple[str, ...]:
   return (PY, "-m", f"benchmarks.{name}", *args, "--out", "{state}/bench")
 
 
-def _ant_victim(seed: int) -> tuple[str, ...]:
+def _ant_victim(seed: int, finetune_steps: int = 10_000_000, finetune_evals: int = 5) -> tuple[str, ...]:
   """The Ant victim recipe: Brax physics with γ = 0.99, then a 10M-step fine-tune in ``newton4``; training
   episodes end above z = 0.9 (the CPU fine-tune of seed 0 this way: 52 % -> 89 % reach T in ``newton4``)."""
   return _train("--env", "ant", "--seed", str(seed), "--discounting", "0.99", "--train-healthy-z", "0.2", "0.9",
                 "--finetune-physics", "newton4",
-                "--finetune-steps", "10000000", "--finetune-evals", "5",
+                "--finetune-steps", str(finetune_steps), "--finetune-evals", str(finetune_evals),
                 "--out", f"{{state}}/ant-seed{seed}", "--candidates-dir", f"{{state}}/cand-ant-seed{seed}")
 
 
@@ -71,6 +71,13 @@ PLANS: dict[str, list[Stage]] = {
     "victims-ant": [
         Stage("ant-seeds", tuple(_ant_victim(seed) for seed in (0, 1, 2)), estimate_s=540),
         Stage("physics-cost", ((PY, "-m", "benchmarks.physics_cost", "--out", "{state}/bench"),), estimate_s=150),
+    ],
+    # Session 9: Ant seeds 1 and 2 again (they missed 95 % in `newton4` by 1.9 and 0.6 points, and two CPU
+    # fine-tunes from their critic-less picks lost ground), with a fine-tune twice as long: in session 7 their
+    # training return was still rising at the fine-tune's end (seed 1: 2970 -> 3704, seed 2: 3298 -> 3872).
+    # Candidates now keep their critic; if the deadline stops the scoring, `train --choose-from` finishes it.
+    "victims-ant-seeds12": [
+        Stage("ant-seeds12", tuple(_ant_victim(seed, 20_000_000, 8) for seed in (1, 2)), estimate_s=540),
     ],
     # Session 5, with little device time left: one Ant victim (does the recipe reach its targets?), then the
     # evaluator-vs-raw-MJX benchmark at this commit (the one-device overhead after sharding).
