@@ -62,6 +62,7 @@ def _humanoid_victim(seed: int) -> tuple[str, ...]:
 # Stages that more than one plan runs.
 PHYSICS_COST_ANT = Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out",
                                                "{state}/bench"),), estimate_s=150)
+ANT_SEEDS12_FINETUNE = (20_000_000, 8)  # newton4 steps and candidates of the seeds-1-and-2 retraining
 HUMANOID_SEED1 = Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330)
 
 PLANS: dict[str, list[Stage]] = {
@@ -75,9 +76,17 @@ PLANS: dict[str, list[Stage]] = {
     # Session 9: Ant seeds 1 and 2 again (they missed 95 % in `newton4` by 1.9 and 0.6 points, and two CPU
     # fine-tunes from their critic-less picks lost ground), with a fine-tune twice as long: in session 7 their
     # training return was still rising at the fine-tune's end (seed 1: 2970 -> 3704, seed 2: 3298 -> 3872).
-    # Candidates now keep their critic; if the deadline stops the scoring, `train --choose-from` finishes it.
+    # Candidates now keep their critic. Each candidate is scored on 1000 selection rollouts, not 250 (the Ant picks
+    # scored from 3.3 points below to 0.5 above their selection score when fresh); if the deadline stops the scoring,
+    # "victims-ant-seeds12-choose" in the next call finishes it from the candidates.
     "victims-ant-seeds12": [
-        Stage("ant-seeds12", tuple(_ant_victim(seed, 20_000_000, 8) for seed in (1, 2)), estimate_s=540),
+        Stage("ant-seeds12", tuple(_ant_victim(seed, *ANT_SEEDS12_FINETUNE) + ("--selection-batches", "4")
+                                   for seed in (1, 2)), estimate_s=540),
+    ],
+    "victims-ant-seeds12-choose": [
+        Stage("ant-seeds12-choose", tuple(_ant_victim(seed, *ANT_SEEDS12_FINETUNE) + (
+            "--selection-batches", "4", "--choose-from", f"{{state}}/cand-ant-seed{seed}",
+            "--train-log", f"{{state}}/logs/ant-seeds12-{i}.log") for i, seed in enumerate((1, 2))), estimate_s=200),
     ],
     # Session 5, with little device time left: one Ant victim (does the recipe reach its targets?), then the
     # evaluator-vs-raw-MJX benchmark at this commit (the one-device overhead after sharding).

@@ -433,6 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--trained-on", nargs=2, metavar=("DEVICE_KIND", "COMMIT"),
                  help="with --choose-from: the device and commit that run trained on (metadata's training_run)")
   p.add_argument("--rollouts-per-batch", type=int, default=ScoringConfig.rollouts_per_batch)
+  p.add_argument("--selection-batches", type=int, default=ScoringConfig.selection_batches,
+                 help="batches each candidate is scored on for the choice (more: a smaller winner's curse)")
   p.add_argument("--fresh-batches", type=int, default=ScoringConfig.fresh_batches)
   p.add_argument("--horizon", type=int, default=ScoringConfig.horizon, help="T of the quality scoring")
   return p
@@ -499,10 +501,11 @@ def main(argv: list[str] | None = None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
   recipe = recipe_from_args(args, parser)
-  for name in ("rollouts_per_batch", "fresh_batches", "horizon"):
+  for name in ("rollouts_per_batch", "selection_batches", "fresh_batches", "horizon"):
     if getattr(args, name) < 1:
       parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-  scoring = ScoringConfig(rollouts_per_batch=args.rollouts_per_batch, fresh_batches=args.fresh_batches,
+  scoring = ScoringConfig(rollouts_per_batch=args.rollouts_per_batch, selection_batches=args.selection_batches,
+                          fresh_batches=args.fresh_batches,
                           horizon=args.horizon)
   out = args.out or Path(__file__).resolve().parents[1] / "policies" / recipe.env / f"seed{recipe.seed}"
   printer = lambda line: print(line, flush=True)  # noqa: E731

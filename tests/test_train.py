@@ -140,6 +140,7 @@ def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):
                  "[ant seed 0 brax] step       2,000  eval reward     816.6    123.3 s  v_loss 12.5\n")
   assert train.main(["--env", "ant", "--choose-from", str(tmp_path / "candidates"), "--train-log", str(log),
                      "--out", str(tmp_path / "victim"), "--rollouts-per-batch", "4", "--fresh-batches", "1",
+                     "--selection-batches", "2",
                      "--horizon", "20", "--trained-on", "NVIDIA H100 80GB HBM3", "abc123"]) == 0
   metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
   assert metadata["training_run"] == {"device_kind": "NVIDIA H100 80GB HBM3", "commit": "abc123"}
@@ -148,6 +149,7 @@ def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):
   assert metadata["evaluations"][-1]["training_v_loss"] == 12.5 and "training_v_loss" not in metadata["evaluations"][0]
   assert metadata["train_wall_clock_s"] == 123.3 and "stopped" in metadata["train_wall_clock_note"]
   assert quality["selection"]["steps"] == [1000, 2000] and quality["training_physics"]["num_rollouts"] == 4
+  assert [score["num_rollouts"] for score in quality["selection"]["scores"]] == [8, 8]  # 2 selection batches
   chosen = quality["selection"]["chosen_step"]
   assert [p.name for p in (tmp_path / "victim").iterdir() if p.is_dir()] == [f"{chosen:012d}"]
   load_policy(tmp_path / "victim", env)
