@@ -102,6 +102,8 @@ class Recipe:
       policy frozen, see :func:`frozen_policy_networks`) before the first phase;
       for an ``init_from`` saved without its value net, whose fresh critic would
       otherwise steer the first updates.
+    critic_warmup_learning_rate: Adam's learning rate during the warm-up
+      (None: the PPO config's); the policy is frozen, so it may be higher.
   """
 
   env: str
@@ -112,6 +114,7 @@ class Recipe:
   init_from: str | None = None
   finetune: FineTune | None = None
   critic_warmup_steps: int = 0
+  critic_warmup_learning_rate: float | None = None
 
   @property
   def policy_physics(self) -> str:
@@ -122,7 +125,8 @@ class Recipe:
     return {"env": self.env, "seed": self.seed, "ppo_config": dataclasses.asdict(self.ppo), "physics": self.physics,
             "train_reward_overrides": self.train_reward_overrides, "init_from": self.init_from,
             "finetune": dataclasses.asdict(self.finetune) if self.finetune is not None else None,
-            "policy_physics": self.policy_physics, "critic_warmup_steps": self.critic_warmup_steps}
+            "policy_physics": self.policy_physics, "critic_warmup_steps": self.critic_warmup_steps,
+            "critic_warmup_learning_rate": self.critic_warmup_learning_rate}
 
   @classmethod
   def from_metadata(cls, metadata: dict) -> "Recipe":
@@ -134,7 +138,8 @@ class Recipe:
     return cls(env=metadata["env"], seed=int(metadata["seed"]), ppo=PPOConfig(**metadata["ppo_config"]),
                physics=metadata.get("physics", DEFAULT_PHYSICS), train_reward_overrides=overrides,
                init_from=metadata.get("init_from"), finetune=FineTune(**finetune) if finetune else None,
-               critic_warmup_steps=int(metadata.get("critic_warmup_steps", 0)))
+               critic_warmup_steps=int(metadata.get("critic_warmup_steps", 0)),
+               critic_warmup_learning_rate=metadata.get("critic_warmup_learning_rate"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,11 +250,13 @@ def train(recipe: Recipe, out: Path, scoring: ScoringConfig = ScoringConfig(), *
     log(f"[{recipe.env} seed {recipe.seed}] from {recipe.init_from}: value function {value_function}")
   step_offset = 0
   if recipe.critic_warmup_steps:
-    warmup = dataclasses.replace(config, num_timesteps=recipe.critic_warmup_steps, num_evals=2)
+    warmup = dataclasses.replace(config, num_timesteps=recipe.critic_warmup_steps, num_evals=2,
+                                 learning_rate=recipe.critic_warmup_learning_rate or config.learning_rate)
     restore = run_phase(train_env, warmup, restore, 0, "critic-warmup", keep_candidates=False,
                         network_factory=frozen_policy_networks)
     step_offset = evaluations[-1]["step"]  # PPO rounds steps up
-    init_record["critic_warmup"] = {"steps": step_offset, "physics": recipe.physics, "policy": "frozen"}
+    init_record["critic_warmup"] = {"steps": step_offset, "physics": recipe.physics, "policy": "frozen",
+                                    "learning_rate": warmup.learning_rate}
   params = run_phase(train_env, config, restore, step_offset, recipe.physics,
                      keep_candidates=recipe.finetune is None)
   if recipe.finetune is not None:
@@ -422,6 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--init-from", help="start from this policy (name or folder) instead of from scratch")
   p.add_argument("--critic-warmup-steps", type=int,
                  help="with --init-from: first train only the value function this many steps, the policy frozen")
+  p.add_argument("--critic-warmup-learning-rate", type=float,
+                 help="Adam's learning rate during the warm-up (default: --learning-rate's)")
   p.add_argument("--finetune-physics", choices=PHYSICS_NAMES, help="add a second PPO phase in this physics")
   p.add_argument("--finetune-steps", type=int, help="environment steps of the second phase")
   p.add_argument("--finetune-evals", type=int, default=FineTune.num_evals, help="candidates of the second phase")
@@ -480,6 +489,12 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if args.critic_warmup_steps < 1:
       parser.error(f"--critic-warmup-steps must be >= 1, got {args.critic_warmup_steps}")
     changes["critic_warmup_steps"] = args.critic_warmup_steps
+  if args.critic_warmup_learning_rate is not None:
+    if not args.critic_warmup_learning_rate > 0:
+      parser.error(f"--critic-warmup-learning-rate must be > 0, got {args.critic_warmup_learning_rate}")
+    if not changes.get("critic_warmup_steps", recipe.critic_warmup_steps):
+      parser.error("--critic-warmup-learning-rate goes with --critic-warmup-steps")
+    changes["critic_warmup_learning_rate"] = args.critic_warmup_learning_rate
   if (changes.get("critic_warmup_steps", recipe.critic_warmup_steps)
       and changes.get("init_from", recipe.init_from) is None):
     parser.error("--critic-warmup-steps needs --init-from (a policy to keep frozen while its critic learns)")

@@ -17,8 +17,8 @@ def _recipe(*argv):
 def test_cli_flags_become_the_recorded_recipe():
   recipe = _recipe("--env", "ant", "--init-from", "ant", "--physics", "newton4", "--train-healthy-z", "0.2", "0.9",
                    "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4",
-                   "--critic-warmup-steps", "1000000")
-  assert recipe.critic_warmup_steps == 1_000_000
+                   "--critic-warmup-steps", "1000000", "--critic-warmup-learning-rate", "1e-3")
+  assert (recipe.critic_warmup_steps, recipe.critic_warmup_learning_rate) == (1_000_000, 1e-3)
   assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
   assert (recipe.ppo.num_timesteps, recipe.ppo.num_evals, recipe.ppo.discounting) == (3_300_000, 6, 0.99)
   assert recipe.ppo.learning_rate == 1e-4
@@ -39,6 +39,9 @@ def test_cli_flags_become_the_recorded_recipe():
     (["--steps", "10"], "give --env or --from-metadata"),
     (["--env", "ant", "--critic-warmup-steps", "1000"], "needs --init-from"),
     (["--env", "ant", "--init-from", "ant", "--critic-warmup-steps", "0"], "must be >= 1"),
+    (["--env", "ant", "--init-from", "ant", "--critic-warmup-learning-rate", "1e-3"], "goes with --critic-warmup-steps"),
+    (["--env", "ant", "--init-from", "ant", "--critic-warmup-steps", "9", "--critic-warmup-learning-rate", "0"],
+     "must be > 0"),
 ])
 def test_bad_recipe_flags_are_refused(capsys, argv, message):
   with pytest.raises(SystemExit) as exit_info:
@@ -84,7 +87,7 @@ def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candi
   monkeypatch.chdir(tmp_path)  # orbax saves only to absolute paths: relative ones must be resolved first
   # from the shipped Ant, saved without its value net: PPO fine-tunes it with a fresh one
   assert train.main(["--from-metadata", "metadata.json", "--init-from", "ant", "--train-healthy-z", "0.2", "0.9",
-                     "--critic-warmup-steps", "400", "--out", "victim",
+                     "--critic-warmup-steps", "400", "--critic-warmup-learning-rate", "1e-3", "--out", "victim",
                      "--candidates-dir", "candidates", "--rollouts-per-batch", "4", "--fresh-batches", "1",
                      "--horizon", "20"]) == 0
   metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
@@ -93,6 +96,7 @@ def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candi
   assert metadata["init_from"] == "ant" and metadata["init_value_function"].startswith("fresh")
   warmup = metadata["critic_warmup"]
   assert warmup["steps"] >= 400 and warmup["policy"] == "frozen" and metadata["critic_warmup_steps"] == 400
+  assert warmup["learning_rate"] == 1e-3 and metadata["ppo_config"]["learning_rate"] == TINY_PPO.learning_rate
   assert [e["phase"] for e in metadata["evaluations"]][:2] == ["critic-warmup"] * 2
   assert min(e["step"] for e in metadata["evaluations"] if e["phase"] == "brax") == warmup["steps"]
   # the warm-up left the policy as it came: the first candidate (that phase's output) has the shipped policy
