@@ -54,6 +54,11 @@ def _ant_victim(seed: int, finetune_steps: int = 10_000_000, finetune_evals: int
                 "--out", f"{{state}}/ant-seed{seed}", "--candidates-dir", f"{{state}}/cand-ant-seed{seed}")
 
 
+def _ant_seed12_victim(seed: int) -> tuple[str, ...]:
+  """Seeds 1 and 2 retrained (session 9): a 20M-step fine-tune, 8 candidates, each scored on 1000 rollouts."""
+  return _ant_victim(seed, 20_000_000, 8) + ("--selection-batches", "4")
+
+
 def _humanoid_victim(seed: int) -> tuple[str, ...]:
   return _train("--env", "humanoid", "--seed", str(seed), "--out", f"{{state}}/humanoid-seed{seed}",
                 "--candidates-dir", f"{{state}}/cand-humanoid-seed{seed}")
@@ -62,7 +67,6 @@ def _humanoid_victim(seed: int) -> tuple[str, ...]:
 # Stages that more than one plan runs.
 PHYSICS_COST_ANT = Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out",
                                                "{state}/bench"),), estimate_s=150)
-ANT_SEEDS12_FINETUNE = (20_000_000, 8)  # newton4 steps and candidates of the seeds-1-and-2 retraining
 HUMANOID_SEED1 = Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330)
 
 PLANS: dict[str, list[Stage]] = {
@@ -80,13 +84,12 @@ PLANS: dict[str, list[Stage]] = {
     # scored from 3.3 points below to 0.5 above their selection score when fresh); if the deadline stops the scoring,
     # "victims-ant-seeds12-choose" in the next call finishes it from the candidates.
     "victims-ant-seeds12": [
-        Stage("ant-seeds12", tuple(_ant_victim(seed, *ANT_SEEDS12_FINETUNE) + ("--selection-batches", "4")
-                                   for seed in (1, 2)), estimate_s=540),
+        Stage("ant-seeds12", tuple(_ant_seed12_victim(seed) for seed in (1, 2)), estimate_s=540),
     ],
     "victims-ant-seeds12-choose": [
-        Stage("ant-seeds12-choose", tuple(_ant_victim(seed, *ANT_SEEDS12_FINETUNE) + (
-            "--selection-batches", "4", "--choose-from", f"{{state}}/cand-ant-seed{seed}",
-            "--train-log", f"{{state}}/logs/ant-seeds12-{i}.log") for i, seed in enumerate((1, 2))), estimate_s=200),
+        Stage("ant-seeds12-choose", tuple(_ant_seed12_victim(seed) + (
+            "--choose-from", f"{{state}}/cand-ant-seed{seed}", "--train-log", f"{{state}}/logs/ant-seeds12-{i}.log")
+            for i, seed in enumerate((1, 2))), estimate_s=200),
     ],
     # Session 5, with little device time left: one Ant victim (does the recipe reach its targets?), then the
     # evaluator-vs-raw-MJX benchmark at this commit (the one-device overhead after sharding).

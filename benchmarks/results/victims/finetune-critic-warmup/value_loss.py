@@ -4,14 +4,16 @@
 
 The warm-up of ``train --critic-warmup-steps`` (policy frozen, ``train.frozen_policy_networks``) with an
 evaluation after every iteration, so Brax reports the value loss of each (``training/v_loss``, PPO's
-0.5 · vf_coefficient · mean squared error against the GAE returns, averaged over the iteration). The
-same PPO settings and training env as the runs in this folder. Writes ``value_loss-seed<S>-lr<LR>.json``.
+0.5 · vf_coefficient · mean squared error against the GAE returns, averaged over the iteration). PPO
+settings, training-only reward changes and physics are the pick's own recipe (its ``metadata.json``), as
+in the runs in this folder. Writes ``value_loss-seed<S>-lr<LR>.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -29,13 +31,14 @@ def main() -> None:
   from brax.training.agents.ppo import train as ppo
 
   _compat.install_brax_compat()
-  base = train.PPO_CONFIGS["ant"]
-  per_iteration = base.batch_size * base.unroll_length * base.num_minibatches
-  config = dataclasses.replace(base, discounting=0.99, learning_rate=args.learning_rate,
-                               num_timesteps=args.iterations * per_iteration, num_evals=args.iterations + 1)
-  overrides = {**train.TRAIN_REWARD_OVERRIDES, "healthy_z_range": (0.2, 0.9)}
-  env = make_env("ant", physics="newton4", **overrides)
   start_policy = f"policies/candidates/ant-seed{args.seed}-newton4"
+  recipe = train.Recipe.from_metadata(json.loads((Path(start_policy) / "metadata.json").read_text()))
+  base = recipe.ppo
+  per_iteration = base.batch_size * base.unroll_length * base.num_minibatches
+  config = dataclasses.replace(base, learning_rate=args.learning_rate,
+                               num_timesteps=args.iterations * per_iteration, num_evals=args.iterations + 1)
+  overrides = recipe.train_reward_overrides
+  env = make_env(recipe.env, physics=recipe.policy_physics, **overrides)
   restore = load_policy(start_policy, env).params
   rows, start = [], time.perf_counter()
 
@@ -49,7 +52,8 @@ def main() -> None:
   ppo.train(environment=env, seed=args.seed, progress_fn=progress, restore_params=restore, restore_value_fn=False,
             network_factory=train.frozen_policy_networks, **dataclasses.asdict(config))
   out = Path(__file__).resolve().parent / f"value_loss-seed{args.seed}-lr{args.learning_rate:g}.json"
-  provenance.write_json(out, {"start_policy": start_policy, "physics": "newton4", "train_reward_overrides": overrides,
+  provenance.write_json(out, {"start_policy": start_policy, "physics": recipe.policy_physics,
+                              "train_reward_overrides": overrides,
                               "ppo_config": dataclasses.asdict(config), "env_steps_per_iteration": per_iteration,
                               "evaluations": rows, **provenance.provenance()})
   print(out)
