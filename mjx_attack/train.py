@@ -423,6 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--num-evals", type=int, help="evaluations (candidate checkpoints) during training")
   p.add_argument("--discounting", type=float, help="PPO's γ")
   p.add_argument("--learning-rate", type=float, help="PPO's Adam learning rate (e.g. lower for a fine-tune)")
+  p.add_argument("--episode-length", type=int,
+                 help="steps after which a *training* episode is truncated (PPO bootstraps its value); shorter "
+                      "episodes put more of the data at the start, where the Ant's falls happen. Scoring keeps --horizon")
   p.add_argument("--physics", choices=PHYSICS_NAMES, help=f"training physics (default {DEFAULT_PHYSICS})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
@@ -478,6 +481,10 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if not args.learning_rate > 0:
       parser.error(f"--learning-rate must be > 0, got {args.learning_rate}")
     ppo_changes["learning_rate"] = args.learning_rate
+  if args.episode_length is not None:
+    if args.episode_length < 1:
+      parser.error(f"--episode-length must be >= 1, got {args.episode_length}")
+    ppo_changes["episode_length"] = args.episode_length
   changes = {"ppo": dataclasses.replace(recipe.ppo, **ppo_changes)}
   if args.seed is not None:
     changes["seed"] = args.seed
