@@ -150,6 +150,7 @@ class Episodes:
   diverged: np.ndarray
   fell: np.ndarray
   horizon: int
+  final_height: np.ndarray  # torso height as the termination last tested it (NaN if diverged first)
 
 
 def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, seeds, horizon: int,
@@ -172,7 +173,7 @@ def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, se
     mujoco.mj_forward(model, data)
     datas.append(data)
   returns, lengths, speed = np.zeros(n), np.zeros(n, np.int64), np.zeros(n)
-  diverged, fell = np.zeros(n, bool), np.zeros(n, bool)
+  diverged, fell, height = np.zeros(n, bool), np.zeros(n, bool), np.full(n, np.nan)
   alive = np.ones(n, bool)
   ctrl = np.zeros_like(deltas)
   low_z, high_z = reward.healthy_z_range
@@ -201,7 +202,7 @@ def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, se
                      - contact + reward.healthy_reward)
       speed[i] += velocity
       lengths[i] += 1
-      z = data.xpos[1, 2]
+      z = height[i] = data.xpos[1, 2]
       if not low_z <= z <= high_z:
         alive[i], fell[i] = False, True
-  return Episodes(returns, lengths, speed / np.maximum(lengths, 1), diverged, fell, horizon)
+  return Episodes(returns, lengths, speed / np.maximum(lengths, 1), diverged, fell, horizon, height)

@@ -3,9 +3,10 @@
     python benchmarks/results/victims/early_falls.py      # writes early_falls.json beside this file
 
 Unattacked, deterministic episodes from Gym's reset distribution (seeds 50,000 + i: none of the seeds
-that chose or scored a policy), T = 1000, Gym's termination (torso z in [0.2, 1.0]), stepped one by one
-in MuJoCo C (`mjx_attack.reference`) in each physics setting given. For every fall: its step, and
-whether the torso went above 1.0 (a hop) or below 0.2 (a collapse or flip).
+that chose or scored a policy), T = 1000, Gym's termination (torso z in [0.2, 1.0]), stepped in MuJoCo C
+by `mjx_attack.reference.run_episodes` (the engine-checked stepping and termination) in each physics
+setting given. For every fall: its step, and whether the torso went above 1.0 (a hop) or below 0.2 (a
+collapse or flip).
 """
 
 from __future__ import annotations
@@ -13,13 +14,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from mjx_attack import provenance
 from mjx_attack.envs import make_env
 from mjx_attack.policies import load_policy
-from mjx_attack.reference import make_reference, numpy_policy
+from mjx_attack.reference import make_reference, numpy_policy, run_episodes
 
 POLICIES = ("ant", "policies/candidates/ant-seed1-newton4", "policies/candidates/ant-seed2-newton4")
 SEED_OFFSET = 50_000
@@ -28,23 +28,11 @@ SEED_OFFSET = 50_000
 def falls(policy_name: str, physics: str, episodes: int, horizon: int) -> dict:
   robot = make_reference("ant", physics)
   policy = numpy_policy(load_policy(policy_name, make_env("ant", physics=physics)).params)
-  low, high = robot.reward.healthy_z_range
-  rows = []
-  for i in range(episodes):
-    qpos, qvel = robot.reset(np.random.default_rng(SEED_OFFSET + i))
-    data = mujoco.MjData(robot.model)
-    data.qpos[:], data.qvel[:] = qpos, qvel
-    mujoco.mj_forward(robot.model, data)
-    ctrl = np.zeros((1, robot.model.nu))
-    for step in range(1, horizon + 1):
-      ctrl = robot.to_ctrl(policy(robot.observe([data], ctrl)))
-      data.ctrl[:] = ctrl[0]
-      for _ in range(robot.n_frames):
-        mujoco.mj_step(robot.model, data)
-      z = float(data.qpos[2])
-      if not low <= z <= high:
-        rows.append({"episode": i, "step": step, "z": z, "bound": "high" if z > high else "low"})
-        break
+  result = run_episodes(robot, policy, np.zeros((episodes, robot.model.nu)), SEED_OFFSET + np.arange(episodes),
+                        horizon)
+  high = robot.reward.healthy_z_range[1]
+  rows = [{"episode": int(i), "step": int(result.lengths[i]), "z": float(result.final_height[i]),
+           "bound": "high" if result.final_height[i] > high else "low"} for i in np.flatnonzero(result.fell)]
   steps = np.array([r["step"] for r in rows])
   return {"policy": policy_name, "physics": physics, "episodes": episodes, "horizon": horizon,
           "falls": len(rows), "falls_above_high": sum(r["bound"] == "high" for r in rows),
