@@ -429,6 +429,9 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--physics", choices=PHYSICS_NAMES, help=f"training physics (default {DEFAULT_PHYSICS})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
+  p.add_argument("--train-reset-noise", type=float, metavar="SCALE",
+                 help="initial-state noise scale of *training* episodes (evaluation keeps Gym's); wider starts "
+                      "show PPO more of the starts the Ant falls from")
   p.add_argument("--init-from", help="start from this policy (name or folder) instead of from scratch")
   p.add_argument("--critic-warmup-steps", type=int,
                  help="with --init-from: first train only the value function this many steps, the policy frozen")
@@ -510,6 +513,11 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if not low < high:
       parser.error(f"--train-healthy-z needs LOW < HIGH, got {low} {high}")
     changes["train_reward_overrides"] = {**recipe.train_reward_overrides, "healthy_z_range": (low, high)}
+  if args.train_reset_noise is not None:
+    if not args.train_reset_noise >= 0:
+      parser.error(f"--train-reset-noise must be >= 0, got {args.train_reset_noise}")
+    overrides = changes.get("train_reward_overrides", recipe.train_reward_overrides)
+    changes["train_reward_overrides"] = {**overrides, "reset_noise_scale": args.train_reset_noise}
   if (args.finetune_physics is None) != (args.finetune_steps is None):
     parser.error("--finetune-physics and --finetune-steps go together")
   if args.finetune_physics is not None:
