@@ -429,6 +429,9 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--physics", choices=PHYSICS_NAMES, help=f"training physics (default {DEFAULT_PHYSICS})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
+  p.add_argument("--train-healthy-reward", type=float, metavar="BONUS",
+                 help="per-step bonus for staying up in *training* (evaluation keeps the paper's 1); a larger one "
+                      "weighs not falling more against speed")
   p.add_argument("--train-reset-noise", type=float, metavar="SCALE",
                  help="initial-state noise scale of *training* episodes (evaluation keeps Gym's); wider starts "
                       "show PPO more of the starts the Ant falls from")
@@ -513,11 +516,13 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if not low < high:
       parser.error(f"--train-healthy-z needs LOW < HIGH, got {low} {high}")
     changes["train_reward_overrides"] = {**recipe.train_reward_overrides, "healthy_z_range": (low, high)}
-  if args.train_reset_noise is not None:
-    if not args.train_reset_noise >= 0:
-      parser.error(f"--train-reset-noise must be >= 0, got {args.train_reset_noise}")
-    overrides = changes.get("train_reward_overrides", recipe.train_reward_overrides)
-    changes["train_reward_overrides"] = {**overrides, "reset_noise_scale": args.train_reset_noise}
+  for flag, field, value in (("--train-reset-noise", "reset_noise_scale", args.train_reset_noise),
+                             ("--train-healthy-reward", "healthy_reward", args.train_healthy_reward)):
+    if value is not None:
+      if not value >= 0:
+        parser.error(f"{flag} must be >= 0, got {value}")
+      overrides = changes.get("train_reward_overrides", recipe.train_reward_overrides)
+      changes["train_reward_overrides"] = {**overrides, field: value}
   if (args.finetune_physics is None) != (args.finetune_steps is None):
     parser.error("--finetune-physics and --finetune-steps go together")
   if args.finetune_physics is not None:

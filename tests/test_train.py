@@ -16,14 +16,14 @@ def _recipe(*argv):
 
 def test_cli_flags_become_the_recorded_recipe():
   recipe = _recipe("--env", "ant", "--init-from", "ant", "--physics", "newton4", "--train-healthy-z", "0.2", "0.9",
-                   "--train-reset-noise", "0.2", "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4",
+                   "--train-reset-noise", "0.2", "--train-healthy-reward", "4", "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4",
                    "--episode-length", "100", "--critic-warmup-steps", "1000000", "--critic-warmup-learning-rate", "1e-3")
   assert (recipe.critic_warmup_steps, recipe.critic_warmup_learning_rate) == (1_000_000, 1e-3)
   assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
   assert (recipe.ppo.num_timesteps, recipe.ppo.num_evals, recipe.ppo.discounting) == (3_300_000, 6, 0.99)
   assert (recipe.ppo.learning_rate, recipe.ppo.episode_length) == (1e-4, 100)
   assert recipe.train_reward_overrides == {**train.TRAIN_REWARD_OVERRIDES, "healthy_z_range": (0.2, 0.9),
-                                           "reset_noise_scale": 0.2}
+                                           "reset_noise_scale": 0.2, "healthy_reward": 4.0}
   # metadata.json round-trips to the same recipe (how --from-metadata retrains a shipped policy)
   assert train.Recipe.from_metadata(json.loads(json.dumps(recipe.to_json()))) == recipe
   finetuned = _recipe("--env", "ant", "--finetune-physics", "newton4", "--finetune-steps", "1000")
@@ -39,6 +39,7 @@ def test_cli_flags_become_the_recorded_recipe():
     (["--env", "ant", "--learning-rate", "0"], "--learning-rate must be > 0"),
     (["--env", "ant", "--episode-length", "0"], "--episode-length must be >= 1"),
     (["--env", "ant", "--train-reset-noise", "-0.1"], "--train-reset-noise must be >= 0"),
+    (["--env", "ant", "--train-healthy-reward", "-1"], "--train-healthy-reward must be >= 0"),
     (["--steps", "10"], "give --env or --from-metadata"),
     (["--env", "ant", "--critic-warmup-steps", "1000"], "needs --init-from"),
     (["--env", "ant", "--init-from", "ant", "--critic-warmup-steps", "0"], "must be >= 1"),
