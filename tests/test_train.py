@@ -16,7 +16,8 @@ def _recipe(*argv):
 
 def test_cli_flags_become_the_recorded_recipe():
   recipe = _recipe("--env", "ant", "--init-from", "ant", "--physics", "newton4", "--train-healthy-z", "0.2", "0.9",
-                   "--train-reset-noise", "0.2", "--train-healthy-reward", "4", "--steps", "3300000", "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4",
+                   "--train-reset-noise", "0.2", "--train-healthy-reward", "4", "--steps", "3300000",
+                   "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4",
                    "--episode-length", "100", "--critic-warmup-steps", "1000000", "--critic-warmup-learning-rate", "1e-3")
   assert (recipe.critic_warmup_steps, recipe.critic_warmup_learning_rate) == (1_000_000, 1e-3)
   assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
