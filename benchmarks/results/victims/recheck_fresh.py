@@ -9,15 +9,11 @@ the paper's reward and Gym's termination, the deterministic policy.
 """
 
 import argparse
-import json
 from pathlib import Path
 
-import jax
-
 from mjx_attack import provenance
-from mjx_attack.envs import make_env
-from mjx_attack.policies import load_policy, make_policy_fn
-from mjx_attack.quality import make_scorer, score_policy, stream_key
+from mjx_attack.policies import load_policy
+from mjx_attack.quality import score_training_physics
 
 RECHECK_STREAM = 0x2EC4EC  # used by this script only
 OUT = Path(__file__).with_name("recheck_fresh.json")
@@ -30,17 +26,11 @@ def main() -> None:
   args = parser.parse_args()
   scores = {}
   for name in args.policies:
-    metadata = load_policy(name).metadata
-    physics = metadata.get("policy_physics") or metadata.get("physics") or "brax"
-    env = make_env(metadata["env"], physics=physics)
-    victim = load_policy(name, env)
-    config = json.loads((victim.path / "ppo_network_config.json").read_text())
-    scorer = make_scorer(env, lambda params: make_policy_fn(config, params), num_rollouts=250, horizon=1000)
-    key = stream_key(int(metadata["seed"]), RECHECK_STREAM)
-    scores[name] = {**score_policy(scorer, victim.params, key, repeats=args.batches), "physics": physics,
-                    "key_stream": RECHECK_STREAM, "engine": "MJX"}
-    print(name, physics, scores[name]["fraction_reaching_horizon"], scores[name]["fraction_reaching_horizon_wilson95"],
-          flush=True)
+    metadata = load_policy(name).metadata  # no env: the checkpoint's metadata alone
+    scores[name] = score_training_physics(metadata["env"], name, metadata, batches=args.batches,
+                                          stream=RECHECK_STREAM)
+    print(name, scores[name]["physics"], scores[name]["fraction_reaching_horizon"],
+          scores[name]["fraction_reaching_horizon_wilson95"], flush=True)
   provenance.write_json(OUT, {"scores": scores, **provenance.provenance()})
 
 
