@@ -6,6 +6,7 @@ each policy once more on a stream nothing else draws from (``RECHECK_STREAM``), 
 the paper's reward and Gym's termination, the deterministic policy.
 
     python benchmarks/results/victims/recheck_fresh.py ant/seed2 ant/seed0
+    python benchmarks/results/victims/recheck_fresh.py ant/seed1 --out recheck_fresh_seed1.json
 """
 
 import argparse
@@ -23,6 +24,7 @@ def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("policies", nargs="+")
   parser.add_argument("--batches", type=int, default=4, help="batches of 250 rollouts")
+  parser.add_argument("--out", default=OUT.name, help="JSON file name, beside this script")
   args = parser.parse_args()
   scores = {}
   for name in args.policies:
@@ -31,7 +33,7 @@ def main() -> None:
                                           stream=RECHECK_STREAM)
     print(name, scores[name]["physics"], scores[name]["fraction_reaching_horizon"],
           scores[name]["fraction_reaching_horizon_wilson95"], flush=True)
-  provenance.write_json(OUT, {"scores": scores, **provenance.provenance()})
+  provenance.write_json(OUT.with_name(args.out), {"scores": scores, **provenance.provenance()})
 
 
 if __name__ == "__main__":
