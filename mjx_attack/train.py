@@ -397,9 +397,14 @@ def _has_value_net(params) -> bool:
 
 
 def _timing(recipe: Recipe, evaluations: list[dict], wall_clock: float | None) -> dict:
-  """Metadata's training wall-clock and env-steps/s (overall, and steady over the first phase)."""
-  total_steps = (recipe.critic_warmup_steps + recipe.ppo.num_timesteps
-                 + (recipe.finetune.num_timesteps if recipe.finetune is not None else 0))
+  """Metadata's training wall-clock and env-steps/s (overall, and steady over the first phase).
+
+  The steps are those the last evaluation reached (PPO rounds the recipe's up, and a stopped run
+  finished by ``--choose-from`` trained fewer); the recipe's total only without evaluations.
+  """
+  total_steps = evaluations[-1]["step"] if evaluations else (
+      recipe.critic_warmup_steps + recipe.ppo.num_timesteps
+      + (recipe.finetune.num_timesteps if recipe.finetune is not None else 0))
   return {"train_wall_clock_s": wall_clock,
           "train_env_steps_per_s": total_steps / wall_clock if wall_clock else None,
           "train_env_steps_per_s_after_first_eval": steady_rate([e for e in evaluations

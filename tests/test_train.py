@@ -157,6 +157,7 @@ def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):
   assert [e["step"] for e in metadata["evaluations"]] == [0, 1000, 2000]
   assert metadata["evaluations"][-1]["training_v_loss"] == 12.5 and "training_v_loss" not in metadata["evaluations"][0]
   assert metadata["train_wall_clock_s"] == 123.3 and "stopped" in metadata["train_wall_clock_note"]
+  assert metadata["train_env_steps_per_s"] == pytest.approx(2000 / 123.3)  # the steps it reached, not the recipe's
   assert quality["selection"]["steps"] == [1000, 2000] and quality["training_physics"]["num_rollouts"] == 4
   assert [score["num_rollouts"] for score in quality["selection"]["scores"]] == [8, 8]  # 2 selection batches
   chosen = quality["selection"]["chosen_step"]
