@@ -115,6 +115,16 @@ PLANS: dict[str, list[Stage]] = {
             "--choose-from", f"{{state}}/cand-humanoid-seed{seed}", "--train-log", f"{{state}}/logs/humanoid-seeds-{i}.log")
             for i, seed in enumerate((1, 2))), estimate_s=150),
     ],
+    # Session 14: Humanoid seed 1's pick (20.3M steps) reached T in 94.1 % of 1000 fresh rollouts, below 95 %; its
+    # continuation to 30.5M traded falls for speed (selection 84.8 %, 4.0 m/s). A fine-tune from the pick with its
+    # own critic, the survival bonus doubled in training (5 -> 10, evaluation keeps 5) after a short critic warm-up.
+    "humanoid-seed1-finetune": [
+        Stage("humanoid-seed1-finetune", (_train(
+            "--env", "humanoid", "--seed", "1", "--init-from", "policies/candidates/humanoid-seed1",
+            "--train-healthy-reward", "10", "--critic-warmup-steps", "655360", "--steps", "5242880",
+            "--num-evals", "5", "--out", "{state}/humanoid-seed1-ft", "--candidates-dir", "{state}/cand-humanoid-seed1-ft"),),
+            estimate_s=220),
+    ],
     # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).
     "bench": [
         Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),

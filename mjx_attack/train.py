@@ -435,8 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
   p.add_argument("--train-healthy-reward", type=float, metavar="BONUS",
-                 help="per-step bonus for staying up in *training* (evaluation keeps the paper's 1); a larger one "
-                      "weighs not falling more against speed")
+                 help="per-step bonus for staying up in *training* (evaluation keeps the paper's: Ant 1, Humanoid "
+                      "5); a larger one weighs not falling more against speed")
   p.add_argument("--train-reset-noise", type=float, metavar="SCALE",
                  help="initial-state noise scale of *training* episodes (evaluation keeps Gym's); wider starts "
                       "show PPO more of the starts the Ant falls from")
