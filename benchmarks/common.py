@@ -11,6 +11,7 @@ from pathlib import Path
 import jax
 
 from mjx_attack import provenance
+from mjx_attack.physics import PHYSICS_NAMES
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
@@ -20,6 +21,13 @@ def parser(description: str) -> argparse.ArgumentParser:
   p.add_argument("--quick", action="store_true", help="toy sizes for a CPU smoke test")
   p.add_argument("--repeats", type=int, default=None, help="timed repeats after the warm-up")
   p.add_argument("--out", type=Path, default=RESULTS_DIR, help="folder for the JSON and markdown")
+  return p
+
+
+def add_physics_flag(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+  """``--physics``: the victim's solver setting (default: the physics its policy trained in)."""
+  p.add_argument("--physics", choices=PHYSICS_NAMES, default=None,
+                 help="solver setting of the victim (default: the physics its policy trained in)")
   return p
 
 

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common
-from benchmarks.victims import victim
+from benchmarks.victims import physics_json, victim
 from mjx_attack.compaction import Compaction
 from mjx_attack.evaluate import make_fitness
 
@@ -160,10 +160,10 @@ def layout_noise(evaluators: dict, key: jax.Array, deltas: jax.Array, outputs: d
 
 
 def main(argv=None) -> None:
-  args = common.parser(__doc__.splitlines()[0]).parse_args(argv)
+  args = common.add_physics_flag(common.parser(__doc__.splitlines()[0])).parse_args(argv)
   population, rollouts, horizon = (4, 8, 300) if args.quick else (120, 100, 1000)
   repeats = args.repeats or 2
-  env, policy, description = victim("ant")
+  env, policy, description = victim("ant", args.physics)
   key = jax.random.PRNGKey(1)
   example = jnp.zeros((2 * population, env.action_size))
   evaluators, compile_s = {}, {}
@@ -196,7 +196,7 @@ def main(argv=None) -> None:
           f"compacted {fastest['compacted']:.2f} s ({r['speedup']:.2f}×)", flush=True)
   found = crossover([(r["living_step_fraction"], r["speedup"]) for r in results.values()])
 
-  payload = {"benchmark": "compaction", "quick": args.quick, "env": "ant", "policy": description,
+  payload = {"benchmark": "compaction", "quick": args.quick, "env": "ant", "policy": description, "physics": physics_json(env),
              "candidates": 2 * population, "M": rollouts, "T": horizon, "repeats": repeats,
              "compaction": {"segment": COMPACTION.segment, "levels": COMPACTION.levels},
              "compile_s": compile_s, "crossover": found,

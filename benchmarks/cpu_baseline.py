@@ -1,7 +1,7 @@
 """The paper-style CPU baseline: MuJoCo C through the ``mujoco`` bindings, policy in numpy.
 
-Same MJCF and solver options as the MJX env (Newton, 1 iteration, 4 line-search
-iterations, Euler damping off), same frame skip, same reward (contact cost from
+Same MJCF and solver options as the MJX env (its physics setting: ``brax`` is Newton,
+1 iteration, 4 line-search iterations, Euler damping off), same frame skip, same reward (contact cost from
 ``mj_rnePostConstraint``), same policy weights, one rollout after another.
 Ant only: its observation (qpos[2:], qvel) is simple to reproduce exactly.
 """
@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from mjx_attack.envs.ant import ANT_REWARD
+from mjx_attack.physics import DEFAULT_PHYSICS
 
 
 def numpy_policy(params):
@@ -75,24 +76,24 @@ def rollout(model, policy, delta, qpos0, qvel0, horizon: int, n_frames: int) -> 
 _WORKER = {}
 
 
-def load(env_name: str = "ant") -> None:
-  """Loads the model and the numpy policy into this process (untimed set-up)."""
-  _init_worker(env_name)
+def load(env_name: str = "ant", physics: str = DEFAULT_PHYSICS) -> None:
+  """Loads the model (in ``physics``, the engine's setting) and the numpy policy into this process (untimed)."""
+  _init_worker(env_name, physics)
 
 
-def _init_pool_worker(env_name: str):
+def _init_pool_worker(env_name: str, physics: str):
   # Pool workers use JAX only to load the policy: keep it off the GPU, which 16 processes would exhaust.
   import jax
 
   jax.config.update("jax_platforms", "cpu")
-  _init_worker(env_name)
+  _init_worker(env_name, physics)
 
 
-def _init_worker(env_name: str):
+def _init_worker(env_name: str, physics: str):
   from mjx_attack.envs import make_env
   from mjx_attack.policies import load_policy
 
-  env = make_env(env_name)
+  env = make_env(env_name, physics=physics)
   _WORKER.update(model=ant_model(env), policy=numpy_policy(load_policy(env_name, env).params),
                  n_frames=env._n_frames, init_q=np.asarray(env.sys.init_q))
 
@@ -113,12 +114,12 @@ def run_serial(deltas: np.ndarray, horizon: int) -> list:
   return [_worker_rollout((delta, seed, horizon)) for seed, delta in enumerate(np.asarray(deltas))]
 
 
-def make_pool(workers: int | None = None) -> ProcessPoolExecutor:
+def make_pool(workers: int | None = None, physics: str = DEFAULT_PHYSICS) -> ProcessPoolExecutor:
   """A process pool with every worker's model and policy loaded (start-up is not timed)."""
   workers = workers or os.cpu_count()
   # spawn, not fork: forking a process that has started JAX's thread pools can deadlock
   context = multiprocessing.get_context("spawn")
-  pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_pool_worker, initargs=("ant",))
+  pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_pool_worker, initargs=("ant", physics))
   list(pool.map(_worker_rollout, [(np.zeros(8), seed, 1) for seed in range(4 * workers)]))  # warm up
   return pool
 

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks import common
-from benchmarks.victims import victim
+from benchmarks.victims import physics_json, victim
 from mjx_attack.evaluate import make_fitness
 
 PAPER_SIZES = {"ant": (120, 100, 1000), "humanoid": (255, 100, 1000)}  # P, M, T: P×M = 12,000 / 25,500
@@ -36,8 +36,8 @@ def raw_stepping(env, batch: int, horizon: int):
   return run
 
 
-def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int) -> dict:
-  env, policy, description = victim(env_name)
+def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int, physics: str | None = None) -> dict:
+  env, policy, description = victim(env_name, physics)
   candidates, rollouts, horizon = sizes
   key = jax.random.PRNGKey(0)
   deltas = jax.random.uniform(jax.random.PRNGKey(1), (candidates, env.action_size), minval=-0.1, maxval=0.1)
@@ -46,7 +46,7 @@ def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int) -> dic
   raw = common.time_compiled(raw_stepping(env, candidates * rollouts, horizon), key, repeats=repeats)
   steps = candidates * rollouts * horizon
   return {
-      "env": env_name, "policy": description, "P": candidates, "M": rollouts, "T": horizon,
+      "env": env_name, "policy": description, "physics": physics_json(env), "P": candidates, "M": rollouts, "T": horizon,
       "batch": candidates * rollouts, "env_steps": steps,
       "evaluator": evaluated, "raw": raw,
       "evaluator_steps_per_s": steps / evaluated["median_s"],
@@ -56,14 +56,14 @@ def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int) -> dic
 
 
 def main(argv=None) -> None:
-  args = common.parser(__doc__.splitlines()[0]).parse_args(argv)
+  args = common.add_physics_flag(common.parser(__doc__.splitlines()[0])).parse_args(argv)
   sizes = QUICK_SIZES if args.quick else PAPER_SIZES
   repeats = args.repeats or (1 if args.quick else 3)
-  results = [bench_robot(name, size, repeats) for name, size in sizes.items()]
-  table = [[r["env"], f"{r['batch']:,}", str(r["T"]), f"{r['raw_steps_per_s']/1e6:.3f}M",
+  results = [bench_robot(name, size, repeats, args.physics) for name, size in sizes.items()]
+  table = [[r["env"], r["physics"]["name"], f"{r['batch']:,}", str(r["T"]), f"{r['raw_steps_per_s']/1e6:.3f}M",
             f"{r['evaluator_steps_per_s']/1e6:.3f}M", f"{100*(r['evaluator_over_raw_time']-1):+.1f} %",
             f"{r['raw']['compile_s']:.1f} / {r['evaluator']['compile_s']:.1f}"] for r in results]
-  header = ["robot", "P×M", "T", "raw env-steps/s", "evaluator env-steps/s", "evaluator time vs raw",
+  header = ["robot", "physics", "P×M", "T", "raw env-steps/s", "evaluator env-steps/s", "evaluator time vs raw",
             "compile s (raw / evaluator)"]
   name = "engine_quick" if args.quick else "engine"
   path = common.write_results(args.out, name, {"benchmark": "engine", "quick": args.quick, "repeats": repeats,

@@ -28,19 +28,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common, cpu_baseline
-from benchmarks.victims import victim
+from benchmarks.victims import physics_json, victim
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.search import DEConfig, make_de, make_chunk
 
 
 def main(argv=None) -> None:
-  args = common.parser(__doc__.splitlines()[0]).parse_args(argv)
+  args = common.add_physics_flag(common.parser(__doc__.splitlines()[0])).parse_args(argv)
   population, rollouts, horizon = (4, 4, 20) if args.quick else (120, 100, 1000)
   cpu_subset = 2 if args.quick else 48
   parallel_subset = (2 if args.quick else 32) * os.cpu_count()
   naive_subset = 2 if args.quick else 6
   repeats = args.repeats or (1 if args.quick else 2)
-  env, policy, description = victim("ant")
+  env, policy, description = victim("ant", args.physics)
   candidates = 2 * population
   total_rollouts = candidates * rollouts
 
@@ -66,12 +66,12 @@ def main(argv=None) -> None:
     """``count`` of the generation's candidates, spread evenly over trials and targets."""
     return np.asarray(scored)[np.arange(count) * scored.shape[0] // count]
 
-  cpu_baseline.load("ant")
+  cpu_baseline.load("ant", env.physics.name)
   serial_lengths = []
   serial = common.time_host(
       lambda: serial_lengths.extend(n for _, n in cpu_baseline.run_serial(subset(cpu_subset), horizon)), 1)
   serial_s = serial["median_s"] / cpu_subset * total_rollouts
-  with cpu_baseline.make_pool() as pool:
+  with cpu_baseline.make_pool(physics=env.physics.name) as pool:
     parallel_lengths = []
     parallel = common.time_host(
         lambda: parallel_lengths.extend(n for _, n in cpu_baseline.run_parallel(pool, subset(parallel_subset), horizon)),
@@ -81,7 +81,7 @@ def main(argv=None) -> None:
   gpu_s = generation["median_s"]
   print(f"engine {gpu_s:.2f} s, naive {naive_s:.1f} s, one core {serial_s:.0f} s, all cores {parallel_s:.0f} s", flush=True)
   result = {
-      "benchmark": "generation", "quick": args.quick, "env": "ant", "policy": description,
+      "benchmark": "generation", "quick": args.quick, "env": "ant", "policy": description, "physics": physics_json(env),
       "NP": population, "candidates_per_generation": candidates, "M": rollouts, "T": horizon,
       "env_steps_per_generation": total_rollouts * horizon, "cpu_count": os.cpu_count(),
       "gpu_engine": {**generation, "generation_s": gpu_s},
@@ -106,7 +106,8 @@ def main(argv=None) -> None:
   name = "generation_quick" if args.quick else "generation"
   notes = [
       f"One generation: {candidates} candidates (NP = {population} trials + {population} re-scored targets) × "
-      f"M = {rollouts} × T = {horizon} = {total_rollouts * horizon / 1e6:.3g}M env steps, DE at ε = 0.3, {description}.",
+      f"M = {rollouts} × T = {horizon} = {total_rollouts * horizon / 1e6:.3g}M env steps, DE at ε = 0.3, {description}, physics {env.physics.name} (the CPU baselines use the same "
+      "solver options).",
       f"Engine: compile {generation['compile_s']:.1f} s (once per search, not in the figure above); "
       f"{total_rollouts * horizon / gpu_s / 1e6:.3g}M env-steps/s; {100 * useful_fraction:.0f} % of its env steps "
       "belong to a living episode (the rest step fallen robots, masked).",

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks import common
-from benchmarks.victims import victim
+from benchmarks.victims import physics_json, victim
 from mjx_attack import sharding
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.search import DEConfig, make_chunk, make_de
@@ -200,7 +200,7 @@ def row(r: dict, speedup: float) -> list[str]:
 
 
 def main(argv=None) -> None:
-  p = common.parser(__doc__.splitlines()[0])
+  p = common.add_physics_flag(common.parser(__doc__.splitlines()[0]))
   p.add_argument("--horizon", type=int, default=None,
                  help=f"T, steps per rollout (default {HORIZON}; quick {QUICK_HORIZON})")
   p.add_argument("--max-rollouts", type=int, default=None,
@@ -221,7 +221,7 @@ def main(argv=None) -> None:
   horizon = args.horizon or (QUICK_HORIZON if args.quick else HORIZON)
   runs = on_devices(plan(population, sweep_m, horizon, args.max_rollouts or MAX_ROLLOUTS, args.chunk_size), counts)
   with sharding.local_models():
-    env, policy, description = victim("ant")
+    env, policy, description = victim("ant", args.physics)
   total = 0
   for run in runs:
     run["repeats"] = args.repeats or (1 if args.quick or run["env_steps"] >= ONCE_FROM_STEPS else 2)
@@ -244,7 +244,7 @@ def main(argv=None) -> None:
   most = by_devices[str(counts[-1])]
 
   payload = {
-      "benchmark": "scaling", "quick": args.quick, "env": "ant", "policy": description, "T": horizon,
+      "benchmark": "scaling", "quick": args.quick, "env": "ant", "policy": description, "physics": physics_json(env), "T": horizon,
       "method": "DE best/1/bin, epsilon 0.3, target re-scoring (2·NP candidates a generation)",
       "chunk_size_unit": "rollouts stepped at once (lax.map over the flat 2·NP·M batch)",
       "devices": counts, "devices_skipped": skipped,

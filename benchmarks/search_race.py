@@ -47,11 +47,13 @@ import numpy as np
 from flax import struct
 
 from benchmarks import common
+from benchmarks.victims import victim_physics
 from mjx_attack import provenance, reference
 from mjx_attack.compaction import Compaction
 from mjx_attack.envs import make_env
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.perturb import project, sample_uniform
+from mjx_attack.physics import DEFAULT_PHYSICS
 from mjx_attack.policies import load_policy
 from mjx_attack.search import PAPER_POPULATION_SIZE, Budget, DEConfig, make_de, run_search, sanitize_fitness
 
@@ -97,16 +99,18 @@ class RaceConfig:
   compaction: Compaction
   seed: int = 0
   quick: bool = False
+  physics: str = DEFAULT_PHYSICS  # the victim's solver setting, for the engine and MuJoCo C alike
 
 
 def race_config(args: argparse.Namespace) -> RaceConfig:
   if args.robot not in reference.REFERENCE_ROBOTS:
     raise ValueError(f"--robot must be one of {', '.join(reference.REFERENCE_ROBOTS)}, got {args.robot!r}")
+  physics = victim_physics(args.robot, args.physics)
   if args.quick:
     return RaceConfig(args.robot, 0.5, 4, 2, 20, 4, args.seconds or 60.0, 3, 2, 2, Compaction(segment=5, levels=0),
-                      quick=True)
+                      quick=True, physics=physics)
   return RaceConfig(args.robot, 0.5, PAPER_POPULATION_SIZE[args.robot], 100, 1000, 200, args.seconds or 150.0,
-                    None, len(os.sched_getaffinity(0)), 8, Compaction())
+                    None, len(os.sched_getaffinity(0)), 8, Compaction(), physics=physics)
 
 
 def config_json(config: RaceConfig) -> dict:
@@ -124,8 +128,8 @@ class Victim:
   numpy_params: tuple  # what reference.numpy_policy reads, as plain numpy (picklable for workers)
 
 
-def load_victim(robot: str) -> Victim:
-  env = make_env(robot)
+def load_victim(robot: str, physics: str = DEFAULT_PHYSICS) -> Victim:
+  env = make_env(robot, physics=physics)
   loaded = load_policy(robot, env)
   normalizer = types.SimpleNamespace(mean=np.asarray(loaded.params[0].mean), std=np.asarray(loaded.params[0].std))
   return Victim(env, loaded.policy, (normalizer, {"params": jax.device_get(loaded.params[1]["params"])}))
@@ -569,7 +573,7 @@ def _version(package: str) -> str:
 
 
 def main(argv=None) -> None:
-  p = common.parser(__doc__.splitlines()[0])
+  p = common.add_physics_flag(common.parser(__doc__.splitlines()[0]))
   p.add_argument("--contestants", default=",".join(CONTESTANTS), help=f"comma-separated subset of {CONTESTANTS}")
   p.add_argument("--seconds", type=float, default=None, help="search-time cap per contestant (default 150; quick 60)")
   p.add_argument("--robot", default="ant", help="ant (NP 120) or humanoid (NP 255)")
@@ -582,7 +586,7 @@ def main(argv=None) -> None:
   unknown = sorted(set(names) - set(CONTESTANTS))
   if unknown:
     raise ValueError(f"unknown contestants {unknown}; choose from {', '.join(CONTESTANTS)}")
-  victim = load_victim(config.robot)
+  victim = load_victim(config.robot, config.physics)
   if not args.merge_only:
     for name in sorted(names, key=CONTESTANTS.index):
       part = run_contestant(name, config, victim, args.out)

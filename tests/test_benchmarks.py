@@ -11,6 +11,10 @@ import json
 
 import pytest
 
+from benchmarks.victims import physics_json, victim, victim_physics
+from mjx_attack.physics import get_physics
+from mjx_attack.policies import policy_physics
+
 
 def _load(path):
   result = json.loads(path.read_text())
@@ -29,6 +33,7 @@ def test_generation_quick(tmp_path):
   steps = result["candidates_per_generation"] * result["M"] * result["T"]
   assert result["env_steps_per_generation"] == steps
   assert 0.0 < result["gpu_engine_living_step_fraction"] <= 1.0
+  assert result["physics"]["name"] == victim_physics("ant")  # the engine's, and the CPU baselines'
   for name in ("cpu_one_core", "cpu_all_cores"):
     baseline = result[name]
     assert 1 <= baseline["mean_episode_steps"] <= result["T"]
@@ -48,6 +53,7 @@ def test_engine_quick(tmp_path):
   assert {r["env"] for r in result["results"]} == {"ant", "humanoid"}
   for r in result["results"]:
     assert r["env_steps"] == r["P"] * r["M"] * r["T"] == r["batch"] * r["T"]
+    assert r["physics"]["name"] == victim_physics(r["env"])
     for name in ("raw", "evaluator"):
       assert r[name]["compile_s"] > 0 and len(r[name]["seconds"]) == result["repeats"]
     assert r["evaluator_over_raw_time"] == pytest.approx(r["evaluator"]["median_s"] / r["raw"]["median_s"])
@@ -68,6 +74,15 @@ def test_scaling_quick(tmp_path):
     assert r["env_steps_per_s"] == pytest.approx(r["env_steps"] / r["median_s"])
 
 
+def test_a_victim_is_benchmarked_in_its_training_physics_unless_told_otherwise():
+  assert victim_physics("ant") == policy_physics("ant") == "newton4"
+  assert victim_physics("humanoid") == policy_physics("humanoid") == "brax"
+  assert victim_physics("ant", "converged") == "converged"
+  assert victim_physics("hopper") == "brax"  # no shipped policy: the default setting
+  env, _, description = victim("hopper", "newton4")
+  assert physics_json(env) == get_physics("newton4").to_json() and description.startswith("untrained")
+
+
 def test_search_race_quick(tmp_path):
   from benchmarks import search_race
 
@@ -77,6 +92,7 @@ def test_search_race_quick(tmp_path):
   raced = [name for name in search_race.CONTESTANTS if name != "engine_compacted"]
   search_race.main(["--quick", "--target", "2", "--out", str(tmp_path), "--contestants", ",".join(raced)])
   result = _load(tmp_path / "search_race_quick.json")
+  assert result["config"]["physics"] == policy_physics("ant")  # the shipped victim's training physics
   assert (tmp_path / "search_race_quick.png").stat().st_size > 0
   held_out = result["held_out"]
   assert held_out["rollouts"] == result["config"]["held_out"] and held_out["candidates"] == len(held_out["deltas"])

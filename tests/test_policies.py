@@ -31,7 +31,7 @@ def test_every_shipped_policy_loads_by_name_with_its_metadata():
     assert metadata["env"] == env_name and metadata["seed"] == int(seed.removeprefix("seed")), name
     assert metadata["device"]["backend"] and metadata["versions"]["brax"] and metadata["commit"], name
     assert metadata["train_wall_clock_s"] > 0 and metadata["ppo_config"]["num_timesteps"] > 0, name
-    assert metadata.get("policy_physics", metadata.get("physics", "brax")) in ("brax", "newton4", "converged"), name
+    assert metadata.get("policy_physics", metadata.get("physics")) in ("brax", "newton4", "converged"), name
     assert (resolve_policy_path(name) / "quality.json").is_file(), name
 
 
