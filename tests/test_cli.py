@@ -61,8 +61,10 @@ def test_existing_results_and_unwritable_out_are_refused(tmp_path, capsys):
     assert main(["--out", str(read_only / "x")]) == 2
 
 
-def test_cpu_default_attack_lowers_the_shipped_ant_return(tmp_path, capsys):
-  """The CPU default (`make demo`'s sizes: DE, NP = 8, M = 8, T = 300, 64 fresh rollouts) with 2 generations."""
+def test_cpu_default_attack_lowers_the_shipped_ant_return(tmp_path, capsys, optimized_compiles):
+  """The CPU default (`make demo`'s sizes: DE, NP = 8, M = 8, T = 300, 64 fresh rollouts) with 2 generations.
+
+  Compiled optimized: its run dominates (unoptimized, a cold run took 370 s instead of 224 s)."""
   from scipy import stats
 
   out = tmp_path / "run"
