@@ -196,8 +196,8 @@ def main(argv=None) -> None:
           f"compacted {fastest['compacted']:.2f} s ({r['speedup']:.2f}×)", flush=True)
   found = crossover([(r["living_step_fraction"], r["speedup"]) for r in results.values()])
 
-  payload = {"benchmark": "compaction", "quick": args.quick, "env": "ant", "policy": description, "physics": physics_json(env),
-             "candidates": 2 * population, "M": rollouts, "T": horizon, "repeats": repeats,
+  payload = {"benchmark": "compaction", "quick": args.quick, "env": "ant", "policy": description,
+             "physics": physics_json(env), "candidates": 2 * population, "M": rollouts, "T": horizon, "repeats": repeats,
              "compaction": {"segment": COMPACTION.segment, "levels": COMPACTION.levels},
              "compile_s": compile_s, "crossover": found,
              "late_generation_source": str(REPRODUCTION.relative_to(common.RESULTS_DIR.parent.parent)),

@@ -1,8 +1,9 @@
 """The paper-style CPU baseline: MuJoCo C through the ``mujoco`` bindings, policy in numpy.
 
-Same MJCF and solver options as the MJX env (its physics setting: ``brax`` is Newton,
-1 iteration, 4 line-search iterations, Euler damping off), same frame skip, same reward (contact cost from
-``mj_rnePostConstraint``), same policy weights, one rollout after another.
+Same MJCF and solver options as the MJX env (its physics setting; ``brax`` is Newton,
+1 iteration, 4 line-search iterations, Euler damping off), same frame skip, same
+reward (contact cost from ``mj_rnePostConstraint``), same policy weights, one rollout
+after another.
 Ant only: its observation (qpos[2:], qvel) is simple to reproduce exactly.
 """
 

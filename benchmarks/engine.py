@@ -46,8 +46,8 @@ def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int, physic
   raw = common.time_compiled(raw_stepping(env, candidates * rollouts, horizon), key, repeats=repeats)
   steps = candidates * rollouts * horizon
   return {
-      "env": env_name, "policy": description, "physics": physics_json(env), "P": candidates, "M": rollouts, "T": horizon,
-      "batch": candidates * rollouts, "env_steps": steps,
+      "env": env_name, "policy": description, "physics": physics_json(env),
+      "P": candidates, "M": rollouts, "T": horizon, "batch": candidates * rollouts, "env_steps": steps,
       "evaluator": evaluated, "raw": raw,
       "evaluator_steps_per_s": steps / evaluated["median_s"],
       "raw_steps_per_s": steps / raw["median_s"],

@@ -81,8 +81,8 @@ def main(argv=None) -> None:
   gpu_s = generation["median_s"]
   print(f"engine {gpu_s:.2f} s, naive {naive_s:.1f} s, one core {serial_s:.0f} s, all cores {parallel_s:.0f} s", flush=True)
   result = {
-      "benchmark": "generation", "quick": args.quick, "env": "ant", "policy": description, "physics": physics_json(env),
-      "NP": population, "candidates_per_generation": candidates, "M": rollouts, "T": horizon,
+      "benchmark": "generation", "quick": args.quick, "env": "ant", "policy": description,
+      "physics": physics_json(env), "NP": population, "candidates_per_generation": candidates, "M": rollouts, "T": horizon,
       "env_steps_per_generation": total_rollouts * horizon, "cpu_count": os.cpu_count(),
       "gpu_engine": {**generation, "generation_s": gpu_s},
       "gpu_naive": {**one, "subset_candidates": naive_subset, "scaled_generation_s": naive_s},
@@ -106,8 +106,8 @@ def main(argv=None) -> None:
   name = "generation_quick" if args.quick else "generation"
   notes = [
       f"One generation: {candidates} candidates (NP = {population} trials + {population} re-scored targets) × "
-      f"M = {rollouts} × T = {horizon} = {total_rollouts * horizon / 1e6:.3g}M env steps, DE at ε = 0.3, {description}, physics {env.physics.name} (the CPU baselines use the same "
-      "solver options).",
+      f"M = {rollouts} × T = {horizon} = {total_rollouts * horizon / 1e6:.3g}M env steps, DE at ε = 0.3, "
+      f"{description}, physics {env.physics.name} (the CPU baselines use the same solver options).",
       f"Engine: compile {generation['compile_s']:.1f} s (once per search, not in the figure above); "
       f"{total_rollouts * horizon / gpu_s / 1e6:.3g}M env-steps/s; {100 * useful_fraction:.0f} % of its env steps "
       "belong to a living episode (the rest step fallen robots, masked).",

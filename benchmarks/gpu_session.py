@@ -122,7 +122,8 @@ PLANS: dict[str, list[Stage]] = {
         Stage("humanoid-seed1-finetune", (_train(
             "--env", "humanoid", "--seed", "1", "--init-from", "policies/candidates/humanoid-seed1",
             "--train-healthy-reward", "10", "--critic-warmup-steps", "655360", "--steps", "5242880",
-            "--num-evals", "5", "--out", "{state}/humanoid-seed1-ft", "--candidates-dir", "{state}/cand-humanoid-seed1-ft"),),
+            "--num-evals", "5", "--out", "{state}/humanoid-seed1-ft",
+            "--candidates-dir", "{state}/cand-humanoid-seed1-ft"),),
             estimate_s=220),
     ],
     # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).

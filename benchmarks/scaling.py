@@ -244,7 +244,8 @@ def main(argv=None) -> None:
   most = by_devices[str(counts[-1])]
 
   payload = {
-      "benchmark": "scaling", "quick": args.quick, "env": "ant", "policy": description, "physics": physics_json(env), "T": horizon,
+      "benchmark": "scaling", "quick": args.quick, "env": "ant", "policy": description,
+      "physics": physics_json(env), "T": horizon,
       "method": "DE best/1/bin, epsilon 0.3, target re-scoring (2·NP candidates a generation)",
       "chunk_size_unit": "rollouts stepped at once (lax.map over the flat 2·NP·M batch)",
       "devices": counts, "devices_skipped": skipped,
