@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common
-from benchmarks.victims import physics_json, victim
+from benchmarks.victims import victim
 from mjx_attack.compaction import Compaction
 from mjx_attack.evaluate import make_fitness
 
@@ -197,7 +197,8 @@ def main(argv=None) -> None:
   found = crossover([(r["living_step_fraction"], r["speedup"]) for r in results.values()])
 
   payload = {"benchmark": "compaction", "quick": args.quick, "env": "ant", "policy": description,
-             "physics": physics_json(env), "candidates": 2 * population, "M": rollouts, "T": horizon, "repeats": repeats,
+             "physics": env.physics.to_json(),
+             "candidates": 2 * population, "M": rollouts, "T": horizon, "repeats": repeats,
              "compaction": {"segment": COMPACTION.segment, "levels": COMPACTION.levels},
              "compile_s": compile_s, "crossover": found,
              "late_generation_source": str(REPRODUCTION.relative_to(common.RESULTS_DIR.parent.parent)),

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks import common
-from benchmarks.victims import physics_json, victim
+from benchmarks.victims import victim
 from mjx_attack.evaluate import make_fitness
 
 PAPER_SIZES = {"ant": (120, 100, 1000), "humanoid": (255, 100, 1000)}  # P, M, T: P×M = 12,000 / 25,500
@@ -46,7 +46,7 @@ def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int, physic
   raw = common.time_compiled(raw_stepping(env, candidates * rollouts, horizon), key, repeats=repeats)
   steps = candidates * rollouts * horizon
   return {
-      "env": env_name, "policy": description, "physics": physics_json(env),
+      "env": env_name, "policy": description, "physics": env.physics.to_json(),
       "P": candidates, "M": rollouts, "T": horizon, "batch": candidates * rollouts, "env_steps": steps,
       "evaluator": evaluated, "raw": raw,
       "evaluator_steps_per_s": steps / evaluated["median_s"],

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common, cpu_baseline
-from benchmarks.victims import physics_json, victim
+from benchmarks.victims import victim
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.search import DEConfig, make_de, make_chunk
 
@@ -82,7 +82,8 @@ def main(argv=None) -> None:
   print(f"engine {gpu_s:.2f} s, naive {naive_s:.1f} s, one core {serial_s:.0f} s, all cores {parallel_s:.0f} s", flush=True)
   result = {
       "benchmark": "generation", "quick": args.quick, "env": "ant", "policy": description,
-      "physics": physics_json(env), "NP": population, "candidates_per_generation": candidates, "M": rollouts, "T": horizon,
+      "physics": env.physics.to_json(),
+      "NP": population, "candidates_per_generation": candidates, "M": rollouts, "T": horizon,
       "env_steps_per_generation": total_rollouts * horizon, "cpu_count": os.cpu_count(),
       "gpu_engine": {**generation, "generation_s": gpu_s},
       "gpu_naive": {**one, "subset_candidates": naive_subset, "scaled_generation_s": naive_s},

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks import common
-from benchmarks.victims import physics_json, victim
+from benchmarks.victims import victim
 from mjx_attack import sharding
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.search import DEConfig, make_chunk, make_de
@@ -245,7 +245,7 @@ def main(argv=None) -> None:
 
   payload = {
       "benchmark": "scaling", "quick": args.quick, "env": "ant", "policy": description,
-      "physics": physics_json(env), "T": horizon,
+      "physics": env.physics.to_json(), "T": horizon,
       "method": "DE best/1/bin, epsilon 0.3, target re-scoring (2·NP candidates a generation)",
       "chunk_size_unit": "rollouts stepped at once (lax.map over the flat 2·NP·M batch)",
       "devices": counts, "devices_skipped": skipped,

@@ -128,7 +128,7 @@ class Victim:
   numpy_params: tuple  # what reference.numpy_policy reads, as plain numpy (picklable for workers)
 
 
-def load_victim(robot: str, physics: str = DEFAULT_PHYSICS) -> Victim:
+def load_victim(robot: str, physics: str) -> Victim:
   env = make_env(robot, physics=physics)
   loaded = load_policy(robot, env)
   normalizer = types.SimpleNamespace(mean=np.asarray(loaded.params[0].mean), std=np.asarray(loaded.params[0].std))

@@ -4,7 +4,7 @@ Timing does not depend on the weights, only on the network's shape, so a robot
 whose policy is not shipped yet is timed with Brax PPO's default policy network.
 It does depend on the physics: by default a victim is stepped in the physics its
 policy trained in (what ``python -m mjx_attack.run`` attacks it in), and every
-benchmark records the setting in its JSON (:func:`physics_json`).
+benchmark records the setting in its JSON (``env.physics.to_json()``).
 """
 
 from __future__ import annotations
@@ -34,8 +34,3 @@ def victim(env_name: str, physics: str | None = None):
   except (FileNotFoundError, ValueError):
     policy = init_random_policy(jax.random.PRNGKey(0), env, hidden_layer_sizes=(32, 32, 32, 32))
     return env, policy, "untrained Brax PPO policy network (4x32), shipped policy not available"
-
-
-def physics_json(env) -> dict:
-  """The solver setting ``env`` steps in, as results record it (name, iterations, …)."""
-  return env.physics.to_json()

@@ -11,7 +11,7 @@ import json
 
 import pytest
 
-from benchmarks.victims import physics_json, victim, victim_physics
+from benchmarks.victims import victim, victim_physics
 from mjx_attack.physics import get_physics
 from mjx_attack.policies import policy_physics
 
@@ -80,7 +80,7 @@ def test_a_victim_is_benchmarked_in_its_training_physics_unless_told_otherwise()
   assert victim_physics("ant", "converged") == "converged"
   assert victim_physics("hopper") == "brax"  # no shipped policy: the default setting
   env, _, description = victim("hopper", "newton4")
-  assert physics_json(env) == get_physics("newton4").to_json() and description.startswith("untrained")
+  assert env.physics.to_json() == get_physics("newton4").to_json() and description.startswith("untrained")
 
 
 def test_search_race_quick(tmp_path):
