@@ -21,7 +21,7 @@ def victim_physics(env_name: str, physics: str | None = None) -> str:
   if physics is not None:
     return physics
   try:
-    return policy_physics(env_name) or DEFAULT_PHYSICS
+    return policy_physics(env_name)
   except (FileNotFoundError, ValueError):  # no shipped policy (or no metadata) for this robot
     return DEFAULT_PHYSICS
 

@@ -33,6 +33,7 @@ from brax.training.agents.sac import checkpoint as sac_checkpoint
 from brax.training.agents.sac import networks as sac_networks
 
 from mjx_attack.evaluate import Policy, check_policy
+from mjx_attack.physics import DEFAULT_PHYSICS
 
 SHIPPED_POLICIES_DIR = Path(__file__).resolve().parents[1] / "policies"
 CONFIG_FILE = "ppo_network_config.json"
@@ -239,14 +240,23 @@ def read_metadata(root: Path) -> dict:
   return metadata
 
 
-def policy_physics(name_or_path: str | Path) -> str | None:
-  """The physics setting a policy was trained in: its metadata's ``policy_physics``, else ``physics``, else None.
+def training_physics(metadata: dict) -> str:
+  """The physics setting a policy was trained in, from its metadata: ``policy_physics`` (the last training
+  phase's, after a fine-tune in other physics), else ``physics``, else the default ('brax': policies trained
+  before the metadata named it trained in Brax's solver options).
 
-  Reads only ``metadata.json`` (no checkpoint is loaded).
+  Raises:
+    ValueError: the metadata names it with something other than a string.
   """
-  metadata = read_metadata(resolve_policy_path(name_or_path))
-  physics = metadata.get("policy_physics", metadata.get("physics"))
-  return physics if isinstance(physics, str) else None
+  physics = metadata.get("policy_physics", metadata.get("physics", DEFAULT_PHYSICS))
+  if not isinstance(physics, str):
+    raise ValueError(f"policy metadata names its physics as {physics!r}; expected a physics setting's name")
+  return physics
+
+
+def policy_physics(name_or_path: str | Path) -> str:
+  """:func:`training_physics` of a policy (a shipped name or a folder); reads only ``metadata.json``."""
+  return training_physics(read_metadata(resolve_policy_path(name_or_path)))
 
 
 def init_random_policy(key: jax.Array, env: Env, hidden_layer_sizes=(32, 32)) -> Policy:

@@ -144,9 +144,9 @@ def score_training_physics(env_name: str, policy: str, metadata: dict, *, horizo
   """A shipped policy in MJX in its training physics, on a stream of its seed (by default the fresh one,
   as ``train`` scores)."""
   from mjx_attack.envs import make_env
-  from mjx_attack.policies import load_policy, make_policy_fn
+  from mjx_attack.policies import load_policy, make_policy_fn, training_physics
 
-  physics = metadata.get("policy_physics") or metadata.get("physics") or "brax"
+  physics = training_physics(metadata)
   env = make_env(env_name, physics=physics)
   victim = load_policy(policy, env)
   config = json.loads((victim.path / "ppo_network_config.json").read_text())

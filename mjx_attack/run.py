@@ -252,11 +252,11 @@ def policy_argument(policy: str) -> str:
 
 
 def resolve_physics(given: str | None, policy: str) -> str:
-  """``--physics`` (``given``), else the policy's metadata (policy_physics, else physics), else 'brax'; checked."""
+  """``--physics`` (``given``), else the policy's training physics (:func:`policies.policy_physics`); checked."""
   from mjx_attack.envs import ENV_PHYSICS_NAMES
   from mjx_attack.policies import policy_physics
 
-  physics = given if given is not None else (policy_physics(policy) or "brax")
+  physics = given if given is not None else policy_physics(policy)
   if physics not in ENV_PHYSICS_NAMES:
     source = "--physics" if given is not None else f"policy {policy}'s metadata physics"
     raise UsageError(f"{source}: unknown physics setting {physics!r}; choose one of {', '.join(ENV_PHYSICS_NAMES)}")

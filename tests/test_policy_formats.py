@@ -113,12 +113,15 @@ def test_policy_function_is_wrapped_and_checked_by_shape():
 
 def test_policy_physics_comes_from_the_metadata(tmp_path):
   folder, _ = save_ppo_checkpoint(tmp_path / "ppo", jax.random.PRNGKey(0))
-  assert policy_physics(tmp_path / "ppo") is None
+  assert policy_physics(tmp_path / "ppo") == "brax"  # no metadata: policies trained before it named physics
   (tmp_path / "ppo" / "metadata.json").write_text(json.dumps({"physics": "newton4"}))
   assert policy_physics(tmp_path / "ppo") == "newton4"
   (tmp_path / "ppo" / "metadata.json").write_text(json.dumps({"physics": "newton4", "policy_physics": "converged"}))
   assert policy_physics(tmp_path / "ppo") == "converged"
   assert load_policy(tmp_path / "ppo", SIZES).metadata["policy_physics"] == "converged"
+  (tmp_path / "ppo" / "metadata.json").write_text(json.dumps({"physics": 4}))
+  with pytest.raises(ValueError, match="names its physics as 4"):
+    policy_physics(tmp_path / "ppo")
   (tmp_path / "ppo" / "metadata.json").write_text("[1, 2]")
   with pytest.raises(ValueError, match="corrupt policy metadata .*expected a JSON object"):
     policy_physics(tmp_path / "ppo")

@@ -25,7 +25,7 @@ import numpy as np
 from mjx_attack import checkpoint
 from mjx_attack.envs import actuator_names, make_env
 from mjx_attack.evaluate import make_fitness, summarize
-from mjx_attack.policies import load_policy
+from mjx_attack.policies import load_policy, training_physics
 from mjx_attack.reproduce.scale import COMPARE_EPSILON, EPSILONS, RobotScale
 from mjx_attack.search import Budget, DEConfig, make_de, make_method, make_sweep, run_search
 
@@ -53,7 +53,7 @@ def load_victim(env_name: str, policy_seed: int, policy: str | Path | None = Non
   """The victim ``policy`` (default: the shipped '<env>/seed<k>') in its metadata's training physics."""
   policy = str(policy) if policy is not None else f"{env_name}/seed{policy_seed}"
   metadata = load_policy(policy).metadata
-  physics = metadata.get("policy_physics") or metadata.get("physics") or "brax"
+  physics = training_physics(metadata)
   env = make_env(env_name, physics=physics)
   return Victim(env_name, policy_seed, policy, physics, env, load_policy(policy, env))
 
