@@ -83,11 +83,10 @@ def test_termination_is_masked(random_ant_policy):
   assert bool(jnp.all(evaluation.fell))
 
 
-def test_nonfinite_rollouts_are_flagged_not_scored(ant_env, random_ant_policy):
-  # A δ so large that the squared torque signal overflows float32: the reward is -inf.
-  deltas = jnp.stack([jnp.zeros(8), jnp.full(8, 3e19)])
-  evaluation = evaluate_perturbations(
-      jax.random.PRNGKey(0), ant_env, random_ant_policy, deltas, num_rollouts=2, horizon=4)
+def test_nonfinite_rollouts_are_flagged_not_scored(ant_env, fitness, deltas):
+  # A δ so large that the squared torque signal overflows float32: the reward is -inf. (The module's
+  # compiled fitness, with a key of the same type: no compilation of its own.)
+  evaluation = fitness(jax.random.wrap_key_data(jax.random.PRNGKey(0)), deltas.at[1].set(3e19))
   assert not bool(jnp.any(evaluation.diverged[0])) and bool(jnp.all(evaluation.diverged[1]))
   assert np.isfinite(float(evaluation.mean_return[0])) and np.isnan(float(evaluation.mean_return[1]))
   assert np.all(np.isfinite(np.asarray(evaluation.returns)))  # never a NaN/inf score leaks
