@@ -127,10 +127,14 @@ PLANS: dict[str, list[Stage]] = {
     "humanoid-seed1-finetune": [
         Stage("humanoid-seed1-finetune", _HUMANOID_SEED1_FINETUNE, estimate_s=220),
     ],
-    # Session 15: what session 14 left, most wanted first: the seed-1 fine-tune, the Ant generation in the
+    # Session 15: what session 14 left, most wanted first: Humanoid seed 1 again, the Ant generation in the
     # victim's own physics (newton4), the scaling curve, the race, then compaction. Stages run one at a time.
+    # Seed 1 is retrained with the default recipe but a checkpoint every 3.8M steps (9 evaluations, not 4): its
+    # 20.3M pick (94.1 %) lay between a 10.2M checkpoint that always fell and a faster 30.5M one that fell more,
+    # and on the CPU the fine-tune above lowered reach-T from 93.2 % to 86 % in 1.3M steps
+    # (benchmarks/results/victims/humanoid-seed1-cpu-finetune/).
     "session15": [
-        Stage("humanoid-seed1-finetune", _HUMANOID_SEED1_FINETUNE, estimate_s=220),
+        Stage("humanoid-seed1-dense", (_humanoid_victim(1) + ("--num-evals", "9"),), estimate_s=380),
         Stage("generation", (_bench("generation"),), estimate_s=150),
         Stage("scaling", (_bench("scaling", "--horizon", "250"),), estimate_s=150),
         Stage("race", (_bench("search_race", "--seconds", "120"),), estimate_s=520),
