@@ -1,4 +1,5 @@
-"""The GPU session's state: packed into archives a device call can return, unpacked into the next call."""
+"""The GPU session: its state packed into archives a device call can return and unpacked into the next call,
+and its plans' training commands accepted by `train` before a GPU call is spent on them."""
 
 import pytest
 
@@ -32,3 +33,31 @@ def test_more_candidate_folders_than_archives_stay_in_state_and_no_archives_are_
   (tmp_path / "empty").mkdir()
   with pytest.raises(FileNotFoundError, match="no \\*.tgz state archives"):
     gpu_session.unpack_state(tmp_path / "empty", tmp_path / "next")
+
+
+def test_every_planned_training_parses_into_a_recipe(tmp_path, monkeypatch):
+  """A typo in a plan would cost a GPU call: each `mjx_attack.train` command of every plan parses and builds
+  its recipe (nothing is trained)."""
+  from pathlib import Path
+
+  from mjx_attack import train
+
+  monkeypatch.chdir(Path(__file__).resolve().parents[1])  # plans name repository paths (--init-from)
+  checked = 0
+  for plan, stages in gpu_session.PLANS.items():
+    for stage in stages:
+      for command in stage.commands:
+        if command[1:3] != ("-m", "mjx_attack.train"):
+          continue
+        argv = [arg.replace("{state}", str(tmp_path)) for arg in command[3:]]
+        parser = train.build_parser()
+        try:
+          recipe = train.recipe_from_args(parser.parse_args(argv), parser)
+        except SystemExit:
+          pytest.fail(f"plan {plan!r}, stage {stage.name!r}: train rejects {' '.join(argv)}")
+        assert recipe.env in ("ant", "humanoid"), (plan, stage.name)
+        checked += 1
+  assert checked >= 10
+  seed1 = gpu_session.PLANS["session15"][0].commands[0]
+  parser = train.build_parser()
+  assert train.recipe_from_args(parser.parse_args(seed1[3:]), parser).ppo.num_evals == 9
