@@ -68,12 +68,10 @@ def _humanoid_victim(seed: int) -> tuple[str, ...]:
 PHYSICS_COST_ANT = Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out",
                                                "{state}/bench"),), estimate_s=150)
 HUMANOID_SEED1 = Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330)
-
-# Session 14: fine-tune Humanoid seed 1 (94.1 % reach T) from its candidate, with a larger healthy reward.
-_HUMANOID_SEED1_FINETUNE = (_train(
-    "--env", "humanoid", "--seed", "1", "--init-from", "policies/candidates/humanoid-seed1",
-    "--train-healthy-reward", "10", "--critic-warmup-steps", "655360", "--steps", "5242880",
-    "--num-evals", "5", "--out", "{state}/humanoid-seed1-ft", "--candidates-dir", "{state}/cand-humanoid-seed1-ft"),)
+GENERATION = Stage("generation", (_bench("generation"),), estimate_s=150)
+COMPACTION = Stage("compaction", (_bench("compaction"),), estimate_s=480)
+SCALING = Stage("scaling", (_bench("scaling", "--horizon", "250"),), estimate_s=150)
+RACE = Stage("race", (_bench("search_race", "--seconds", "120"),), estimate_s=520)
 
 PLANS: dict[str, list[Stage]] = {
     # Session 4: Ant victims that also walk under a converged solve, three seeds side by side. Ran in session 7
@@ -125,7 +123,11 @@ PLANS: dict[str, list[Stage]] = {
     # continuation to 30.5M traded falls for speed (selection 84.8 %, 4.0 m/s). A fine-tune from the pick with its
     # own critic, the survival bonus doubled in training (5 -> 10, evaluation keeps 5) after a short critic warm-up.
     "humanoid-seed1-finetune": [
-        Stage("humanoid-seed1-finetune", _HUMANOID_SEED1_FINETUNE, estimate_s=220),
+        Stage("humanoid-seed1-finetune", (_train(
+            "--env", "humanoid", "--seed", "1", "--init-from", "policies/candidates/humanoid-seed1",
+            "--train-healthy-reward", "10", "--critic-warmup-steps", "655360", "--steps", "5242880",
+            "--num-evals", "5", "--out", "{state}/humanoid-seed1-ft", "--candidates-dir", "{state}/cand-humanoid-seed1-ft"),),
+            estimate_s=220),
     ],
     # Session 15: what session 14 left, most wanted first: Humanoid seed 1 again, the Ant generation in the
     # victim's own physics (newton4), the scaling curve, the race, then compaction. Stages run one at a time.
@@ -135,22 +137,14 @@ PLANS: dict[str, list[Stage]] = {
     # (benchmarks/results/victims/humanoid-seed1-cpu-finetune/).
     "session15": [
         Stage("humanoid-seed1-dense", (_humanoid_victim(1) + ("--num-evals", "9"),), estimate_s=380),
-        Stage("generation", (_bench("generation"),), estimate_s=150),
-        Stage("scaling", (_bench("scaling", "--horizon", "250"),), estimate_s=150),
-        Stage("race", (_bench("search_race", "--seconds", "120"),), estimate_s=520),
-        Stage("compaction", (_bench("compaction"),), estimate_s=480),
+        GENERATION, SCALING, RACE, COMPACTION,
     ],
     # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).
     "bench": [
-        Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
-        Stage("generation", (_bench("generation"),), estimate_s=150),
-        Stage("compaction", (_bench("compaction"),), estimate_s=480),
-        Stage("scaling", (_bench("scaling", "--horizon", "250"),), estimate_s=150),
+        Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90), GENERATION, COMPACTION, SCALING,
     ],
     # Session 5: the search race (GPU contestants, and MuJoCo C on the GPU machine's cores).
-    "race": [
-        Stage("race", (_bench("search_race", "--seconds", "120"),), estimate_s=520),
-    ],
+    "race": [RACE],
 }
 
 

@@ -1,6 +1,8 @@
 """The GPU session: its state packed into archives a device call can return and unpacked into the next call,
 and its plans' training commands accepted by `train` before a GPU call is spent on them."""
 
+from pathlib import Path
+
 import pytest
 
 from benchmarks import gpu_session
@@ -38,8 +40,6 @@ def test_more_candidate_folders_than_archives_stay_in_state_and_no_archives_are_
 def test_every_planned_training_parses_into_a_recipe(tmp_path, monkeypatch):
   """A typo in a plan would cost a GPU call: each `mjx_attack.train` command of every plan parses and builds
   its recipe (nothing is trained)."""
-  from pathlib import Path
-
   from mjx_attack import train
 
   monkeypatch.chdir(Path(__file__).resolve().parents[1])  # plans name repository paths (--init-from)
