@@ -118,11 +118,17 @@ def _start(env: Env, reset_key: jax.Array) -> Rollout:
   return Rollout(state, jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero, jnp.bool_(False), terms)
 
 
-def _rollout(env: Env, policy: Policy, horizon: int, delta: jax.Array, reset_key: jax.Array) -> Rollout:
-  """One perturbed episode, stepped to the horizon (fallen steps masked)."""
-  rollout, _ = jax.lax.scan(lambda r, _: (_step(env, policy, r, delta), None), _start(env, reset_key), None,
-                            length=horizon)
-  return rollout
+def _rollouts(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array) -> tuple:
+  """N perturbed episodes side by side, stepped to the horizon (fallen steps masked): their results.
+
+  One scan over the horizon of the vmapped step. Scanning outside the vmap gives the same program as a
+  vmapped per-episode scan (the same results, bit for bit), but JAX traces the step once instead of
+  tracing it and then batching the scan's body: an Ant evaluator traces in about half the time.
+  """
+  step = jax.vmap(lambda rollout, delta: _step(env, policy, rollout, delta))
+  rollout, _ = jax.lax.scan(lambda r, _: (step(r, deltas), None), jax.vmap(lambda key: _start(env, key))(reset_keys),
+                            None, length=horizon)
+  return _results(rollout)
 
 
 def _results(rollout: Rollout) -> tuple:
@@ -137,14 +143,18 @@ def _rollouts_compacted(env: Env, policy: Policy, horizon: int, deltas: jax.Arra
   return _results(run_compacted(lambda r, d: _step(env, policy, r, d), init, deltas, horizon, compaction))
 
 
-def _compacted_in_chunks(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
-                         compaction: Compaction, chunk_size: int | None) -> tuple[jax.Array, ...]:
-  """Compacted rollouts, at most ``chunk_size`` at once (the last chunk padded with repeats, then dropped)."""
+def _in_chunks(rollouts: Callable, deltas: jax.Array, reset_keys: jax.Array,
+               chunk_size: int | None) -> tuple[jax.Array, ...]:
+  """``rollouts(deltas, reset_keys)``, at most ``chunk_size`` episodes at once, one chunk after another (the
+  last chunk padded with repeats of its last episode, whose results are dropped).
+
+  Not lax.map(batch_size=...): that vmaps a per-episode function over a chunk (a vmapped lax.switch of the
+  compacted evaluator would run every branch) and traces it again for the remainder. Here each chunk is one
+  call of the batched function.
+  """
   count = deltas.shape[0]
   if chunk_size is None or chunk_size >= count:
-    return _rollouts_compacted(env, policy, horizon, deltas, reset_keys, compaction)
-  # Not lax.map(batch_size=...): that vmaps the function over a chunk, and a vmapped lax.switch
-  # would run every branch. Here each chunk is one unbatched call with its own switch.
+    return rollouts(deltas, reset_keys)
   chunks = -(-count // chunk_size)
   pad = chunks * chunk_size - count
 
@@ -152,8 +162,7 @@ def _compacted_in_chunks(env: Env, policy: Policy, horizon: int, deltas: jax.Arr
     x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
     return x.reshape((chunks, chunk_size) + x.shape[1:])
 
-  out = jax.lax.map(lambda args: _rollouts_compacted(env, policy, horizon, *args, compaction),
-                    (split(deltas), split(reset_keys)))
+  out = jax.lax.map(lambda args: rollouts(*args), (split(deltas), split(reset_keys)))
   return jax.tree.map(lambda x: x.reshape((chunks * chunk_size,) + x.shape[2:])[:count], out)
 
 
@@ -165,13 +174,13 @@ def _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh):
   inside a caller's jit it is inlined.
   """
 
-  def rollouts(flat_deltas, reset_keys):  # N: this device's share
+  def batch(deltas, reset_keys):
     if compaction is not None:
-      return _compacted_in_chunks(env, policy, horizon, flat_deltas, reset_keys, compaction, chunk_size)
-    if chunk_size is None or chunk_size >= flat_deltas.shape[0]:
-      return jax.vmap(lambda d, k: _results(_rollout(env, policy, horizon, d, k)))(flat_deltas, reset_keys)
-    return jax.lax.map(lambda args: _results(_rollout(env, policy, horizon, *args)), (flat_deltas, reset_keys),
-                       batch_size=chunk_size)
+      return _rollouts_compacted(env, policy, horizon, deltas, reset_keys, compaction)
+    return _rollouts(env, policy, horizon, deltas, reset_keys)
+
+  def rollouts(flat_deltas, reset_keys):  # N: this device's share
+    return _in_chunks(batch, flat_deltas, reset_keys, chunk_size)
 
   return jax.jit(sharding.shard_rollouts(rollouts, mesh))
 
@@ -227,7 +236,8 @@ def evaluate_perturbations(
       same M initial states, so differences between candidates are not reset
       noise; if False each of the P×M rollouts draws its own initial state.
     chunk_size: if set, at most this many rollouts are stepped at once (a
-      ``lax.map`` over chunks), bounding device memory for very large P×M.
+      ``lax.map`` over chunks, the last padded to size), bounding device memory
+      for very large P×M.
     compaction: if set, the physics of fallen robots is skipped: every
       ``compaction.segment`` steps the living rollouts move to the front and
       only the smallest halved prefix holding them is stepped (see

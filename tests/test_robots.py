@@ -252,6 +252,19 @@ class Slider(PhysicsMixin, AbstractObservationSize, PipelineEnv):
                          metrics={"x_velocity": velocity})
 
 
+def test_observation_size_traces_reset_once_per_env():
+  traces = []
+
+  class Counted(Slider):
+    def reset(self, key):
+      traces.append(key)
+      return super().reset(key)
+
+  env = Counted()
+  assert env.observation_size == 2 and env.observation_size == 2 and len(traces) == 1  # kept on the instance
+  assert Counted().observation_size == 2 and len(traces) == 2  # ... not shared by another env
+
+
 def test_user_mjcf_env_end_to_end(registered):
   registered("slider", lambda physics, n_frames=2: Slider(physics, n_frames))
   env = make_env("slider", physics="newton4")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -119,10 +120,12 @@ class AbstractObservationSize:
   """Mixin for Brax envs: ``observation_size`` from the reset's abstract shape.
 
   Brax's own property runs ``reset`` eagerly, op by op: about a minute of MJX on
-  CPU for every policy load. ``jax.eval_shape`` traces it without running it.
+  CPU for every policy load. ``jax.eval_shape`` traces it without running it
+  (2-3 s of tracing on a CPU), once per env: the size is kept on the instance,
+  since a policy load, the policy check and the evaluator each ask for it.
   """
 
-  @property
+  @functools.cached_property
   def observation_size(self) -> int:
     return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
 
