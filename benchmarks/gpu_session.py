@@ -68,6 +68,7 @@ def _humanoid_victim(seed: int) -> tuple[str, ...]:
 PHYSICS_COST_ANT = Stage("physics-cost-ant", ((PY, "-m", "benchmarks.physics_cost", "--robots", "ant", "--out",
                                                "{state}/bench"),), estimate_s=150)
 HUMANOID_SEED1 = Stage("humanoid-seed1", (_humanoid_victim(1),), estimate_s=330)
+ENGINE = Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90)
 GENERATION = Stage("generation", (_bench("generation"),), estimate_s=150)
 COMPACTION = Stage("compaction", (_bench("compaction"),), estimate_s=480)
 SCALING = Stage("scaling", (_bench("scaling", "--horizon", "250"),), estimate_s=150)
@@ -99,7 +100,7 @@ PLANS: dict[str, list[Stage]] = {
     # evaluator-vs-raw-MJX benchmark at this commit (the one-device overhead after sharding).
     "victims-probe": [
         Stage("ant-seed0", (_ant_victim(0),), estimate_s=330),
-        Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90),
+        ENGINE,
     ],
     # Session 7, with ~5 minutes of device time left: the price of each physics setting for the Ant.
     "physics-cost-ant": [PHYSICS_COST_ANT],
@@ -134,14 +135,16 @@ PLANS: dict[str, list[Stage]] = {
     # Seed 1 is retrained with the default recipe but a checkpoint every 3.8M steps (9 evaluations, not 4): its
     # 20.3M pick (94.1 %) lay between a 10.2M checkpoint that always fell and a faster 30.5M one that fell more,
     # and on the CPU the fine-tune above lowered reach-T from 93.2 % to 86 % in 1.3M steps
-    # (benchmarks/results/victims/humanoid-seed1-cpu-finetune/).
+    # (benchmarks/results/victims/humanoid-seed1-cpu-finetune/). Session 16 added the engine benchmark after the
+    # generation: the evaluator now scans a vmapped step instead of vmapping a per-episode scan (the same program,
+    # bit-for-bit equal results on the CPU), so its overhead over raw MJX should not change (0.4 % Ant, 1.7 % Humanoid).
     "session15": [
         Stage("humanoid-seed1-dense", (_humanoid_victim(1) + ("--num-evals", "9"),), estimate_s=380),
-        GENERATION, SCALING, RACE, COMPACTION,
+        GENERATION, ENGINE, SCALING, RACE, COMPACTION,
     ],
     # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).
     "bench": [
-        Stage("engine", (_bench("engine", "--repeats", "2"),), estimate_s=90), GENERATION, COMPACTION, SCALING,
+        ENGINE, GENERATION, COMPACTION, SCALING,
     ],
     # Session 5: the search race (GPU contestants, and MuJoCo C on the GPU machine's cores).
     "race": [RACE],
