@@ -118,6 +118,11 @@ def _start(env: Env, reset_key: jax.Array) -> Rollout:
   return Rollout(state, jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero, jnp.bool_(False), terms)
 
 
+def _starts(env: Env, reset_keys: jax.Array) -> Rollout:
+  """A batch of fresh rollouts, one per key."""
+  return jax.vmap(lambda key: _start(env, key))(reset_keys)
+
+
 def _rollouts(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array) -> tuple:
   """N perturbed episodes side by side, stepped to the horizon (fallen steps masked): their results.
 
@@ -126,8 +131,7 @@ def _rollouts(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_k
   tracing it and then batching the scan's body: an Ant evaluator traces in about half the time.
   """
   step = jax.vmap(lambda rollout, delta: _step(env, policy, rollout, delta))
-  rollout, _ = jax.lax.scan(lambda r, _: (step(r, deltas), None), jax.vmap(lambda key: _start(env, key))(reset_keys),
-                            None, length=horizon)
+  rollout, _ = jax.lax.scan(lambda r, _: (step(r, deltas), None), _starts(env, reset_keys), None, length=horizon)
   return _results(rollout)
 
 
@@ -139,8 +143,8 @@ def _results(rollout: Rollout) -> tuple:
 def _rollouts_compacted(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
                         compaction: Compaction) -> tuple[jax.Array, ...]:
   """The batch's episode results with the physics of fallen robots skipped (see :mod:`mjx_attack.compaction`)."""
-  init = jax.vmap(lambda key: _start(env, key))(reset_keys)
-  return _results(run_compacted(lambda r, d: _step(env, policy, r, d), init, deltas, horizon, compaction))
+  return _results(run_compacted(lambda r, d: _step(env, policy, r, d), _starts(env, reset_keys), deltas, horizon,
+                                compaction))
 
 
 def _in_chunks(rollouts: Callable, deltas: jax.Array, reset_keys: jax.Array,
