@@ -19,7 +19,7 @@ from jax.sharding import Mesh
 
 from mjx_attack import sharding
 from mjx_attack.compaction import Compaction, Rollout, run_compacted
-from mjx_attack.envs.base import REWARD_TERMS
+from mjx_attack.envs.base import REWARD_TERMS, traced_once
 from mjx_attack.perturb import perturb_action, validate_perturbations
 
 Policy = Callable[[jax.Array], jax.Array]  # observation [N_s] -> action [N_a]
@@ -96,7 +96,7 @@ def _validate_sizes(num_rollouts: int, horizon: int, chunk_size: int | None) -> 
 def _step(env: Env, policy: Policy, rollout: Rollout, delta: jax.Array) -> Rollout:
   """One perturbed env step of one rollout; a fallen or diverged rollout's results stop changing."""
   action = policy(rollout.state.obs)
-  state = env.step(rollout.state, perturb_action(action, delta))
+  state = traced_once(env.step)(rollout.state, perturb_action(action, delta))
   finite = jnp.isfinite(state.reward) & jnp.all(jnp.isfinite(state.obs))
   counted = rollout.alive & finite
   return Rollout(
@@ -113,7 +113,7 @@ def _step(env: Env, policy: Policy, rollout: Rollout, delta: jax.Array) -> Rollo
 
 def _start(env: Env, reset_key: jax.Array) -> Rollout:
   zero = jnp.float32(0)
-  state = env.reset(reset_key)
+  state = traced_once(env.reset)(reset_key)
   terms = {name: zero for name in REWARD_TERMS if name in state.metrics}
   return Rollout(state, jnp.bool_(True), zero, jnp.int32(0), jnp.bool_(False), zero, jnp.bool_(False), terms)
 

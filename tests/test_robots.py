@@ -18,7 +18,7 @@ from brax.io import mjcf
 from mjx_attack.envs import (ENV_NAMES, actuator_names, check_env, env_names, make_env, register_env,
                              unregister_env)
 from mjx_attack.envs.base import AbstractObservationSize, PhysicsMixin
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.evaluate import evaluate_perturbations, make_fitness
 from mjx_attack.policies import load_policy
 from mjx_attack.search import Budget, make_method, run_search
 
@@ -263,6 +263,28 @@ def test_observation_size_traces_reset_once_per_env():
   env = Counted()
   assert env.observation_size == 2 and env.observation_size == 2 and len(traces) == 1  # kept on the instance
   assert Counted().observation_size == 2 and len(traces) == 2  # ... not shared by another env
+
+
+def test_evaluators_of_one_env_trace_its_physics_once():
+  """A search's evaluator and the re-score after it (other sizes, another jit) share one trace of the physics."""
+  traces = {"reset": 0, "step": 0}
+
+  class Counted(Slider):
+    def reset(self, key):
+      traces["reset"] += 1
+      return super().reset(key)
+
+    def step(self, state, action):
+      traces["step"] += 1
+      return super().step(state, action)
+
+  env, policy = Counted(), lambda obs: jnp.array([0.5])
+  search = jax.jit(make_fitness(env, policy, num_rollouts=2, horizon=3))(jax.random.PRNGKey(0), jnp.zeros((3, 1)))
+  rescore = evaluate_perturbations(jax.random.PRNGKey(0), env, policy, jnp.zeros((2, 1)), num_rollouts=4, horizon=5)
+  assert traces == {"reset": 1, "step": 1}  # observation_size's eval_shape included
+  for evaluation, horizon in ((search, 3), (rescore, 5)):  # each the cart's closed form (see the test below)
+    steps = horizon * 2
+    np.testing.assert_allclose(evaluation.returns, 0.01 * 0.5 * steps * (steps + 1) / 2 / 2, rtol=1e-4)
 
 
 def test_user_mjcf_env_end_to_end(registered):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -116,18 +117,39 @@ class RewardTermsMixin:
     return state
 
 
+@functools.lru_cache(maxsize=64)
+def _jitted(method: Callable) -> Callable:
+  return jax.jit(method)
+
+
+def traced_once(method: Callable) -> Callable:
+  """An env's method (``env.step``, ``env.reset``), jitted: the same function for the same env.
+
+  Called inside another trace (an evaluator's loop, ``jax.eval_shape``), a jitted function is traced
+  once per input shape and then reused, so a search's loop, the re-score after it and
+  ``observation_size`` trace an env's MJX physics once, not once each (under ``vmap`` only its batching
+  is redone, per batch size). XLA inlines the call: the program that runs is the same. An env that
+  cannot be hashed gets its method as is.
+  """
+  try:
+    return _jitted(method)
+  except TypeError:  # unhashable
+    return method
+
+
 class AbstractObservationSize:
   """Mixin for Brax envs: ``observation_size`` from the reset's abstract shape.
 
   Brax's own property runs ``reset`` eagerly, op by op: about a minute of MJX on
   CPU for every policy load. ``jax.eval_shape`` traces it without running it
   (2-3 s of tracing on a CPU), once per env: the size is kept on the instance,
-  since a policy load, the policy check and the evaluator each ask for it.
+  since a policy load, the policy check and the evaluator each ask for it, and
+  the trace is :func:`traced_once`'s, which the evaluator's reset reuses.
   """
 
   @functools.cached_property
   def observation_size(self) -> int:
-    return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+    return jax.eval_shape(traced_once(self.reset), jax.random.PRNGKey(0)).obs.shape[-1]
 
 
 def contact_cost(sys: mjx.Model, data: mjx.Data, config: RewardConfig) -> jax.Array:
