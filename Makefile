@@ -30,8 +30,8 @@ audit-quick: setup     ## the one-command audit of the shipped Ant policy at CPU
 	$(VENV)/bin/python -m mjx_attack.audit --env ant --policy ant --scale cpu --overwrite
 
 # Two pytest workers (a test file stays on one worker, sharing its compiled fixtures): the suite is bound by
-# single-threaded XLA compilation and tracing, so two workers keep CI's 2 cores busy (session 16, cold cache:
-# 17.4 min of wall-clock for 34 min of CPU; warm: 8.9 min).
+# single-threaded XLA compilation and tracing, so two workers keep CI's 2 cores busy (session 17, cold cache:
+# 13.3 min of wall-clock for 25 min of CPU; warm: 7.4 min).
 TEST_WORKERS ?= 2
 PYTEST = $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
