@@ -13,8 +13,8 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 # The demo: DE against the shipped Ant policy at the CLI's default sizes (CPU: NP 8, M 8, T 300, 8 generations,
-# under 3 minutes on 2 cores from a cold compilation cache; a GPU: the paper's sizes), re-scored against δ = 0 on
-# fresh rollouts with a paired t-test, and the video. Each run replaces runs/demo/.
+# 2-5 minutes on 2 cores from a cold compilation cache, as fast as the VM is; a GPU: the paper's sizes),
+# re-scored against δ = 0 on fresh rollouts with a paired t-test, and the video. Each run replaces runs/demo/.
 DEMO_OUT ?= runs/demo
 DEMO_VIDEO_HORIZON ?= 200
 
