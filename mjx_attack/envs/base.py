@@ -118,23 +118,18 @@ class RewardTermsMixin:
 
 
 @functools.lru_cache(maxsize=64)
-def _jitted(method: Callable) -> Callable:
-  return jax.jit(method)
-
-
 def traced_once(method: Callable) -> Callable:
   """An env's method (``env.step``, ``env.reset``), jitted: the same function for the same env.
 
   Called inside another trace (an evaluator's loop, ``jax.eval_shape``), a jitted function is traced
   once per input shape and then reused, so a search's loop, the re-score after it and
   ``observation_size`` trace an env's MJX physics once, not once each (under ``vmap`` only its batching
-  is redone, per batch size). XLA inlines the call: the program that runs is the same. An env that
-  cannot be hashed gets its method as is.
+  is redone, per batch size). XLA inlines the call. Held by the env's identity (a bound method hashes
+  and compares by its object, even for an unhashable env). As for any jitted method, the env's Python
+  attributes are read at its first trace: change a robot by making a new env, not by editing one
+  already evaluated.
   """
-  try:
-    return _jitted(method)
-  except TypeError:  # unhashable
-    return method
+  return jax.jit(method)
 
 
 class AbstractObservationSize:
