@@ -137,7 +137,8 @@ PLANS: dict[str, list[Stage]] = {
     # and on the CPU the fine-tune above lowered reach-T from 93.2 % to 86 % in 1.3M steps
     # (benchmarks/results/victims/humanoid-seed1-cpu-finetune/). Session 16 added the engine benchmark after the
     # generation: the evaluator now scans a vmapped step instead of vmapping a per-episode scan (the same program,
-    # bit-for-bit equal results on the CPU), so its overhead over raw MJX should not change (0.4 % Ant, 1.7 % Humanoid).
+    # bit-for-bit equal results on the CPU), and session 17 jits an env's step and reset once per env (XLA inlines
+    # the call), so its overhead over raw MJX should not change (0.4 % Ant, 1.7 % Humanoid).
     "session15": [
         Stage("humanoid-seed1-dense", (_humanoid_victim(1) + ("--num-evals", "9"),), estimate_s=380),
         GENERATION, ENGINE, SCALING, RACE, COMPACTION,
