@@ -261,7 +261,7 @@ def test_observation_size_traces_reset_once_per_env():
       return super().reset(key)
 
   env = Counted()
-  assert env.observation_size == 2 and env.observation_size == 2 and len(traces) == 1  # kept on the instance
+  assert env.observation_size == 2 and env.observation_size == 2 and len(traces) == 1  # one trace per env
   assert Counted().observation_size == 2 and len(traces) == 2  # ... not shared by another env
 
 

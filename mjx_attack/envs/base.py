@@ -137,12 +137,11 @@ class AbstractObservationSize:
 
   Brax's own property runs ``reset`` eagerly, op by op: about a minute of MJX on
   CPU for every policy load. ``jax.eval_shape`` traces it without running it
-  (2-3 s of tracing on a CPU), once per env: the size is kept on the instance,
-  since a policy load, the policy check and the evaluator each ask for it, and
-  the trace is :func:`traced_once`'s, which the evaluator's reset reuses.
+  (2-3 s of tracing on a CPU), once per env: the trace is :func:`traced_once`'s,
+  which a policy load, the policy check and the evaluator's reset all reuse.
   """
 
-  @functools.cached_property
+  @property
   def observation_size(self) -> int:
     return jax.eval_shape(traced_once(self.reset), jax.random.PRNGKey(0)).obs.shape[-1]
 
