@@ -287,6 +287,24 @@ def test_evaluators_of_one_env_trace_its_physics_once():
     np.testing.assert_allclose(evaluation.returns, 0.01 * 0.5 * steps * (steps + 1) / 2 / 2, rtol=1e-4)
 
 
+def test_an_env_whose_step_is_an_unhashable_callable_is_evaluated():
+  """The protocol asks only for a callable step: one that cannot be hashed (no cached jit) still runs."""
+  class Unhashable:
+    __hash__ = None
+
+    def __init__(self, step):
+      self.step = step
+
+    def __call__(self, state, action):
+      return self.step(state, action)
+
+  env = Slider()
+  env.step = Unhashable(env.step)
+  evaluation = evaluate_perturbations(jax.random.PRNGKey(0), env, lambda obs: jnp.array([0.5]), jnp.zeros((1, 1)),
+                                      num_rollouts=2, horizon=3)
+  steps = 3 * 2
+  np.testing.assert_allclose(evaluation.returns, 0.01 * 0.5 * steps * (steps + 1) / 2 / 2, rtol=1e-4)
+
 def test_user_mjcf_env_end_to_end(registered):
   registered("slider", lambda physics, n_frames=2: Slider(physics, n_frames))
   env = make_env("slider", physics="newton4")

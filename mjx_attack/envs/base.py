@@ -118,6 +118,10 @@ class RewardTermsMixin:
 
 
 @functools.lru_cache(maxsize=64)
+def _jitted(method: Callable) -> Callable:
+  return jax.jit(method)
+
+
 def traced_once(method: Callable) -> Callable:
   """An env's method (``env.step``, ``env.reset``), jitted: the same function for the same env.
 
@@ -125,11 +129,16 @@ def traced_once(method: Callable) -> Callable:
   once per input shape and then reused, so a search's loop, the re-score after it and
   ``observation_size`` trace an env's MJX physics once, not once each (under ``vmap`` only its batching
   is redone, per batch size). XLA inlines the call. Held by the env's identity (a bound method hashes
-  and compares by its object, even for an unhashable env). As for any jitted method, the env's Python
-  attributes are read at its first trace: change a robot by making a new env, not by editing one
+  and compares by its object, even for an unhashable env). The protocol asks only that ``reset`` and
+  ``step`` be callable: one that cannot be hashed (nor jitted, since ``jax.jit`` hashes its function)
+  is returned as is and traced at each call, as before this cache. As for any jitted method, the env's
+  Python attributes are read at its first trace: change a robot by making a new env, not by editing one
   already evaluated.
   """
-  return jax.jit(method)
+  try:
+    return _jitted(method)
+  except TypeError:  # an unhashable callable object, not a method
+    return method
 
 
 class AbstractObservationSize:
