@@ -53,6 +53,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
+from mjx_attack.envs.base import traced_once
+
 
 def actuator_names(env) -> tuple[str, ...]:
   """Human names of the actuators, in action order.
@@ -98,8 +100,8 @@ def check_env(env, name: str = "env") -> None:
     raise ValueError(f"{name} ({type(env).__name__}) needs action_size, an integer >= 1, got {action_size!r}")
   actuator_names(env)
   try:
-    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    stepped = jax.eval_shape(env.step, state, jnp.zeros((action_size,), jnp.float32))
+    state = jax.eval_shape(traced_once(env.reset), jax.random.PRNGKey(0))  # the traces the evaluator reuses
+    stepped = jax.eval_shape(traced_once(env.step), state, jnp.zeros((action_size,), jnp.float32))
   except Exception as error:  # the env's own error, with context
     raise ValueError(f"{name} ({type(env).__name__}): reset/step cannot be traced: "
                      f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}") from error
