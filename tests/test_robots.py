@@ -305,6 +305,7 @@ def test_an_env_whose_step_is_an_unhashable_callable_is_evaluated():
   steps = 3 * 2
   np.testing.assert_allclose(evaluation.returns, 0.01 * 0.5 * steps * (steps + 1) / 2 / 2, rtol=1e-4)
 
+
 def test_user_mjcf_env_end_to_end(registered):
   registered("slider", lambda physics, n_frames=2: Slider(physics, n_frames))
   env = make_env("slider", physics="newton4")

@@ -136,9 +136,10 @@ def traced_once(method: Callable) -> Callable:
   already evaluated.
   """
   try:
-    return _jitted(method)
+    hash(method)
   except TypeError:  # an unhashable callable object, not a method
     return method
+  return _jitted(method)
 
 
 class AbstractObservationSize:
