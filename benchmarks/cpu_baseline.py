@@ -9,7 +9,6 @@ Ant only: its observation (qpos[2:], qvel) is simple to reproduce exactly.
 
 from __future__ import annotations
 
-import copy
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -19,34 +18,7 @@ import numpy as np
 
 from mjx_attack.envs.ant import ANT_REWARD
 from mjx_attack.physics import DEFAULT_PHYSICS
-
-
-def numpy_policy(params):
-  """Brax PPO's deterministic Ant policy in numpy: normalize, silu MLP, tanh of the mean."""
-  normalizer, policy_params = params[0], params[1]["params"]
-  mean, std = np.asarray(normalizer.mean, np.float64), np.asarray(normalizer.std, np.float64)
-  layers = [(np.asarray(policy_params[f"hidden_{i}"]["kernel"], np.float64),
-             np.asarray(policy_params[f"hidden_{i}"]["bias"], np.float64)) for i in range(len(policy_params))]
-
-  def policy(obs: np.ndarray) -> np.ndarray:
-    x = (obs - mean) / std
-    for i, (kernel, bias) in enumerate(layers):
-      x = x @ kernel + bias
-      if i < len(layers) - 1:
-        x = x / (1.0 + np.exp(-x))  # silu
-    return np.tanh(x[: x.shape[-1] // 2])
-
-  return policy
-
-
-def ant_model(env) -> mujoco.MjModel:
-  """A copy of the env's MjModel with the MJX env's solver options set (the env's is untouched)."""
-  model = copy.deepcopy(env.sys.mj_model)
-  model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-  model.opt.iterations = int(env.sys.opt.iterations)
-  model.opt.ls_iterations = int(env.sys.opt.ls_iterations)
-  model.opt.disableflags = int(env.sys.opt.disableflags)
-  return model
+from mjx_attack.reference import numpy_policy
 
 
 def rollout(model, policy, delta, qpos0, qvel0, horizon: int, n_frames: int) -> tuple[float, int]:
@@ -95,7 +67,8 @@ def _init_worker(env_name: str, physics: str):
   from mjx_attack.policies import load_policy
 
   env = make_env(env_name, physics=physics)
-  _WORKER.update(model=ant_model(env), policy=numpy_policy(load_policy(env_name, env).params),
+  _WORKER.update(model=env.physics.apply_mujoco(env.sys.mj_model),  # the engine's solver options, tolerance included
+                 policy=numpy_policy(load_policy(env_name, env).params),
                  n_frames=env._n_frames, init_q=np.asarray(env.sys.init_q))
 
 

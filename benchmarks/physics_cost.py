@@ -22,6 +22,7 @@ from mjx_attack.envs import make_env
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.physics import PHYSICS_NAMES, get_physics
 from mjx_attack.policies import load_policy
+from mjx_attack.reference import numpy_policy
 
 # (P, M, T) per robot; the converged solve runs 100 iterations, so its T is shorter.
 PAPER_SIZES = {"ant": (120, 100, 100), "humanoid": (255, 100, 50)}
@@ -49,7 +50,7 @@ def mujoco_rate(physics: str, episodes: int, horizon: int) -> dict:
   env = make_env("ant")
   victim = load_policy("ant", env)
   model = get_physics(physics).apply_mujoco(env.sys.mj_model)
-  policy = cpu_baseline.numpy_policy(victim.params)
+  policy = numpy_policy(victim.params)
   rng = np.random.default_rng(0)
   init_q = np.asarray(env.sys.init_q)
   lengths, start = [], time.perf_counter()

@@ -6,7 +6,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from benchmarks import cpu_baseline
 from mjx_attack.envs import ENV_NAMES, actuator_names, make_env
 from mjx_attack.envs.ant import ANT_REWARD
 from mjx_attack.envs.humanoid import HUMANOID_REWARD
@@ -51,7 +50,7 @@ def test_ant_step_matches_mujoco_c_and_its_reward_terms(ant_env):
   for _ in range(steps):
     mjx_state = step(mjx_state, ctrl)
 
-  model = cpu_baseline.ant_model(ant_env)
+  model = ant_env.physics.apply_mujoco(ant_env.sys.mj_model)
   data = mujoco.MjData(model)
   data.qpos[:] = np.asarray(state.pipeline_state.qpos)
   data.qvel[:] = np.asarray(state.pipeline_state.qvel)

@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from benchmarks import cpu_baseline
 from mjx_attack.envs import make_env
 from mjx_attack.policies import SHIPPED_POLICIES_DIR, load_policy, resolve_policy_path, shipped_policy_names
+from mjx_attack.reference import numpy_policy
 from mjx_attack.train import SPEED_FLOORS
 
 # Issue "Victims worth attacking": reach T in >= 95 % of fresh unattacked episodes in the training physics,
@@ -103,7 +103,7 @@ def test_shipped_humanoid_policy_loads_and_walks():
 def test_numpy_policy_matches_the_jax_policy(ant_env):
   victim = load_policy("ant", ant_env)
   obs = np.random.default_rng(0).normal(size=27)
-  np.testing.assert_allclose(cpu_baseline.numpy_policy(victim.params)(obs), victim.policy(jnp.asarray(obs)),
+  np.testing.assert_allclose(numpy_policy(victim.params)(obs), victim.policy(jnp.asarray(obs)),
                              atol=1e-5)
 
 
