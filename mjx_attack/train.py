@@ -463,6 +463,16 @@ def build_parser() -> argparse.ArgumentParser:
   return p
 
 
+# The PPO flags: (argparse dest, PPOConfig field, valid, what a valid value is).
+_PPO_FLAGS = (
+    ("steps", "num_timesteps", lambda v: v >= 1, ">= 1"),
+    ("num_evals", "num_evals", lambda v: v >= 2, ">= 2 (candidate checkpoints)"),
+    ("discounting", "discounting", lambda v: 0 < v <= 1, "in (0, 1]"),
+    ("learning_rate", "learning_rate", lambda v: v > 0, "> 0"),
+    ("episode_length", "episode_length", lambda v: v >= 1, ">= 1"),
+)
+
+
 def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Recipe:
   if args.from_metadata is not None:
     if not args.from_metadata.is_file():
@@ -476,26 +486,13 @@ def recipe_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
   else:
     recipe = default_recipe(args.env)
   ppo_changes = {}
-  if args.steps is not None:
-    if args.steps < 1:
-      parser.error(f"--steps must be >= 1, got {args.steps}")
-    ppo_changes["num_timesteps"] = args.steps
-  if args.num_evals is not None:
-    if args.num_evals < 2:
-      parser.error(f"--num-evals must be >= 2 (candidate checkpoints), got {args.num_evals}")
-    ppo_changes["num_evals"] = args.num_evals
-  if args.discounting is not None:
-    if not 0 < args.discounting <= 1:
-      parser.error(f"--discounting must be in (0, 1], got {args.discounting}")
-    ppo_changes["discounting"] = args.discounting
-  if args.learning_rate is not None:
-    if not args.learning_rate > 0:
-      parser.error(f"--learning-rate must be > 0, got {args.learning_rate}")
-    ppo_changes["learning_rate"] = args.learning_rate
-  if args.episode_length is not None:
-    if args.episode_length < 1:
-      parser.error(f"--episode-length must be >= 1, got {args.episode_length}")
-    ppo_changes["episode_length"] = args.episode_length
+  for flag, field, valid, rule in _PPO_FLAGS:
+    value = getattr(args, flag)
+    if value is None:
+      continue
+    if not valid(value):
+      parser.error(f"--{flag.replace('_', '-')} must be {rule}, got {value}")
+    ppo_changes[field] = value
   changes = {"ppo": dataclasses.replace(recipe.ppo, **ppo_changes)}
   if args.seed is not None:
     changes["seed"] = args.seed
