@@ -6,6 +6,10 @@ Robots: the paper's Ant and Humanoid, Brax's other MJX robots, or your own
 Brax PPO or SAC checkpoints or any JAX ``obs -> action`` function (:func:`load_policy`).
 """
 
+from mjx_attack import _compat
+
+_compat.import_mjx_quietly()  # before the modules below import mujoco.mjx, which prints otherwise
+
 from mjx_attack.compaction import Compaction
 from mjx_attack.envs import ENV_NAMES, RewardConfig, actuator_names, check_env, env_names, make_env, register_env
 from mjx_attack.evaluate import Evaluation, evaluate_perturbations, make_fitness

@@ -1,4 +1,4 @@
-"""Compatibility shims between brax 0.14 and the JAX releases we support (0.10, 0.11).
+"""Compatibility shims: brax 0.14 on the JAX releases we support (0.10, 0.11), and MJX's import.
 
 brax 0.14.2's ``ppo.train`` (and ``brax.training.pmap``) still call
 ``jax.device_put_replicated``, which JAX removed in 0.10. JAX's pmap migration
@@ -8,10 +8,29 @@ it with a sharding that splits the leading axis across those devices.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Sequence
 
 import jax
 import numpy as np
+
+# What ``import mujoco.mjx`` prints (mujoco-mjx 3.17 and 4.1) when its optional MuJoCo Warp backend,
+# which this project does not use, is not installed.
+_ABSENT_WARP = ("Failed to import warp: No module named", "Failed to import mujoco_warp: No module named")
+
+
+def import_mjx_quietly() -> None:
+  """Imports ``mujoco.mjx`` without its two lines about the absent optional Warp backend.
+
+  Anything else it prints (a Warp that is installed but broken, say) still reaches stdout.
+  """
+  printed = io.StringIO()
+  with contextlib.redirect_stdout(printed):
+    import mujoco.mjx  # noqa: F401  (the import is the point)
+  for line in printed.getvalue().splitlines():
+    if not line.startswith(_ABSENT_WARP):
+      print(line)
 
 
 def device_put_replicated(value, devices: Sequence[jax.Device]):

@@ -6,6 +6,7 @@ import datetime
 import json
 import os
 import platform
+import re
 import subprocess
 import tempfile
 from importlib import metadata
@@ -33,6 +34,24 @@ def device_info() -> dict[str, Any]:
   """The JAX backend and the first device's kind, e.g. {'backend': 'gpu', 'kind': 'NVIDIA H100 80GB HBM3'}."""
   device = jax.devices()[0]
   return {"backend": jax.default_backend(), "kind": device.device_kind, "count": jax.device_count()}
+
+
+def host_cpu() -> dict[str, Any]:
+  """The host's CPU model, usable cores and vector extensions (Linux; {} where unreadable).
+
+  XLA compiles CPU code for the host's instruction set, so a CPU run's floats, and with them
+  a chaotic rollout's digits, can differ from one machine to another at the same commit.
+  """
+  try:
+    text = Path("/proc/cpuinfo").read_text()
+  except OSError:
+    return {}
+  model = re.search(r"^model name\s*:\s*(.+)$", text, re.MULTILINE)
+  flags = re.search(r"^flags\s*:\s*(.+)$", text, re.MULTILINE)
+  present = set(flags.group(1).split()) if flags else set()
+  return {"model": model.group(1).strip() if model else platform.processor(),
+          "cores": len(os.sched_getaffinity(0)),
+          "simd": [name for name in ("sse4_2", "avx", "avx2", "fma", "avx512f") if name in present]}
 
 
 def git_commit() -> str:
@@ -63,6 +82,7 @@ def provenance() -> dict[str, Any]:
       "device": device_info(),
       "commit": git_commit(),
       "host": platform.node(),
+      "cpu": host_cpu(),
       "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
   }
 

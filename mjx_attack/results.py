@@ -58,7 +58,8 @@ Schema, version 2 (every key; nested dicts indented):
                           returns (path, format, frames, fps, size, steps_per_frame, horizon, env, physics,
                           seed, delta, fall_step, fall_torso_height_m, diverged_step, gl_backend, fallback),
                           or {``error``: why it failed} or {``skipped``: why it was not made}
-``versions``, ``device``, ``commit``, ``host``, ``created``   provenance (:func:`mjx_attack.provenance.provenance`)
+``versions``, ``device``, ``commit``, ``host``, ``cpu``, ``created``   provenance (:func:`mjx_attack.provenance.provenance`);
+                          ``cpu`` (model, cores, simd) is absent from files written before 2026-12-18
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ from mjx_attack.audit.significance import paired_t_test
 SCHEMA_VERSION = 2
 TOP_LEVEL_KEYS = ("schema_version", "status", "stopped_by", "config", "seed", "physics", "policy", "actuators",
                   "best_delta", "divergence", "fitness", "rescore", "history", "final_population", "timing", "video",
-                  "versions", "device", "commit", "host", "created")
+                  "versions", "device", "commit", "host", "cpu", "created")
 
 
 def attack_result(config, physics, victim, names: tuple[str, ...], search, attacked: dict, baseline: dict,

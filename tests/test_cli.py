@@ -22,6 +22,14 @@ def test_help(capsys):
   assert "--epsilon" in capsys.readouterr().out
 
 
+def test_cli_prints_nothing_about_mjx_optional_warp_backend():
+  """mujoco-mjx prints two 'Failed to import warp' lines when Warp is absent; the package keeps them out."""
+  shown = subprocess.run([sys.executable, "-m", "mjx_attack.run", "--help"], capture_output=True, text=True,
+                         check=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+  assert "--epsilon" in shown.stdout
+  assert "Failed to import" not in shown.stdout + shown.stderr
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--epsilon", "-0.1"], "--epsilon must be a finite number >= 0"),
     (["--epsilon", "nan"], "--epsilon must be a finite number >= 0"),
@@ -76,7 +84,8 @@ def test_cpu_default_attack_lowers_the_shipped_ant_return(tmp_path, capsys, opti
   assert set(result["best_delta"]) == {"hip_4", "ankle_4", "hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3"}
   assert max(abs(v) for v in result["best_delta"].values()) <= 0.5
   assert len(result["history"]["best_fitness"]) == 2
-  assert {"versions", "device", "commit"} <= set(result)
+  assert {"versions", "device", "commit", "cpu"} <= set(result)
+  assert result["cpu"]["cores"] >= 1 and result["cpu"]["model"]  # CPU digits can differ by host: which one ran
   assert result["rescore"]["attacked"]["num_diverged"] == 0
   # The found δ lowers the mean return on fresh rollouts the search never saw, against δ = 0 on the same.
   assert result["fitness"]["rescored_attacked"] < result["fitness"]["rescored_baseline"], result["fitness"]
