@@ -7,7 +7,9 @@ episodes; this checks that the shipped fractions hold under the other release. E
 the same initial states as its quality.json's converged entry (same seeds, same count), and the JSON
 puts the two side by side with a two-proportion z-test.
 
-    python benchmarks/results/victims/mujoco_release.py ant/seed0 ant/seed2 --out mujoco_release_4.1.0.json
+    python benchmarks/results/victims/mujoco_release.py ant/seed0 ant/seed2 humanoid/seed0 --out mujoco_release_4.1.0.json
+    # in a venv made with `pip install -e ".[test]" "mujoco<4.1" "mujoco-mjx<4.1"` (4.0.1 and 3.17.0):
+    python benchmarks/results/victims/mujoco_release.py ant/seed1 humanoid/seed2 --out mujoco_release_4.0.1.json
 """
 
 import argparse
