@@ -30,8 +30,8 @@ audit-quick: setup     ## the one-command audit of the shipped Ant policy at CPU
 	$(VENV)/bin/python -m mjx_attack.audit --env ant --policy ant --scale cpu --overwrite
 
 # Two pytest workers (a test file stays on one worker, sharing its compiled fixtures): the suite is bound by
-# single-threaded XLA compilation and tracing, so two workers keep CI's 2 cores busy (sessions 17-19, this VM's
-# speed varying by day: 13.3-15.9 min of wall-clock from a cold cache for 25-29.8 min of CPU, 7.1-8.9 min warm).
+# single-threaded XLA compilation and tracing, so two workers keep CI's 2 cores busy (sessions 17-21, this VM's
+# speed varying by day: 7.8-15.9 min of wall-clock from a cold cache for 14.3-29.8 min of CPU, 3.9-8.9 min warm).
 TEST_WORKERS ?= 2
 PYTEST = $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
