@@ -61,8 +61,9 @@ def write_results(out: Path, name: str, payload: dict, table: list[list[str]], h
   as bullets) atomically."""
   out.mkdir(parents=True, exist_ok=True)
   provenance.write_json(out / f"{name}.json", {**payload, **provenance.provenance()})
-  info = provenance.device_info()
-  lines = [f"# {name}", "", f"Device: {info['kind']} ({info['backend']}); commit {provenance.git_commit()}.", "",
+  info, cpu = provenance.device_info(), provenance.host_cpu()
+  host = f"; host CPU {cpu['model']}, {cpu['cores']} cores" if cpu else ""
+  lines = [f"# {name}", "", f"Device: {info['kind']} ({info['backend']}){host}; commit {provenance.git_commit()}.", "",
            "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
   lines += ["| " + " | ".join(row) + " |" for row in table]
   if notes:

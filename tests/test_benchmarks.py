@@ -18,9 +18,10 @@ from mjx_attack.policies import policy_physics
 
 def _load(path):
   result = json.loads(path.read_text())
-  for field in ("versions", "device", "commit", "created"):
+  for field in ("versions", "device", "commit", "cpu", "created"):
     assert field in result, field
-  assert path.with_suffix(".md").read_text().startswith("# ")
+  table = path.with_suffix(".md").read_text()
+  assert table.startswith("# ") and f"host CPU {result['cpu']['model']}" in table
   return result
 
 
