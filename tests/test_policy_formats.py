@@ -18,6 +18,7 @@ from brax.training.agents.sac import checkpoint as sac_checkpoint
 from brax.training.agents.sac import networks as sac_networks
 from flax import linen
 
+import mjx_attack
 from mjx_attack.policies import LoadedPolicy, load_policy, policy_physics
 
 OBS, ACT = 11, 3  # Brax's hopper sizes
@@ -114,6 +115,7 @@ def test_policy_function_is_wrapped_and_checked_by_shape():
 def test_policy_physics_comes_from_the_metadata(tmp_path):
   folder, _ = save_ppo_checkpoint(tmp_path / "ppo", jax.random.PRNGKey(0))
   assert policy_physics(tmp_path / "ppo") == "brax"  # no metadata: policies trained before it named physics
+  assert mjx_attack.policy_physics("ant") == "newton4"  # the README's library example attacks it in that
   (tmp_path / "ppo" / "metadata.json").write_text(json.dumps({"physics": "newton4"}))
   assert policy_physics(tmp_path / "ppo") == "newton4"
   (tmp_path / "ppo" / "metadata.json").write_text(json.dumps({"physics": "newton4", "policy_physics": "converged"}))
