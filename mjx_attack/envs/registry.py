@@ -87,7 +87,9 @@ def make_env(name: str, physics: str | PhysicsSetting = DEFAULT_PHYSICS, **rewar
     name: one of :func:`env_names` ('ant', 'humanoid', 'hopper', … or a registered one).
     physics: a named solver setting (see :mod:`mjx_attack.physics`), a
       :class:`PhysicsSetting`, or 'native' (the env's own solver options); the
-      env keeps it as ``env.physics``.
+      env keeps it as ``env.physics``. To attack a policy in the solve it was
+      trained in, as the CLI does, pass ``policy_physics(policy)`` (the shipped
+      Ant: 'newton4').
     **reward_overrides: for Ant and Humanoid fields of their :class:`RewardConfig`,
       e.g. ``make_env('humanoid', forward_weight=1.25)`` for Gym's weight; for
       Brax's robots the arguments of Brax's constructor, e.g.
