@@ -26,11 +26,13 @@ def import_mjx_quietly() -> None:
   Anything else it prints (a Warp that is installed but broken, say) still reaches stdout.
   """
   printed = io.StringIO()
-  with contextlib.redirect_stdout(printed):
-    import mujoco.mjx  # noqa: F401  (the import is the point)
-  for line in printed.getvalue().splitlines():
-    if not line.startswith(_ABSENT_WARP):
-      print(line)
+  try:
+    with contextlib.redirect_stdout(printed):
+      import mujoco.mjx  # noqa: F401  (the import is the point)
+  finally:  # a failed import's output too
+    for line in printed.getvalue().splitlines():
+      if not line.startswith(_ABSENT_WARP):
+        print(line)
 
 
 def device_put_replicated(value, devices: Sequence[jax.Device]):
