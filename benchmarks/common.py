@@ -60,10 +60,11 @@ def write_results(out: Path, name: str, payload: dict, table: list[list[str]], h
   """Writes ``<name>.json`` (payload + provenance) and ``<name>.md`` (the table, then ``notes``
   as bullets) atomically."""
   out.mkdir(parents=True, exist_ok=True)
-  provenance.write_json(out / f"{name}.json", {**payload, **provenance.provenance()})
-  info, cpu = provenance.device_info(), provenance.host_cpu()
+  record = provenance.provenance()  # one reading for the JSON and the table
+  provenance.write_json(out / f"{name}.json", {**payload, **record})
+  info, cpu = record["device"], record["cpu"]
   host = f"; host CPU {cpu['model']}, {cpu['cores']} cores" if cpu else ""
-  lines = [f"# {name}", "", f"Device: {info['kind']} ({info['backend']}){host}; commit {provenance.git_commit()}.", "",
+  lines = [f"# {name}", "", f"Device: {info['kind']} ({info['backend']}){host}; commit {record['commit']}.", "",
            "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
   lines += ["| " + " | ".join(row) + " |" for row in table]
   if notes:
