@@ -50,7 +50,7 @@ PLAN ?= victims-ant
 STATE ?= .gpu_state
 OUT ?= .gpu_out
 RESUME ?=
-gpu-session:           ## one <= 9-minute call of a GPU plan (PLAN=victims-ant|victims-humanoid|bench|race), RESUME=<an earlier call's archives>
+gpu-session:           ## one <= 9-minute call of a GPU plan (PLAN=session22|bench|race|victims-ant|…), RESUME=<an earlier call's archives>
 	$(PY) -m benchmarks.gpu_session --plan $(PLAN) --state $(STATE) --out $(OUT) --budget-s 500 $(if $(RESUME),--resume-from $(RESUME))
 
 race:                  ## the search race at the paper's sizes (GPU; MuJoCo C contestants on every core)

@@ -22,7 +22,8 @@ FRESH_ROLLOUTS = 1000
 
 def test_every_shipped_policy_loads_by_name_with_its_metadata():
   names = shipped_policy_names()
-  assert {"ant/seed0", "humanoid/seed0"} <= set(names), names
+  # Issue "Victims worth attacking": three independently trained seeds per robot.
+  assert set(names) >= {f"{robot}/seed{seed}" for robot in ("ant", "humanoid") for seed in (0, 1, 2)}, names
   assert resolve_policy_path("ant") == resolve_policy_path("ant/seed0")
   for name in names:
     env_name, seed = name.split("/")

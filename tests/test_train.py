@@ -31,6 +31,23 @@ def test_cli_flags_become_the_recorded_recipe():
   assert (finetuned.physics, finetuned.policy_physics) == ("brax", "newton4")
 
 
+def test_every_shipped_policy_is_retrained_from_its_metadata_alone():
+  """``train --from-metadata policies/<env>/seed<n>/metadata.json``: the recipe it records, and its start."""
+  from mjx_attack.policies import SHIPPED_POLICIES_DIR, resolve_policy_path, shipped_policy_names
+
+  for name in shipped_policy_names():
+    metadata_file = resolve_policy_path(name) / "metadata.json"
+    recipe = _recipe("--from-metadata", str(metadata_file))
+    metadata = json.loads(metadata_file.read_text())
+    assert (recipe.env, recipe.seed, recipe.ppo.num_timesteps) == (
+        metadata["env"], metadata["seed"], metadata["ppo_config"]["num_timesteps"]), name
+    assert recipe.ppo.discounting == metadata["ppo_config"]["discounting"], name
+    if recipe.init_from is not None:  # a fine-tune starts from a policy committed in this repository
+      assert not recipe.init_from.startswith("/"), (name, recipe.init_from)  # works from any checkout
+      start = resolve_policy_path(recipe.init_from)
+      assert start.is_dir() and SHIPPED_POLICIES_DIR.parent in start.resolve().parents, (name, recipe.init_from)
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--env", "ant", "--train-healthy-z", "0.9", "0.2"], "needs LOW < HIGH"),
     (["--env", "ant", "--finetune-physics", "newton4"], "go together"),
