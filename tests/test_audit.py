@@ -238,8 +238,12 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, argv, message):
 
 
 @pytest.mark.slow
-def test_audit_cli_on_brax_hopper(tmp_path, capsys):
-  """Brax's Hopper with an untrained PPO checkpoint, end to end at the CPU scale (five MJX compiles)."""
+def test_audit_cli_on_brax_hopper(tmp_path, capsys, optimized_compiles):
+  """Brax's Hopper with an untrained PPO checkpoint, end to end at the CPU scale (five MJX compiles).
+
+  Its 300-step rollouts in the MJCF's own solve run, not compile, for most of it: with the suite's
+  unoptimized compiles it took over an hour (stopped at the sweep's 3rd of 6 generations after 56 min),
+  optimized ~4 min, as `python -m mjx_attack.audit` itself."""
   policy = save_random_checkpoint(tmp_path / "policy", jax.random.PRNGKey(0), make_env("hopper"), (16, 16), (16,))
   out = tmp_path / "hopper"
   assert main(["--env", "hopper", "--policy", str(policy), "--physics", "native", "--scale", "cpu",
