@@ -143,7 +143,7 @@ PLANS: dict[str, list[Stage]] = {
         Stage("humanoid-seed1-dense", (_humanoid_victim(1) + ("--num-evals", "9"),), estimate_s=380),
         GENERATION, ENGINE, SCALING, RACE, COMPACTION,
     ],
-    # Session 22: session 15's plan without its first stage, once Humanoid seed 1 ships from the CPU fine-tune
+    # Session 22: session 15's plan without its first stage, Humanoid seed 1 having shipped from a CPU fine-tune
     # at γ = 0.995 (benchmarks/results/victims/humanoid-seed1-gamma995/): the GPU's benchmarks, one at a time.
     "session22": [GENERATION, ENGINE, SCALING, RACE, COMPACTION],
     # Session 5: the one-GPU benchmarks, one at a time (timings must not share the GPU).
