@@ -199,6 +199,9 @@ def test_adversarial_config_rejects_bad_values():
     make_plan("cpu", "ant", 0.3, start="scratch", defenses=("adversarial",))
   with pytest.raises(ValueError, match="scale"):
     make_plan("tpu", "ant", 0.3)
+  # a robot with training defaults but no MuJoCo C reference to check hardening in
+  with pytest.raises(ValueError, match="unknown env 'hopper'; choose one of ant, humanoid"):
+    make_plan("cpu", "hopper", 0.3)
 
 
 def test_pacer_starts_the_first_unit_always_and_later_ones_only_if_they_fit():

@@ -9,22 +9,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_attack.envs import make_env
+from mjx_attack.envs import ENV_PHYSICS_NAMES, make_env
 from mjx_attack.policies import SHIPPED_POLICIES_DIR, load_policy, resolve_policy_path, shipped_policy_names
-from mjx_attack.reference import numpy_policy
-from mjx_attack.train import SPEED_FLOORS
+from mjx_attack.reference import REFERENCE_ROBOTS, numpy_policy
+from mjx_attack.train import ROBOT_DEFAULTS, SPEED_FLOORS
 
-# Issue "Victims worth attacking": reach T in >= 95 % of fresh unattacked episodes in the training physics,
-# >= 90 % in MuJoCo C with a converged solve; the speed floor that checkpoint selection used.
-TRAINING_PHYSICS_TARGET, CONVERGED_TARGET = 0.95, 0.90
+# Each robot's bar (train.ROBOT_DEFAULTS) on fresh unattacked episodes in the training physics: reach T in
+# >= 95 % where the robot can fall, its speed floor (the one checkpoint selection used), and for Brax's robots
+# a reference return. Issue "Victims worth attacking" adds, for the robots with a MuJoCo C reference, >= 90 %
+# in MuJoCo C with a converged solve.
+CONVERGED_TARGET = 0.90
 FRESH_ROLLOUTS = 1000
+SHIPPED_BRAX_ROBOTS: tuple[str, ...] = ()  # Brax's robots with a shipped victim
 
 
 @pytest.mark.committed_data
 def test_every_shipped_policy_loads_by_name_with_its_metadata():
   names = shipped_policy_names()
-  # Issue "Victims worth attacking": three independently trained seeds per robot.
+  # Issue "Victims worth attacking": three independently trained seeds per paper robot; Brax's robots seed 0.
   assert set(names) >= {f"{robot}/seed{seed}" for robot in ("ant", "humanoid") for seed in (0, 1, 2)}, names
+  assert set(names) >= {f"{robot}/seed0" for robot in SHIPPED_BRAX_ROBOTS}, names
   assert resolve_policy_path("ant") == resolve_policy_path("ant/seed0")
   for name in names:
     env_name, seed = name.split("/")
@@ -33,7 +37,7 @@ def test_every_shipped_policy_loads_by_name_with_its_metadata():
     assert metadata["env"] == env_name and metadata["seed"] == int(seed.removeprefix("seed")), name
     assert metadata["device"]["backend"] and metadata["versions"]["brax"] and metadata["commit"], name
     assert metadata["train_wall_clock_s"] > 0 and metadata["ppo_config"]["num_timesteps"] > 0, name
-    assert metadata.get("policy_physics", metadata.get("physics")) in ("brax", "newton4", "converged"), name
+    assert metadata.get("policy_physics", metadata.get("physics")) in ENV_PHYSICS_NAMES, name
     assert (resolve_policy_path(name) / "quality.json").is_file(), name
 
 
@@ -64,18 +68,29 @@ KNOWN_MISSES: dict[str, str] = {}
                                   if name in KNOWN_MISSES else name for name in shipped_policy_names()])
 def test_shipped_policy_meets_its_targets_on_fresh_rollouts(name):
   quality = _quality(name)
-  assert "training_physics" in quality and "converged" in quality.get("mujoco_c", {}), (
+  env_name = name.split("/")[0]
+  has_reference = env_name in REFERENCE_ROBOTS
+  assert "training_physics" in quality and (not has_reference or "converged" in quality.get("mujoco_c", {})), (
       f"{name}: quality.json lacks the fresh or the converged MuJoCo C score "
       "(python -m mjx_attack.quality --policy NAME --physics converged brax --episodes 1000 --write)")
-  env_name = name.split("/")[0]
-  training, converged = quality["training_physics"], quality["mujoco_c"]["converged"]
-  assert training["num_rollouts"] >= FRESH_ROLLOUTS and converged["num_rollouts"] >= FRESH_ROLLOUTS
-  assert training["fraction_reaching_horizon"] >= TRAINING_PHYSICS_TARGET, training
-  assert converged["fraction_reaching_horizon"] >= CONVERGED_TARGET, converged
-  for score in (training, converged):
+  training, bar = quality["training_physics"], ROBOT_DEFAULTS[env_name].bar
+  assert training["num_rollouts"] >= FRESH_ROLLOUTS and training["horizon"] == 1000
+  assert training["fraction_reaching_horizon"] >= (bar.reach_horizon or 1.0), training  # no fall: all reach T
+  assert training["mean_return"] >= (bar.mean_return if bar.mean_return is not None else -np.inf), training
+  scores = [training]
+  if has_reference:
+    converged = quality["mujoco_c"]["converged"]
+    assert converged["num_rollouts"] >= FRESH_ROLLOUTS
+    assert converged["fraction_reaching_horizon"] >= CONVERGED_TARGET, converged
+    scores.append(converged)
+  for score in scores:
     assert score["mean_forward_speed_m_per_s"] >= SPEED_FLOORS[env_name], score
     low, high = score["fraction_reaching_horizon_wilson95"]
     assert low <= score["fraction_reaching_horizon"] <= high
+  if "bar" in quality:  # written by train: the bar it was held to is the robot's bar in the code now
+    assert {key: quality["bar"][key] for key in ("reach_horizon", "speed", "mean_return")} == {
+        "reach_horizon": bar.reach_horizon, "speed": bar.speed, "mean_return": bar.mean_return}
+    assert quality["bar"]["passed"], quality["bar"]
 
 
 def test_shipped_ant_policy_loads_and_walks(ant_env):

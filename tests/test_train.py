@@ -28,6 +28,8 @@ def test_cli_flags_become_the_recorded_recipe():
   assert train.Recipe.from_metadata(json.loads(json.dumps(recipe.to_json()))) == recipe
   finetuned = _recipe("--env", "ant", "--finetune-physics", "newton4", "--finetune-steps", "1000")
   assert (finetuned.physics, finetuned.policy_physics) == ("brax", "newton4")
+  native = _recipe("--env", "ant", "--physics", "native", "--finetune-physics", "native", "--finetune-steps", "1000")
+  assert (native.physics, native.policy_physics) == ("native", "native")
 
 
 @pytest.mark.committed_data
@@ -48,6 +50,75 @@ def test_every_shipped_policy_is_retrained_from_its_metadata_alone():
       assert start.is_dir() and SHIPPED_POLICIES_DIR.parent in start.resolve().parents, (name, recipe.init_from)
 
 
+BRAX_ROBOTS = ("hopper", "walker2d", "halfcheetah")
+
+
+@pytest.mark.parametrize("env_name", BRAX_ROBOTS)
+def test_a_brax_robot_trains_in_its_native_physics_with_brax_reward(env_name):
+  """Brax's robots train as Brax trains them: the MJCF's solver options and Brax's reward, unchanged."""
+  from mjx_attack.envs import brax_robots
+
+  recipe = _recipe("--env", env_name)
+  assert (recipe.physics, recipe.policy_physics, recipe.train_reward_overrides) == ("native", "native", {})
+  assert "contact_cost_weight" not in brax_robots.reward_arguments(brax_robots.ROBOTS[env_name])
+  defaults = train.ROBOT_DEFAULTS[env_name]
+  assert recipe.ppo == defaults.ppo and train.PPO_CONFIGS[env_name] == defaults.ppo
+  # PPO's shapes hold: every minibatch is whole and the envs split the batch evenly (Brax refuses otherwise)
+  ppo = recipe.ppo
+  assert (ppo.batch_size * ppo.num_minibatches) % ppo.num_envs == 0 and ppo.episode_length == 1000
+  # a Recipe built without physics or overrides takes the robot's too (as mjx_attack.harden builds one)
+  bare = train.Recipe(env=env_name, seed=3, ppo=ppo)
+  assert (bare.physics, bare.train_reward_overrides) == ("native", {})
+  assert train.Recipe.from_metadata(json.loads(json.dumps(recipe.to_json()))) == recipe
+
+
+def test_the_paper_robots_keep_their_recipe():
+  """Ant and Humanoid as before the table: Brax's solve, no contact term in training, their speed floors."""
+  for env_name, floor, steps in (("ant", 1.5, 50_000_000), ("humanoid", 1.0, 30_000_000)):
+    recipe = _recipe("--env", env_name)
+    assert (recipe.physics, recipe.train_reward_overrides) == ("brax", {"contact_cost_weight": 0.0})
+    assert train.SPEED_FLOORS[env_name] == floor and recipe.ppo.num_timesteps == steps
+  # a metadata.json from before overrides were recorded still reads as the paper robots' training reward
+  old = {key: value for key, value in train.default_recipe("ant").to_json().items() if key != "train_reward_overrides"}
+  assert train.Recipe.from_metadata(old).train_reward_overrides == {"contact_cost_weight": 0.0}
+
+
+def test_quality_bars_follow_their_reference():
+  """The bars: reach T >= 95 % where the robot can fall; return = CleanRL's PPO mean on Gymnasium v4, speed the
+  one a 1000-step episode needs to score it (Hopper and Walker2d earn a bonus of 1 a step for standing)."""
+  cleanrl = {"hopper": 2382.86, "walker2d": 2287.95, "halfcheetah": 1442.64}
+  bonus = {"hopper": 1.0, "walker2d": 1.0, "halfcheetah": 0.0}
+  for env_name, reference_return in cleanrl.items():
+    bar = train.ROBOT_DEFAULTS[env_name].bar
+    assert bar.mean_return == reference_return and str(reference_return) in bar.reference
+    assert bar.speed == pytest.approx((reference_return - 1000 * bonus[env_name]) / 1000, abs=0.005)
+    assert train.SPEED_FLOORS[env_name] == bar.speed
+  assert train.ROBOT_DEFAULTS["hopper"].bar.reach_horizon == train.ROBOT_DEFAULTS["walker2d"].bar.reach_horizon == 0.95
+  assert train.ROBOT_DEFAULTS["halfcheetah"].bar.reach_horizon is None  # it cannot fall
+
+
+def test_quality_bar_check_compares_each_target():
+  from mjx_attack.quality import QualityBar
+
+  bar = QualityBar(reach_horizon=0.95, speed=1.38, mean_return=2382.86)
+  score = {"fraction_reaching_horizon": 0.96, "mean_forward_speed_m_per_s": 1.5, "mean_return": 2300.0}
+  verdict = bar.check(score)
+  assert not verdict["passed"]
+  assert {name: check["met"] for name, check in verdict["checks"].items()} == {
+      "fraction_reaching_horizon": True, "mean_forward_speed_m_per_s": True, "mean_return": False}
+  assert verdict["checks"]["mean_return"] == {"measured": 2300.0, "needed": 2382.86, "met": False}
+  assert bar.check({**score, "mean_return": 2382.86})["passed"]  # the reference itself meets it
+  no_fall = QualityBar(reach_horizon=None, speed=1.44).check({**score, "fraction_reaching_horizon": 0.0})
+  assert no_fall["passed"] and set(no_fall["checks"]) == {"mean_forward_speed_m_per_s"}
+  with pytest.raises(ValueError, match="reach_horizon must be in"):
+    QualityBar(reach_horizon=95, speed=1.0)
+
+
+def test_a_robot_without_training_defaults_is_refused():
+  with pytest.raises(ValueError, match="no training defaults for env 'reacher'; there are for ant, humanoid"):
+    train.Recipe(env="reacher", seed=0, ppo=train.PPO_CONFIGS["ant"])
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--env", "ant", "--train-healthy-z", "0.9", "0.2"], "needs LOW < HIGH"),
     (["--env", "ant", "--finetune-physics", "newton4"], "go together"),
@@ -59,6 +130,9 @@ def test_every_shipped_policy_is_retrained_from_its_metadata_alone():
     (["--env", "ant", "--train-reset-noise", "-0.1"], "--train-reset-noise must be >= 0"),
     (["--env", "ant", "--train-healthy-reward", "-1"], "--train-healthy-reward must be >= 0"),
     (["--steps", "10"], "give --env or --from-metadata"),
+    (["--env", "reacher"], "--env: no training defaults for 'reacher'; choose one of ant, humanoid, hopper"),
+    (["--env", "hopper", "--physics", "fast"], "--physics: unknown physics 'fast'; choose one of brax"),
+    (["--env", "ant", "--finetune-physics", "fast", "--finetune-steps", "10"], "--finetune-physics: unknown physics"),
     (["--env", "ant", "--critic-warmup-steps", "1000"], "needs --init-from"),
     (["--env", "ant", "--init-from", "ant", "--critic-warmup-steps", "0"], "must be >= 1"),
     (["--env", "ant", "--init-from", "ant", "--critic-warmup-learning-rate", "1e-3"], "goes with --critic-warmup-steps"),
@@ -140,6 +214,29 @@ def test_tiny_training_with_relative_paths_saves_a_loadable_policy_and_its_candi
   assert read_evaluations(tmp_path / "candidates" / "evaluations.jsonl", "ant", 0) == metadata["evaluations"]
   load_policy(tmp_path / "victim", make_env("ant"))
   assert not (tmp_path / "victim.partial").exists()
+
+
+@pytest.mark.slow
+def test_tiny_hopper_training_records_its_native_physics_and_its_bar(tmp_path):
+  """A Brax robot end to end: trained and scored in its native solve, quality.json holds the bar's verdict."""
+  from mjx_attack.envs import make_env
+  from mjx_attack.policies import load_policy, policy_physics
+
+  recipe = dataclasses.replace(train.default_recipe("hopper"), ppo=TINY_PPO)
+  (tmp_path / "metadata.json").write_text(json.dumps(recipe.to_json()))
+  assert train.main(["--from-metadata", str(tmp_path / "metadata.json"), "--out", str(tmp_path / "victim"),
+                     "--rollouts-per-batch", "4", "--fresh-batches", "1", "--horizon", "20"]) == 0
+  metadata = json.loads((tmp_path / "victim" / "metadata.json").read_text())
+  quality = json.loads((tmp_path / "victim" / "quality.json").read_text())
+  assert (metadata["physics"], metadata["policy_physics"], metadata["train_reward_overrides"]) == ("native", "native", {})
+  assert policy_physics(tmp_path / "victim") == "native" and quality["physics"] == "native"
+  bar = quality["bar"]
+  assert (bar["reach_horizon"], bar["speed"], bar["mean_return"]) == (0.95, 1.38, 2382.86)
+  fresh = quality["training_physics"]
+  # 20-step episodes of an untrained hopper score far below the bar's return: the verdict says so
+  assert bar["checks"]["mean_return"] == {"measured": fresh["mean_return"], "needed": 2382.86, "met": False}
+  assert not bar["passed"]
+  load_policy(tmp_path / "victim", make_env("hopper", physics="native"))
 
 
 def test_a_stopped_run_is_finished_from_its_candidates_and_log(tmp_path):

@@ -90,8 +90,8 @@ def make_plan(scale: str, env_name: str, epsilon: float, *, start: str = "shippe
   """
   if scale not in SCALES:
     raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(SCALES)}")
-  if env_name not in PPO_CONFIGS:
-    raise ValueError(f"unknown env {env_name!r}; choose one of {', '.join(PPO_CONFIGS)}")
+  if env_name not in GPU_STEPS:  # the paper robots: hardening is checked in MuJoCo C, which only they have
+    raise ValueError(f"unknown env {env_name!r}; choose one of {', '.join(GPU_STEPS)}")
   if scale == "paper":
     from_shipped, from_scratch, per_round = GPU_STEPS[env_name]
     base = PPO_CONFIGS[env_name]

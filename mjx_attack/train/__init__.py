@@ -18,10 +18,11 @@ and ``quality.json`` (the selection table and the fresh score).
 
 from mjx_attack.train.cli import build_parser, main, recipe_from_args
 from mjx_attack.train.ppo import Defense, frozen_policy_networks, train
-from mjx_attack.train.recipe import (PPO_CONFIGS, SPEED_FLOORS, TRAIN_REWARD_OVERRIDES, TRAINING_IMPL, FineTune,
-                                     PPOConfig, Recipe, default_recipe)
+from mjx_attack.train.recipe import (PPO_CONFIGS, ROBOT_DEFAULTS, SPEED_FLOORS, TRAIN_REWARD_OVERRIDES,
+                                     TRAINABLE_ENV_NAMES, TRAINING_IMPL, FineTune, PPOConfig, Recipe, RobotDefaults,
+                                     default_recipe, robot_defaults)
 from mjx_attack.train.selection import ScoringConfig, choose_and_save, choose_from_candidates, steady_rate
 
-__all__ = ["PPO_CONFIGS", "SPEED_FLOORS", "TRAIN_REWARD_OVERRIDES", "TRAINING_IMPL", "Defense", "FineTune", "PPOConfig",
-           "Recipe", "ScoringConfig", "build_parser", "choose_and_save", "choose_from_candidates", "default_recipe",
-           "frozen_policy_networks", "main", "recipe_from_args", "steady_rate", "train"]
+__all__ = ["PPO_CONFIGS", "ROBOT_DEFAULTS", "SPEED_FLOORS", "TRAIN_REWARD_OVERRIDES", "TRAINABLE_ENV_NAMES",
+           "TRAINING_IMPL", "Defense", "FineTune", "PPOConfig", "Recipe", "RobotDefaults", "ScoringConfig", "build_parser", "choose_and_save", "choose_from_candidates", "default_recipe",
+           "frozen_policy_networks", "main", "recipe_from_args", "robot_defaults", "steady_rate", "train"]

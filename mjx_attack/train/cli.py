@@ -8,16 +8,15 @@ import json
 from pathlib import Path
 
 from mjx_attack import cli
-from mjx_attack.envs import ENV_NAMES
-from mjx_attack.physics import DEFAULT_PHYSICS, PHYSICS_NAMES
-from mjx_attack.train.recipe import FineTune, Recipe, default_recipe
+from mjx_attack.envs import ENV_PHYSICS_NAMES, NATIVE_PHYSICS
+from mjx_attack.train.recipe import ROBOT_DEFAULTS, TRAINABLE_ENV_NAMES, FineTune, Recipe, default_recipe
 from mjx_attack.train.selection import ScoringConfig, choose_from_candidates
 
 
 def build_parser() -> argparse.ArgumentParser:
   p = cli.parser("python -m mjx_attack.train", "Trains a victim policy with Brax PPO and chooses its checkpoint "
                  "honestly (see mjx_attack.train)")
-  p.add_argument("--env", choices=ENV_NAMES, help="robot (required unless --from-metadata)")
+  p.add_argument("--env", help=f"robot: {', '.join(TRAINABLE_ENV_NAMES)} (required unless --from-metadata)")
   p.add_argument("--from-metadata", type=Path, help="retrain the recipe of this metadata.json (other flags override)")
   p.add_argument("--seed", type=int, help="PPO's seed: network init and training rollouts (default: the recipe's, 0)")
   p.add_argument("--steps", type=int, help="environment steps (default: the robot's PPO config)")
@@ -27,7 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--episode-length", type=int,
                  help="steps after which a *training* episode is truncated (PPO bootstraps its value); shorter "
                       "episodes put more of the data at the start, where the Ant's falls happen. Scoring keeps --horizon")
-  p.add_argument("--physics", choices=PHYSICS_NAMES, help=f"training physics (default {DEFAULT_PHYSICS})")
+  p.add_argument("--physics",
+                 help=f"training physics: {', '.join(ENV_PHYSICS_NAMES)}; '{NATIVE_PHYSICS}' keeps the Brax env's own solver options (default: the "
+                      f"robot's: {', '.join(f'{name} {robot.physics}' for name, robot in ROBOT_DEFAULTS.items())})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
   p.add_argument("--train-healthy-reward", type=float, metavar="BONUS",
@@ -41,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
                  help="with --init-from: first train only the value function this many steps, the policy frozen")
   p.add_argument("--critic-warmup-learning-rate", type=float,
                  help="Adam's learning rate during the warm-up (default: --learning-rate's)")
-  p.add_argument("--finetune-physics", choices=PHYSICS_NAMES, help="add a second PPO phase in this physics")
+  p.add_argument("--finetune-physics", help="add a second PPO phase in this physics (one of --physics's)")
   p.add_argument("--finetune-steps", type=int, help="environment steps of the second phase")
   p.add_argument("--finetune-evals", type=int, default=FineTune.num_evals, help="candidates of the second phase")
   p.add_argument("--out", type=Path, help="policy folder (default: policies/<env>/seed<seed>)")
@@ -83,8 +84,13 @@ def recipe_from_args(args: argparse.Namespace) -> Recipe:
       raise cli.UsageError(f"--from-metadata: {args.from_metadata} is not a policy metadata.json ({error})")
   elif args.env is None:
     raise cli.UsageError("give --env or --from-metadata")
+  elif args.env not in TRAINABLE_ENV_NAMES:
+    raise cli.UsageError(f"--env: no training defaults for {args.env!r}; choose one of {', '.join(TRAINABLE_ENV_NAMES)}")
   else:
     recipe = default_recipe(args.env)
+  for flag, value in (("--physics", args.physics), ("--finetune-physics", args.finetune_physics)):
+    if value is not None and value not in ENV_PHYSICS_NAMES:
+      raise cli.UsageError(f"{flag}: unknown physics {value!r}; choose one of {', '.join(ENV_PHYSICS_NAMES)}")
   ppo_changes = {}
   for flag, field, valid, rule in _PPO_FLAGS:
     value = getattr(args, flag)

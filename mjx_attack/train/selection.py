@@ -15,7 +15,7 @@ from pathlib import Path
 from mjx_attack import provenance, quality
 from mjx_attack.envs import make_env
 from mjx_attack.train import log as evaluation_log
-from mjx_attack.train.recipe import SPEED_FLOORS, TRAINING_IMPL, Recipe
+from mjx_attack.train.recipe import TRAINING_IMPL, Recipe, robot_defaults
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +44,8 @@ def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable,
 
   if not candidates:
     raise ValueError(f"no candidate checkpoints to choose from for {recipe.env} seed {recipe.seed}")
-  # Score on the paper's reward and Gym's termination, in the policy's training physics.
+  # Score on the env's own reward and termination (no training overrides), in the policy's training physics.
+  bar = robot_defaults(recipe.env).bar
   env = make_env(recipe.env, physics=recipe.policy_physics, impl=TRAINING_IMPL)
   # The network exactly as ppo.train builds it (default factory, normalized observations).
   network = ppo_networks.make_ppo_networks(env.observation_size, env.action_size,
@@ -53,12 +54,14 @@ def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable,
                                num_rollouts=scoring.rollouts_per_batch, horizon=scoring.horizon)
   selection = quality.select_checkpoint(
       scorer, [params for _, params in candidates], quality.stream_key(recipe.seed, quality.SELECTION_STREAM),
-      speed_floor=SPEED_FLOORS[recipe.env], repeats=scoring.selection_batches)
+      speed_floor=bar.speed, repeats=scoring.selection_batches)
   step, params = candidates[selection.index]
   fresh = quality.score_policy(scorer, params, quality.stream_key(recipe.seed, quality.FRESH_STREAM),
                                repeats=scoring.fresh_batches)
+  verdict = bar.check(fresh)
   log(f"[{recipe.env} seed {recipe.seed}] chose step {step:,}: fresh reach-T "
-      f"{fresh['fraction_reaching_horizon']:.3f}, {fresh['mean_forward_speed_m_per_s']:.2f} m/s")
+      f"{fresh['fraction_reaching_horizon']:.3f}, {fresh['mean_forward_speed_m_per_s']:.2f} m/s, return "
+      f"{fresh['mean_return']:.1f}: bar {'met' if verdict['passed'] else 'missed'}")
 
   staging = out.with_name(out.name + ".partial")
   shutil.rmtree(staging, ignore_errors=True)
@@ -79,13 +82,14 @@ def choose_and_save(recipe: Recipe, out: Path, candidates: list, save: Callable,
       "impl": TRAINING_IMPL,  # the MJX implementation it was scored in (PPO's)
       "selection": {
           "rule": "highest reach-T fraction among checkpoints with mean forward speed >= "
-                  f"{SPEED_FLOORS[recipe.env]} m/s (mean return breaks ties)",
+                  f"{bar.speed} m/s (mean return breaks ties)",
           "key_stream": quality.SELECTION_STREAM,
           "steps": [s for s, _ in candidates],
           "scores": selection.scores,
           "chosen_step": step,
       },
       "training_physics": {**fresh, "key_stream": quality.FRESH_STREAM},
+      "bar": {**bar.to_json(), **verdict},  # the robot's quality bar against the fresh score
       **provenance.provenance(),
   }
   provenance.write_json(staging / "quality.json", quality_json)
