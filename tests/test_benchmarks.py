@@ -79,8 +79,9 @@ def test_a_victim_is_benchmarked_in_its_training_physics_unless_told_otherwise()
   assert victim_physics("ant") == policy_physics("ant") == "newton4"
   assert victim_physics("humanoid") == policy_physics("humanoid") == "brax"
   assert victim_physics("ant", "converged") == "converged"
-  assert victim_physics("hopper") == "brax"  # no shipped policy: the default setting
-  env, _, description = victim("hopper", "newton4")
+  assert victim_physics("hopper") == policy_physics("hopper") == "native"  # a Brax robot's victim: its MJCF's solve
+  assert victim_physics("humanoidstandup") == "brax"  # no shipped policy: the default setting
+  env, _, description = victim("humanoidstandup", "newton4")
   assert env.physics.to_json() == get_physics("newton4").to_json() and description.startswith("untrained")
 
 

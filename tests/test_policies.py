@@ -20,7 +20,7 @@ from mjx_attack.train import ROBOT_DEFAULTS, SPEED_FLOORS
 # in MuJoCo C with a converged solve.
 CONVERGED_TARGET = 0.90
 FRESH_ROLLOUTS = 1000
-SHIPPED_BRAX_ROBOTS: tuple[str, ...] = ()  # Brax's robots with a shipped victim
+SHIPPED_BRAX_ROBOTS: tuple[str, ...] = ("hopper",)  # Brax's robots with a shipped victim
 
 
 @pytest.mark.committed_data
@@ -60,7 +60,10 @@ def _quality(name: str) -> dict:
 
 # Known misses, each with its measured numbers; strict: the test fails once the policy is replaced and passes.
 # (The first shipped Ant was one until it was replaced: policies/candidates/ant-seed0-v1-brax.)
-KNOWN_MISSES: dict[str, str] = {}
+KNOWN_MISSES: dict[str, str] = {
+    "hopper/seed0": "reaches T in 95.9 % of 1000 fresh episodes (bar 95 %) but returns 1995.8 at 1.02 m/s, below "
+                    "CleanRL's 2382.86 at 1.38 m/s: 4M steps of the CPU recipe",
+}
 
 
 @pytest.mark.committed_data

@@ -481,7 +481,7 @@ CLI_CASES = [
     pytest.param(lambda out: ["--policy", str(_with_metadata(out.parent, {"policy_physics": "bogus"})), "--overwrite"],
                  "metadata physics: unknown physics setting 'bogus'", id="policy-metadata-physics-unknown"),
     pytest.param(lambda out: ["--env", "swimmer", "--overwrite"], "unknown env 'swimmer'", id="env-swimmer"),
-    pytest.param(lambda out: ["--env", "hopper", "--overwrite"], "no shipped policy 'hopper'",
+    pytest.param(lambda out: ["--env", "humanoidstandup", "--overwrite"], "no shipped policy 'humanoidstandup'",
                  id="env-without-a-shipped-policy"),
     pytest.param(lambda out: ["--video-seed", "3", "--overwrite"], "--video-seed applies with --video only",
                  id="video-seed-alone"),
