@@ -369,3 +369,26 @@ def test_cli_refuses_a_used_folder_without_resume_and_another_plan_with_it(tmp_p
     assert main(argv) == 2
     error = capsys.readouterr().err.strip()
     assert message in error and "\n" not in error
+
+
+def test_cli_writes_its_plan_then_hands_the_run_to_the_pipeline(tmp_path, capsys, monkeypatch):
+  """The CLI's own path on a fresh folder: the plan file written once, the pipeline's pause reported (exit 3)."""
+  from mjx_attack import cli
+  from mjx_attack.harden import make_plan, pipeline
+  from mjx_attack.harden.__main__ import PLAN_FILE, main
+
+  calls = []
+
+  def paused(plan, out, pacer, log):
+    calls.append((plan, out))
+    return {"status": "paused", "next": "train round 1"}
+
+  monkeypatch.setattr(pipeline, "run_pipeline", paused)
+  out = tmp_path / "run"
+  assert main(["--out", str(out), "--env", "ant", "--epsilon", "0.3", "--preset", "cpu"]) == cli.PAUSED
+  assert json.loads((out / PLAN_FILE).read_text())["plan"] == make_plan("cpu", "ant", 0.3).to_json()
+  assert calls == [(make_plan("cpu", "ant", 0.3), out)]
+  assert "paused before train round 1" in capsys.readouterr().out
+  written = (out / PLAN_FILE).read_text()
+  assert main(["--out", str(out), "--env", "ant", "--epsilon", "0.3", "--preset", "cpu", "--resume"]) == cli.PAUSED
+  assert (out / PLAN_FILE).read_text() == written  # a resumed run keeps the plan file it started with
