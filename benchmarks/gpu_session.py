@@ -153,9 +153,13 @@ BENCH = [
           target="evaluator over raw MJX, one device through the sharded path: ≤ 2 %", check=check_engine),
     Stage("compaction", (_bench("compaction"),), 480, target="the living fraction below which compaction pays",
           check=check_compaction),
-    Stage("victims-in-warp", (_bench("impl_quality", "--episodes", "1000"),), 150,
-          target="every shipped victim reaches T in >= 95 % of 1000 fresh episodes under Warp (its default on a GPU); "
-                 "one that misses is retrained"),
+    *(Stage(f"victims-in-warp-{robot}", (_bench("impl_quality", "--episodes", "1000", "--impls", "warp", "--policies",
+                                                *policies, out=f"{{state}}/bench/victims-{robot}"),), seconds,
+            target="every shipped victim reaches T in >= 95 % of 1000 fresh episodes under Warp (its default on a "
+                   "GPU); one that misses is retrained")
+      for robot, policies, seconds in (("ant", ("ant/seed0", "ant/seed1", "ant/seed2"), 300),
+                                       ("humanoid", ("humanoid/seed0", "humanoid/seed1", "humanoid/seed2"), 360),
+                                       ("hopper", ("hopper/seed0",), 150))),
 ]
 RACE_PARTS = ("race-engine", "race-engine-compacted", "race-evosax", "race-scipy", "race-one-core")
 RACE = [
