@@ -52,7 +52,7 @@ def test_the_queue_runs_every_plan_in_order_and_the_reproduction_claims_first():
   assert plans["queue"] == plans["bench"] + plans["race"] + plans["reproduce"] + plans["harden"]
   assert [s.name for s in plans["bench"]] == ["physics-cost-ant", "physics-cost-humanoid", "generation", "engine",
                                               "compaction", "victims-in-warp-ant", "victims-in-warp-humanoid",
-                                              "victims-in-warp-hopper"]
+                                              "victims-in-warp-brax-robots"]
   # every shipped victim is scored under Warp by one of them
   from mjx_attack.policies import shipped_policy_names
 
