@@ -159,7 +159,7 @@ BENCH = [
                    "GPU); one that misses is retrained")
       for robot, policies, seconds in (("ant", ("ant/seed0", "ant/seed1", "ant/seed2"), 300),
                                        ("humanoid", ("humanoid/seed0", "humanoid/seed1", "humanoid/seed2"), 360),
-                                       ("brax-robots", ("hopper/seed0", "halfcheetah/seed0"), 200))),
+                                       ("brax-robots", ("hopper/seed0", "walker2d/seed0", "halfcheetah/seed0"), 300))),
 ]
 RACE_PARTS = ("race-engine", "race-engine-compacted", "race-evosax", "race-scipy", "race-one-core")
 RACE = [

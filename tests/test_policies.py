@@ -20,7 +20,7 @@ from mjx_attack.train import ROBOT_DEFAULTS, SPEED_FLOORS
 # in MuJoCo C with a converged solve.
 CONVERGED_TARGET = 0.90
 FRESH_ROLLOUTS = 1000
-SHIPPED_BRAX_ROBOTS: tuple[str, ...] = ("hopper", "halfcheetah")  # Brax's robots with a shipped victim
+SHIPPED_BRAX_ROBOTS: tuple[str, ...] = ("hopper", "walker2d", "halfcheetah")  # Brax's robots with a shipped victim
 
 
 @pytest.mark.committed_data
