@@ -13,7 +13,7 @@
 * :mod:`~mjx_attack.train.cli`: the command line.
 
 The folder gets the Brax PPO checkpoint, ``metadata.json`` (the whole recipe, the run's record, provenance)
-and ``quality.json`` (the selection table and the fresh score).
+and ``quality.json`` (the selection table, the fresh score and the robot's bar against it).
 """
 
 from mjx_attack.train.cli import build_parser, main, recipe_from_args
@@ -24,5 +24,6 @@ from mjx_attack.train.recipe import (PPO_CONFIGS, ROBOT_DEFAULTS, SPEED_FLOORS, 
 from mjx_attack.train.selection import ScoringConfig, choose_and_save, choose_from_candidates, steady_rate
 
 __all__ = ["PPO_CONFIGS", "ROBOT_DEFAULTS", "SPEED_FLOORS", "TRAIN_REWARD_OVERRIDES", "TRAINABLE_ENV_NAMES",
-           "TRAINING_IMPL", "Defense", "FineTune", "PPOConfig", "Recipe", "RobotDefaults", "ScoringConfig", "build_parser", "choose_and_save", "choose_from_candidates", "default_recipe",
-           "frozen_policy_networks", "main", "recipe_from_args", "robot_defaults", "steady_rate", "train"]
+           "TRAINING_IMPL", "Defense", "FineTune", "PPOConfig", "Recipe", "RobotDefaults", "ScoringConfig",
+           "build_parser", "choose_and_save", "choose_from_candidates", "default_recipe", "frozen_policy_networks",
+           "main", "recipe_from_args", "robot_defaults", "steady_rate", "train"]

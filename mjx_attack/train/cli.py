@@ -27,8 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="steps after which a *training* episode is truncated (PPO bootstraps its value); shorter "
                       "episodes put more of the data at the start, where the Ant's falls happen. Scoring keeps --horizon")
   p.add_argument("--physics",
-                 help=f"training physics: {', '.join(ENV_PHYSICS_NAMES)}; '{NATIVE_PHYSICS}' keeps the Brax env's own solver options (default: the "
-                      f"robot's: {', '.join(f'{name} {robot.physics}' for name, robot in ROBOT_DEFAULTS.items())})")
+                 help=f"training physics: {', '.join(ENV_PHYSICS_NAMES)}; '{NATIVE_PHYSICS}' keeps the Brax env's own "
+                      "solver options (default: the robot's: "
+                      f"{', '.join(f'{name} {robot.physics}' for name, robot in ROBOT_DEFAULTS.items())})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
   p.add_argument("--train-healthy-reward", type=float, metavar="BONUS",

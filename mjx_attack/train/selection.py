@@ -2,7 +2,7 @@
 
 The checkpoint with the highest reach-T fraction among those fast enough is chosen, and only the pick is
 re-scored on fresh rollouts. The folder gets the Brax PPO checkpoint, ``metadata.json`` (the recipe, the
-run's record, provenance) and ``quality.json`` (the selection table and the fresh score).
+run's record, provenance) and ``quality.json`` (the selection table, the fresh score and the robot's bar against it).
 """
 
 from __future__ import annotations
