@@ -5,6 +5,7 @@ from an inline MJCF, both with closed-form returns to check the evaluator agains
 """
 
 import math
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -82,6 +83,48 @@ def test_hopper_keeps_brax_reward_and_adds_its_terms():
   terms = float(a.metrics["reward_forward"] + a.metrics["reward_ctrl"] + a.metrics["reward_survive"])
   np.testing.assert_allclose(terms, float(a.reward), rtol=1e-6)
   np.testing.assert_allclose(float(a.metrics["reward_ctrl_applied"]), -1e-3 * (0.81 + 1.0 + 0.09), rtol=1e-6)
+
+
+def _numbers(model: mujoco.MjModel) -> dict:
+  """Every numeric array of a MuJoCo model, its options and statistics included."""
+  found = {}
+  for owner, prefix in ((model, ""), (model.opt, "opt."), (model.stat, "stat.")):
+    for name in dir(owner):
+      value = getattr(owner, name) if not name.startswith("_") else None
+      if isinstance(value, (np.ndarray, float, int)) and not isinstance(value, bool):
+        found[prefix + name] = np.asarray(value)
+  return found
+
+
+def test_halfcheetah_is_the_model_its_deprecated_compiler_attribute_builds(tmp_path, monkeypatch):
+  """half_cheetah.xml's ``settotalmass`` applied after compiling gives the model MuJoCo's compiler gives,
+  every array and statistic, and building the robot prints no warning and writes no MUJOCO_LOG.TXT."""
+  import brax
+  from brax.envs import half_cheetah as brax_half_cheetah
+
+  from mjx_attack.envs.brax_robots import load_total_mass_scaled
+
+  path = pathlib.Path(brax.__file__).parent / "envs/assets/half_cheetah.xml"
+  assert 'settotalmass="14"' in path.read_text()
+  monkeypatch.chdir(tmp_path)  # where MuJoCo's log file would appear
+  warnings = []
+  previous = mujoco.get_mju_user_warning()
+  mujoco.set_mju_user_warning(warnings.append)
+  try:
+    reference = mjcf.load_mjmodel(path)  # Brax's own load, through the compiler attribute
+    assert len(warnings) == 1 and "settotalmass" in warnings[0]
+    scaled = load_total_mass_scaled(path)
+    env = make_env("halfcheetah", physics="native")
+  finally:
+    mujoco.set_mju_user_warning(previous)
+  assert len(warnings) == 1 and not (tmp_path / "MUJOCO_LOG.TXT").exists()
+  expected, got = _numbers(reference), _numbers(scaled)
+  assert expected.keys() == got.keys() and {"body_mass", "stat.meaninertia", "stat.meanmass"} <= set(got)
+  for name, value in expected.items():
+    np.testing.assert_allclose(got[name], value, rtol=1e-12, atol=1e-12, err_msg=name)
+  assert np.sum(scaled.body_mass) == pytest.approx(14.0)
+  assert env.sys.mj_model.body_mass.tolist() == scaled.body_mass.tolist()
+  assert brax_half_cheetah.mjcf is mjcf  # Brax's module is left as it was
 
 
 @pytest.mark.slow

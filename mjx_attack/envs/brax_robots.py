@@ -34,10 +34,16 @@ is 'fast' (Brax's physics-free test env).
 
 from __future__ import annotations
 
+import contextlib
 import inspect
+import pathlib
+import types
+from xml.etree import ElementTree
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from brax.envs import half_cheetah as brax_half_cheetah
 from brax.envs import hopper as brax_hopper
 from brax.envs import humanoidstandup as brax_humanoidstandup
@@ -47,6 +53,7 @@ from brax.envs import pusher as brax_pusher
 from brax.envs import reacher as brax_reacher
 from brax.envs import walker2d as brax_walker2d
 from brax.envs.base import State
+from brax.io import mjcf
 
 from mjx_attack.envs import base
 from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting
@@ -101,11 +108,52 @@ class Walker2d(BraxRobot, brax_walker2d.Walker2d):
   CTRL_APPLIED = True
 
 
+def load_total_mass_scaled(path) -> mujoco.MjModel:
+  """The MuJoCo model of an MJCF file whose ``<compiler settotalmass=...>`` is applied after compiling.
+
+  MuJoCo deprecates that attribute: compiling Brax's half_cheetah.xml with it prints a warning on
+  every load and appends it to MUJOCO_LOG.TXT in the working directory. The attribute is dropped and
+  its scaling done the way MuJoCo's warning names (``mj_setTotalmass``, then ``mj_setConst``), and the
+  two statistics the compiler takes after scaling, which ``mj_setConst`` leaves, are set as it sets
+  them (the mean body mass, and the mean diagonal of the mass matrix at ``qpos0``: the solver's
+  tolerance scale). The model is the one the attribute compiles (``tests/test_robots.py``).
+  """
+  root = ElementTree.fromstring(pathlib.Path(path).read_text())
+  compiler = root.find("compiler")
+  total = compiler.attrib.pop("settotalmass", None) if compiler is not None else None
+  model = mujoco.MjModel.from_xml_string(ElementTree.tostring(root, encoding="unicode"))
+  if total is not None:
+    mujoco.mj_setTotalmass(model, float(total))
+    data = mujoco.MjData(model)
+    mujoco.mj_setConst(model, data)
+    mujoco.mj_forward(model, data)  # at qpos0
+    mass_matrix = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    model.stat.meaninertia = np.trace(mass_matrix) / model.nv
+    model.stat.meanmass = np.sum(model.body_mass[1:]) / (model.nbody - 1)
+  return model
+
+
+@contextlib.contextmanager
+def _loading_total_mass_scaled(brax_module):
+  """While a Brax env's constructor runs, its ``mjcf.load(path)`` goes through :func:`load_total_mass_scaled`."""
+  original = brax_module.mjcf
+  brax_module.mjcf = types.SimpleNamespace(load=lambda path: mjcf.load_model(load_total_mass_scaled(path)))
+  try:
+    yield
+  finally:
+    brax_module.mjcf = original
+
+
 class Halfcheetah(BraxRobot, brax_half_cheetah.Halfcheetah):
   """Brax's planar HalfCheetah on MJX (6 actuators; it never terminates)."""
 
   TERM_SOURCES = {"reward_forward": "reward_run"}
   CTRL_APPLIED = True
+
+  def __init__(self, *args, **kwargs):
+    with _loading_total_mass_scaled(brax_half_cheetah):  # its MJCF sets the total mass in a deprecated way
+      super().__init__(*args, **kwargs)
 
 
 class HumanoidStandup(BraxRobot, brax_humanoidstandup.HumanoidStandup):
