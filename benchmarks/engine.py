@@ -2,10 +2,14 @@
 
     python -m benchmarks.engine [--quick]
 
-Both sides step the same flat batch of P×M rollouts for T steps in one jitted
-``lax.scan`` from ``vmap(env.reset)``: the raw side feeds zero actions to
-``env.step`` and keeps nothing; the evaluator runs the policy, the perturbation,
-termination masks and divergence checks. Compile time is reported apart.
+Both sides step the same P×M episodes for T steps in one jitted ``lax.scan``:
+the same initial states (the evaluator's common random numbers), the same policy
+and the same perturbed actions, so the physics does the same work on both. The raw
+side is ``vmap(env.step)`` and an unmasked reward sum; the evaluator adds what it
+is: termination and divergence masks, the per-episode results, and the sharded
+path. Zero actions are no floor: under MuJoCo Warp a world's solve ends at its own
+tolerance, and a zero-torque robot lies on the ground with other contacts. Compile
+time is reported apart.
 """
 
 from __future__ import annotations
@@ -17,24 +21,36 @@ from benchmarks import common
 from benchmarks.victims import victim
 from mjx_attack.envs.pipeline import for_batch
 from mjx_attack.evaluate import make_fitness
+from mjx_attack.perturb import perturb_action
 
 PAPER_SIZES = {"ant": (120, 100, 1000), "humanoid": (255, 100, 1000)}  # P, M, T: P×M = 12,000 / 25,500
 QUICK_SIZES = {"ant": (4, 4, 20), "humanoid": (2, 4, 10)}
 
 
-def raw_stepping(env, batch: int, horizon: int):
-  """Zero-action stepping of ``batch`` envs for ``horizon`` steps: the physics floor."""
-  env = for_batch(env, batch)  # MuJoCo Warp: contact buffers for the whole batch
+def raw_stepping(env, policy, num_rollouts: int, horizon: int):
+  """``run(key, deltas) -> [P×M] unmasked reward sums``: the evaluator's episodes, stepped with nothing else.
 
-  def run(key):
-    states = jax.vmap(env.reset)(jax.random.split(key, batch))
-    zeros = jnp.zeros((batch, env.action_size))
+  The same initial states (``split(key, M)`` for every candidate) and the same perturbed actions as
+  :func:`mjx_attack.evaluate.evaluate_perturbations`; a fallen robot keeps stepping on both sides.
+  """
 
-    def step(states, _):
-      return jax.vmap(env.step)(states, zeros), None
+  def run(key, deltas):
+    batch = deltas.shape[0] * num_rollouts
+    sized = for_batch(env, batch)  # MuJoCo Warp: contact buffers for the whole batch
+    reset_keys = jax.random.split(key, num_rollouts)[jnp.arange(batch) % num_rollouts]
+    flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)
 
-    states, _ = jax.lax.scan(step, states, None, length=horizon)
-    return jnp.sum(states.reward)
+    def step_one(state, delta):
+      return sized.step(state, perturb_action(policy(state.obs), delta))
+
+    def step(carry, _):
+      states, total = carry
+      states = jax.vmap(step_one)(states, flat_deltas)
+      return (states, total + states.reward), None
+
+    states = jax.vmap(sized.reset)(reset_keys)
+    (_, total), _ = jax.lax.scan(step, (states, jnp.zeros(batch)), None, length=horizon)
+    return total
 
   return run
 
@@ -46,7 +62,7 @@ def bench_robot(env_name: str, sizes: tuple[int, int, int], repeats: int, physic
   deltas = jax.random.uniform(jax.random.PRNGKey(1), (candidates, env.action_size), minval=-0.1, maxval=0.1)
   evaluator = make_fitness(env, policy, num_rollouts=rollouts, horizon=horizon)
   evaluated = common.time_compiled(lambda k, d: evaluator(k, d).mean_return, key, deltas, repeats=repeats)
-  raw = common.time_compiled(raw_stepping(env, candidates * rollouts, horizon), key, repeats=repeats)
+  raw = common.time_compiled(raw_stepping(env, policy, rollouts, horizon), key, deltas, repeats=repeats)
   steps = candidates * rollouts * horizon
   return {
       "env": env_name, "policy": description, "physics": env.physics.to_json(),

@@ -3,6 +3,7 @@
     python -m benchmarks.gpu_session --plan queue --state DIR --out $OUT [--resume-from ARCHIVES]
     python -m benchmarks.gpu_session --plan queue --status [--state DIR | --resume-from ARCHIVES]
     python -m benchmarks.gpu_session --print-recipe
+    python -m benchmarks.gpu_session --redo STAGE [STAGE ...] --resume-from ARCHIVES --out ARCHIVES
 
 A plan is a list of stages; a stage is one or more commands run one after
 another. Each call runs the first unfinished stages that fit its budget
@@ -26,7 +27,9 @@ paper's claims, budgeted in :mod:`mjx_attack.reproduce.scale`), ``harden``
 ``--status`` prints what is done, what is next, the GPU time each stage is
 expected to take (from the committed rates, or from this queue's own
 measurements once they exist), the targets and each result against them
-(:mod:`benchmarks.gpu_status`).
+(:mod:`benchmarks.gpu_status`). ``--redo`` marks stages whose benchmark changed
+to run again (their earlier runs stay in the record), in a state's archives,
+without running anything.
 
 Device-call recipe (``make gpu-call-command`` prints it with HEAD filled in):
 
@@ -299,6 +302,20 @@ def run_plan(stages: list[Stage], state: Path, *, budget_s: float, deadline_s: f
   return failed
 
 
+def redo(state: Path, names: list[str], stages: list[Stage]) -> None:
+  """Marks the stages ``names`` of ``state`` to run again: status 'to run', failures 0; their earlier runs and
+  GPU seconds stay in the record. Raises ValueError for a name that is not one of ``stages``."""
+  known = [stage.name for stage in stages]
+  unknown = [name for name in names if name not in known]
+  if unknown:
+    raise ValueError(f"no stage {', '.join(map(repr, unknown))} in this plan (its stages: {', '.join(known)})")
+  record = read_json(state / RECORD) or {}
+  for name in names:
+    entry = record.setdefault(name, {"status": "to run", "failures": 0, "gpu_s": 0.0, "runs": []})
+    entry.update(status="to run", failures=0)
+  _write_json(state / RECORD, record)
+
+
 def _write_json(path: Path, payload: dict) -> None:
   temp = path.with_name(f".{path.name}.tmp")
   temp.write_text(json.dumps(payload, indent=2))
@@ -399,6 +416,9 @@ def main(argv: list[str] | None = None) -> int:
   p.add_argument("--max-state-mb", type=float, default=16, help="MiB of state carried into the next call")
   p.add_argument("--status", action="store_true", help="print what is done and next, estimates and targets")
   p.add_argument("--print-recipe", action="store_true", help="print the device-call recipe for this HEAD")
+  p.add_argument("--redo", nargs="+", metavar="STAGE",
+                 help="mark these stages (their benchmark changed) to run again in --resume-from's state, "
+                      "written to --out; runs nothing")
   args = p.parse_args(argv)
   if args.print_recipe:
     print(recipe(_head()))
@@ -413,8 +433,21 @@ def main(argv: list[str] | None = None) -> int:
       print("\n".join(status_lines(args.plan, PLANS[args.plan], found, args.budget_s, args.max_attempts,
                                    source=str(args.resume_from) if args.resume_from is not None else None)))
     return 0
+  if args.redo:
+    if args.resume_from is None or args.out is None:
+      p.error("--redo needs --resume-from (the state's archives) and --out (where the new ones go)")
+    with tempfile.TemporaryDirectory() as temp:
+      unpack_state(args.resume_from, Path(temp))
+      try:
+        redo(Path(temp), args.redo, PLANS[args.plan])
+      except ValueError as error:
+        p.error(str(error))
+      pack_state(Path(temp), args.out, max_archives=args.max_archives,
+                 max_archive_bytes=int(args.max_archive_mb * MIB), max_total_bytes=int(args.max_state_mb * MIB))
+    print(f"[queue] to run again: {', '.join(args.redo)}; state -> {args.out}")
+    return 0
   if args.state is None or args.out is None:
-    p.error("a call needs --state and --out (or pass --status / --print-recipe)")
+    p.error("a call needs --state and --out (or pass --status / --print-recipe / --redo)")
   if not 0 < args.budget_s <= args.deadline_s:
     p.error(f"need 0 < --budget-s <= --deadline-s, got {args.budget_s} and {args.deadline_s}")
   if args.resume_from is not None:

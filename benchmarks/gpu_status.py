@@ -288,8 +288,10 @@ def status_lines(plan: str, stages: list, state: Path | None, budget_s: float = 
         next_stage, status = stage.name, f"next ({status})" if status != "to run" else "next"
     spent = f", {_minutes(entry['gpu_s'])} min spent" if entry["gpu_s"] else ""
     shown = "" if status == "done" or given_up else _minutes(expected)
-    rows.append(f"{number:>3}  {stage.name:<26} {status + spent:<34} {shown:>7}")
-    result = stage.check(state) if stage.check is not None and state is not None else None
+    rows.append(f"{number:>3}  {stage.name:<28} {status + spent:<34} {shown:>7}")
+    # A stage marked to run again (--redo) has a result of its earlier benchmark: not shown.
+    measured = state is not None and entry["status"] != "to run"
+    result = stage.check(state) if stage.check is not None and measured else None
     if result is not None:
       rows.append(f"{'':>5}result: {result}")
   rates = reproduction_estimates(state)
@@ -298,7 +300,7 @@ def status_lines(plan: str, stages: list, state: Path | None, budget_s: float = 
            "Rates (best measured, the victims' physics): " + "; ".join(
                f"{env} {physics} {rate.env_steps_per_s / 1e6:.2f}M env-steps/s ({rate.impl}; {rate.source})"
                for env, (physics, rate, _) in rates.items()), "",
-           f"{'#':>3}  {'stage':<26} {'status':<34} {'GPU min':>7}", *rows, "",
+           f"{'#':>3}  {'stage':<28} {'status':<34} {'GPU min':>7}", *rows, "",
            f"Left: {_minutes(left)} GPU-min, at least {math.ceil(left / budget_s)} calls of {budget_s:.0f} s of work "
            "each.",
            "", "Targets:"]

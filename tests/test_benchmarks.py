@@ -12,6 +12,7 @@ import json
 import pytest
 
 from benchmarks.victims import victim, victim_physics
+from mjx_attack.evaluate import make_fitness
 from mjx_attack.physics import get_physics
 from mjx_attack.policies import policy_physics
 
@@ -58,6 +59,25 @@ def test_engine_quick(tmp_path):
     for name in ("raw", "evaluator"):
       assert r[name]["compile_s"] > 0 and len(r[name]["seconds"]) == result["repeats"]
     assert r["evaluator_over_raw_time"] == pytest.approx(r["evaluator"]["median_s"] / r["raw"]["median_s"])
+
+
+@pytest.mark.slow
+def test_engine_raw_side_steps_the_evaluators_own_episodes():
+  """The raw side replays the evaluator's episodes (same starts, same perturbed actions): where no robot fell,
+  its unmasked reward sums are the evaluator's returns, so both sides pay for the same physics."""
+  import jax
+  import numpy as np
+  from benchmarks import engine
+
+  env, policy, _ = victim("hopper")
+  key, horizon = jax.random.PRNGKey(3), 12
+  deltas = jax.numpy.array([[0.0] * env.action_size, [0.2] * env.action_size])
+  evaluation = make_fitness(env, policy, num_rollouts=3, horizon=horizon)(key, deltas)
+  raw = np.asarray(jax.jit(engine.raw_stepping(env, policy, 3, horizon))(key, deltas)).reshape(2, 3)
+  stood = np.asarray(evaluation.lengths) == horizon
+  assert stood.sum() >= 3  # the comparison covers episodes of both candidates
+  np.testing.assert_allclose(raw[stood], np.asarray(evaluation.returns)[stood], rtol=1e-5)
+  assert not np.allclose(raw[0], raw[1])  # the perturbation reaches the raw side
 
 
 @pytest.mark.slow

@@ -178,6 +178,28 @@ def test_a_failing_stage_is_tried_again_then_left_while_later_stages_run(tmp_pat
   assert len(record["fails"]["runs"]) == 2 and len(record["works"]["runs"]) == 1
 
 
+def test_redo_runs_a_changed_stage_again_and_keeps_its_history(tmp_path, monkeypatch, capsys):
+  once = gpu_session.Stage("once", ((sys.executable, "-c", "print('ran')"),), estimate_s=0.1)
+  monkeypatch.setitem(gpu_session.PLANS, "fake", [once])
+  _call(tmp_path, 0, "fake", budget=5, deadline=5)
+  redone = tmp_path / "redone"
+  assert gpu_session.main(["--plan", "fake", "--redo", "once", "--resume-from", str(tmp_path / "out0"),
+                           "--out", str(redone)]) == 0
+  gpu_session.unpack_state(redone, tmp_path / "look")
+  entry = json.loads((tmp_path / "look" / "done.json").read_text())["once"]
+  assert entry["status"] == "to run" and len(entry["runs"]) == 1 and entry["gpu_s"] > 0
+  (tmp_path / "out1").mkdir()
+  (redone / "state.tgz").rename(tmp_path / "out1" / "state.tgz")
+  code, state = _call(tmp_path, 2, "fake", budget=5, deadline=5)
+  entry = json.loads((state / "done.json").read_text())["once"]
+  assert code == 0 and entry["status"] == "done" and len(entry["runs"]) == 2
+  with pytest.raises(SystemExit) as refused:  # a name the plan lacks: argparse's one line, exit 2, nothing written
+    gpu_session.main(["--plan", "fake", "--redo", "twice", "--resume-from", str(tmp_path / "out0"),
+                      "--out", str(tmp_path / "nothing")])
+  assert refused.value.code == 2 and "no stage 'twice'" in capsys.readouterr().err
+  assert not (tmp_path / "nothing").exists()
+
+
 def test_the_state_round_trips_under_the_archive_limits(tmp_path):
   rng = random.Random(0)
   state = tmp_path / "state"
