@@ -17,7 +17,9 @@ def test_cli_flags_become_the_recorded_recipe():
   recipe = _recipe("--env", "ant", "--init-from", "ant", "--physics", "newton4", "--train-healthy-z", "0.2", "0.9",
                    "--train-reset-noise", "0.2", "--train-healthy-reward", "4", "--steps", "3300000",
                    "--num-evals", "6", "--discounting", "0.99", "--learning-rate", "1e-4",
-                   "--episode-length", "100", "--critic-warmup-steps", "1000000", "--critic-warmup-learning-rate", "1e-3")
+                   "--episode-length", "100", "--critic-warmup-steps", "1000000", "--critic-warmup-learning-rate", "1e-3",
+                   "--clipping-epsilon", "0.2", "--max-grad-norm", "0.5")
+  assert (recipe.ppo.clipping_epsilon, recipe.ppo.max_grad_norm) == (0.2, 0.5)
   assert (recipe.critic_warmup_steps, recipe.critic_warmup_learning_rate) == (1_000_000, 1e-3)
   assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
   assert (recipe.ppo.num_timesteps, recipe.ppo.num_evals, recipe.ppo.discounting) == (3_300_000, 6, 0.99)
@@ -127,6 +129,8 @@ def test_a_robot_without_training_defaults_is_refused():
     (["--env", "ant", "--discounting", "1.5"], "--discounting must be in (0, 1]"),
     (["--env", "ant", "--learning-rate", "0"], "--learning-rate must be > 0"),
     (["--env", "ant", "--episode-length", "0"], "--episode-length must be >= 1"),
+    (["--env", "ant", "--clipping-epsilon", "1"], "--clipping-epsilon must be in (0, 1)"),
+    (["--env", "ant", "--max-grad-norm", "0"], "--max-grad-norm must be > 0"),
     (["--env", "ant", "--train-reset-noise", "-0.1"], "--train-reset-noise must be >= 0"),
     (["--env", "ant", "--train-healthy-reward", "-1"], "--train-healthy-reward must be >= 0"),
     (["--steps", "10"], "give --env or --from-metadata"),

@@ -23,6 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--num-evals", type=int, help="evaluations (candidate checkpoints) during training")
   p.add_argument("--discounting", type=float, help="PPO's γ")
   p.add_argument("--learning-rate", type=float, help="PPO's Adam learning rate (e.g. lower for a fine-tune)")
+  p.add_argument("--clipping-epsilon", type=float, help="PPO's policy-ratio clip (Brax's default 0.3)")
+  p.add_argument("--max-grad-norm", type=float, help="clip each update's gradient to this global norm (default: none)")
   p.add_argument("--episode-length", type=int,
                  help="steps after which a *training* episode is truncated (PPO bootstraps its value); shorter "
                       "episodes put more of the data at the start, where the Ant's falls happen. Scoring keeps --horizon")
@@ -70,6 +72,8 @@ _PPO_FLAGS = (
     ("num_evals", "num_evals", lambda v: v >= 2, ">= 2 (candidate checkpoints)"),
     ("discounting", "discounting", lambda v: 0 < v <= 1, "in (0, 1]"),
     ("learning_rate", "learning_rate", lambda v: v > 0, "> 0"),
+    ("clipping_epsilon", "clipping_epsilon", lambda v: 0 < v < 1, "in (0, 1)"),
+    ("max_grad_norm", "max_grad_norm", lambda v: v > 0, "> 0"),
     ("episode_length", "episode_length", lambda v: v >= 1, ">= 1"),
 )
 

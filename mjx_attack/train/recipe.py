@@ -31,6 +31,8 @@ class PPOConfig:
   episode_length: int = 1000
   num_evals: int = 10
   normalize_observations: bool = True
+  clipping_epsilon: float = 0.3  # Brax's
+  max_grad_norm: float | None = None  # Brax's: no clipping
 
 
 # Training uses the paper's reward without the contact term: it costs one extra
