@@ -275,7 +275,7 @@ def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
 def test_the_recipe_names_this_commit_and_the_wheels_install_line():
   text = gpu_session.recipe("0123abc")
   assert "MJX_ATTACK_COMMIT=0123abc" in text and "--plan queue --state /tmp/state --out $OUT" in text
-  assert "git archive HEAD | tar x -C .gpu_src" in text and '".devwarpN", ".whl", ".gpu_src", ".gpu_state"' in text
+  assert "git status --short" in text and '".devwarpN", ".whl", ".gpu_state"' in text and ".gpu_src" not in text
   wheels = Path(__file__).resolve().parents[2] / "shared" / "tools" / "device-wheels.sh"
   if wheels.is_file():
     install = next(line for line in wheels.read_text().splitlines() if line.startswith("python3 -m pip install"))
