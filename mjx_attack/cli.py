@@ -170,10 +170,12 @@ def enable_cache(cache_dir: str | None) -> Path | None:
 
 
 class StopFlag:
-  """Set by SIGINT/SIGTERM once :meth:`install` ran; a job stops at its next chunk boundary."""
+  """Set by SIGINT/SIGTERM inside its ``with`` block; a job stops at its next chunk boundary. Leaving the block
+  gives the caller's handlers back (a library call of ``main()`` leaves no handler of its own behind)."""
 
   def __init__(self):
     self.stopped = False
+    self._saved = {}
 
   def __call__(self, signum, frame):
     del frame
@@ -182,10 +184,15 @@ class StopFlag:
     self.stopped = True
     print(f"\n{signal.Signals(signum).name}: finishing this chunk, then checkpointing…", file=sys.stderr, flush=True)
 
-  def install(self) -> "StopFlag":
-    signal.signal(signal.SIGINT, self)
-    signal.signal(signal.SIGTERM, self)
+  def __enter__(self) -> "StopFlag":
+    self._saved = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
+    for signum in self._saved:
+      signal.signal(signum, self)
     return self
+
+  def __exit__(self, *exc_info) -> None:
+    for signum, handler in self._saved.items():
+      signal.signal(signum, handler)
 
 
 def report_error(error: Exception) -> int:

@@ -234,9 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     victim = job.load_victim(spec.victim)  # a policy that does not fit the robot is refused before --out exists
     cli.create_folder(out, clear=OWNED if args.overwrite else ())
     main_process = is_main_process()
-    stop = cli.StopFlag().install()
-    result = job.run_attack(spec, out, resume=args.resume, should_stop=lambda: stop.stopped, victim=victim,
-                            on_progress=_progress_bar(spec) if main_process else None)
+    with cli.StopFlag() as stop:
+      result = job.run_attack(spec, out, resume=args.resume, should_stop=lambda: stop.stopped, victim=victim,
+                              on_progress=_progress_bar(spec) if main_process else None)
   except (ValueError, FileNotFoundError) as error:
     return cli.report_error(error)
   video = result.get("video") or {}

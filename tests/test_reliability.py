@@ -105,15 +105,6 @@ def search(tiny_fitness):
   return run
 
 
-@pytest.fixture
-def restore_signals():
-  """main() installs SIGINT/SIGTERM handlers; give pytest its own back."""
-  saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-  yield
-  for s, handler in saved.items():
-    signal.signal(s, handler)
-
-
 def _fresh_key(seed: int) -> jax.Array:
   return jax.random.fold_in(jax.random.PRNGKey(seed), RESCORE_STREAM)
 
@@ -206,8 +197,7 @@ def test_driver_counts_diverged_rollouts_from_an_evaluation():
   np.testing.assert_allclose(result.best_fitness, np.sum(result.best_params**2), rtol=1e-6)
 
 
-def test_cli_at_epsilon_10_reports_diverged_counts_and_matches_the_library(tmp_path, capsys, search, rescore,
-                                                                            restore_signals):
+def test_cli_at_epsilon_10_reports_diverged_counts_and_matches_the_library(tmp_path, capsys, search, rescore):
   out = tmp_path / "eps10"
   assert main([*AS_LIBRARY, "--epsilon", "10", "--generations", str(GENERATIONS), "--seed", "0", "--out", str(out)]) == 0
   assert "wrote" in capsys.readouterr().out
@@ -230,10 +220,12 @@ def test_cli_at_epsilon_10_reports_diverged_counts_and_matches_the_library(tmp_p
   assert result["fitness"]["rescored_baseline"] == float(both.mean_return[1])
 
 
-def test_cli_where_every_rollout_diverges_exits_0_and_reports_it(tmp_path, capsys, restore_signals):
+def test_cli_where_every_rollout_diverges_exits_0_and_reports_it(tmp_path, capsys):
   out = tmp_path / "huge"
   argv = [*TINY, "--method", "random", "--epsilon", f"{HUGE_EPSILON:g}", "--generations", "2", "--out", str(out)]
+  handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
   assert main(argv) == 0
+  assert {s: signal.getsignal(s) for s in handlers} == handlers  # main()'s Ctrl-C handler was the run's only
   assert "n/a (diverged)" in capsys.readouterr().out
   result = json.loads((out / "result.json").read_text())
   assert result["history"]["num_diverged"] == [2 * POPULATION * ROLLOUTS] * 2
@@ -506,7 +498,7 @@ def _with_metadata(tmp: Path, metadata: dict) -> Path:
 
 
 @pytest.mark.parametrize("make_argv,message", CLI_CASES)
-def test_cli_bad_input_exits_2_with_one_line_and_keeps_results(tmp_path, capsys, restore_signals, make_argv,
+def test_cli_bad_input_exits_2_with_one_line_and_keeps_results(tmp_path, capsys, make_argv,
                                                                message):
   out = tmp_path / "out"
   out.mkdir()
@@ -670,7 +662,7 @@ def test_same_key_same_device_gives_identical_results(search):
 # --------------------------------------------------------------------------- 6. resume extends a finished run
 
 
-def test_resume_extends_a_finished_run_to_the_longer_runs_result(tmp_path, capsys, search, restore_signals):
+def test_resume_extends_a_finished_run_to_the_longer_runs_result(tmp_path, capsys, search):
   out = tmp_path / "extend"
   argv = [*AS_LIBRARY, "--epsilon", "10", "--seed", "0", "--out", str(out)]
   assert main([*argv, "--generations", "1"]) == 0
@@ -690,3 +682,16 @@ def test_resume_extends_a_finished_run_to_the_longer_runs_result(tmp_path, capsy
   again = json.loads((out / "result.json").read_text())
   assert again["history"] == extended["history"] and again["best_delta"] == extended["best_delta"]
   capsys.readouterr()
+
+
+def test_stop_flag_is_set_by_a_signal_a_second_stops_now_and_its_handlers_leave_with_it(capsys):
+  from mjx_attack import cli
+
+  before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+  with cli.StopFlag() as stop:
+    assert not stop.stopped
+    os.kill(os.getpid(), signal.SIGTERM)
+    assert stop.stopped and "SIGTERM: finishing this chunk" in capsys.readouterr().err
+    with pytest.raises(KeyboardInterrupt):
+      os.kill(os.getpid(), signal.SIGINT)
+  assert {s: signal.getsignal(s) for s in before} == before
