@@ -58,12 +58,9 @@ def _quality(name: str) -> dict:
   return json.loads((resolve_policy_path(name) / "quality.json").read_text())
 
 
-# Known misses, each with its measured numbers; strict: the test fails once the policy is replaced and passes.
-# (The first shipped Ant was one until it was replaced: policies/candidates/ant-seed0-v1-brax.)
-KNOWN_MISSES: dict[str, str] = {
-    "hopper/seed0": "reaches T in 95.9 % of 1000 fresh episodes (bar 95 %) but returns 1995.8 at 1.02 m/s, below "
-                    "CleanRL's 2382.86 at 1.38 m/s: 4M steps of the CPU recipe",
-}
+# Shipped name -> why it misses its bar, with the measured numbers: a strict xfail, so the entry must go once
+# the policy meets its bar. None misses now.
+KNOWN_MISSES: dict[str, str] = {}
 
 
 @pytest.mark.committed_data
