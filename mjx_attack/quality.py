@@ -189,8 +189,9 @@ def main(argv: list[str] | None = None) -> int:
   import time
 
   from mjx_attack import provenance
-  from mjx_attack.physics import PHYSICS_NAMES
+  from mjx_attack.envs.base import ENV_PHYSICS_NAMES
   from mjx_attack.policies import resolve_policy_path
+  from mjx_attack.reference import REFERENCE_ROBOTS
 
   from mjx_attack.cli import HelpFormatter
 
@@ -198,8 +199,8 @@ def main(argv: list[str] | None = None) -> int:
                               formatter_class=HelpFormatter)
   p.add_argument("--policy", required=True, help="shipped name (ant, ant/seed1, …) or checkpoint folder")
   p.add_argument("--env", help="robot (default: the policy's metadata)")
-  p.add_argument("--physics", nargs="+", default=["converged"], choices=PHYSICS_NAMES,
-                 help="solver settings to score the policy in (MuJoCo C)")
+  p.add_argument("--physics", nargs="+", default=["converged"], choices=ENV_PHYSICS_NAMES,
+                 help="solver settings to score the policy in (MuJoCo C; 'native': a Brax robot's MJCF's own)")
   p.add_argument("--episodes", type=int, default=1000, help="fresh unattacked episodes (seeds 0 … n − 1)")
   p.add_argument("--first-seed", type=int, default=0, help="numpy seed of the first episode's initial state")
   p.add_argument("--horizon", type=int, default=1000, help="T, steps per episode")
@@ -216,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
   env_name = args.env or (json.loads(metadata_file.read_text())["env"] if metadata_file.is_file() else None)
   if env_name is None:
     p.error(f"{folder} has no metadata.json: give --env")
+  if env_name not in REFERENCE_ROBOTS:
+    p.error(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(REFERENCE_ROBOTS)}")
   if args.mjx:
     metadata = json.loads(metadata_file.read_text()) if metadata_file.is_file() else {}
     training = score_training_physics(env_name, str(folder), metadata, horizon=args.horizon)

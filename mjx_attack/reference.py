@@ -1,11 +1,13 @@
-"""The independent reference: the paper's robots stepped by MuJoCo C, policy in numpy.
+"""The independent reference: robots stepped by MuJoCo C, policy in numpy.
 
-Same MJCF, physics setting, frame skip, reset distribution, reward and
-termination as the MJX envs, computed here from MuJoCo C's own data (forward
-velocity from ``xpos`` / ``xipos``, contact cost from ``mj_rnePostConstraint``).
-Ant's observation (qpos[2:], qvel) is built in numpy; Humanoid's (which also
-holds the bodies' inertia and velocity about the centre of mass) is Brax's own
-observation function applied to MuJoCo C's kinematics, batched over episodes.
+The paper's Ant and Humanoid, and Brax's Hopper, Walker2d and HalfCheetah. Same
+MJCF, physics setting, frame skip, reset distribution, reward and termination as
+the MJX envs, computed here from MuJoCo C's own data (forward velocity from
+``xpos`` / ``xipos``, contact cost from ``mj_rnePostConstraint``). Ant's and the
+Brax robots' observations (joint positions without x, velocities) are built in
+numpy; Humanoid's (which also holds the bodies' inertia and velocity about the
+centre of mass) is Brax's own observation function applied to MuJoCo C's
+kinematics, batched over episodes.
 
 Episodes of one call run in lockstep (every alive episode takes one step, then
 the next), so the policy is evaluated once per step for the whole batch.
@@ -19,7 +21,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from mjx_attack.envs.base import RewardConfig
+from mjx_attack.envs.base import NATIVE_PHYSICS, RewardConfig
 from mjx_attack.physics import PhysicsSetting, get_physics
 
 
@@ -56,6 +58,8 @@ class ReferenceRobot:
     to_ctrl: policy action [n, N_a] (perturbed) -> MuJoCo ctrl [n, N_a].
     forward_position: data -> x of the point whose velocity is rewarded.
     reset: rng -> (qpos, qvel) initial state.
+    posture: data -> whether the rest of the termination rule holds (besides the torso height in
+      ``reward.healthy_z_range``): the Brax robots' pitch and state ranges.
   """
 
   name: str
@@ -68,6 +72,7 @@ class ReferenceRobot:
   to_ctrl: Callable[[np.ndarray], np.ndarray]
   forward_position: Callable[[mujoco.MjData], float]
   reset: Callable[[np.random.Generator], tuple[np.ndarray, np.ndarray]]
+  posture: Callable[[mujoco.MjData], bool] = lambda data: True
 
 
 def _ant_observe(datas, previous_ctrl):
@@ -106,18 +111,70 @@ def _humanoid_observer(env):
   return observe
 
 
-REFERENCE_ROBOTS = ("ant", "humanoid")
+def _planar_observer(height_in_obs: bool, velocity_clip: float | None):
+  """A Brax planar robot's observation: qpos without x (qpos[1] replaced by the torso's height where Brax
+  does), then qvel (clipped where Brax clips it)."""
+
+  def observe(datas, previous_ctrl):
+    rows = []
+    for d in datas:
+      qpos = np.array(d.qpos)
+      if height_in_obs:
+        qpos[1] = d.xpos[1, 2]
+      qvel = np.clip(d.qvel, -velocity_clip, velocity_clip) if velocity_clip is not None else d.qvel
+      rows.append(np.concatenate([qpos[1:], qvel]))
+    return np.stack(rows)
+
+  return observe
+
+
+def _brax_robot(env_name: str, env, model: mujoco.MjModel, setting: PhysicsSetting) -> ReferenceRobot:
+  """Brax's Hopper, Walker2d or HalfCheetah (:mod:`mjx_attack.envs.brax_robots`): its reward weights, health
+  ranges and reset noise read from the env; the action is the MuJoCo ctrl, and Brax charges it unclamped."""
+  noise = env._reset_noise_scale
+  init_q = np.asarray(env.sys.init_q, np.float64)
+  legged = env_name in ("hopper", "walker2d")  # they fall; the cheetah runs forever
+  reward = RewardConfig(
+      forward_weight=env._forward_reward_weight, ctrl_cost_weight=env._ctrl_cost_weight, contact_cost_weight=0.0,
+      contact_force_range=(-np.inf, np.inf), healthy_reward=env._healthy_reward if legged else 0.0,
+      healthy_z_range=tuple(env._healthy_z_range) if legged else (-np.inf, np.inf), reset_noise_scale=noise)
+  if legged:
+    angle_low, angle_high = env._healthy_angle_range
+    state_low, state_high = getattr(env, "_healthy_state_range", (-np.inf, np.inf))  # Walker2d has none
+
+    def posture(d):
+      state = np.concatenate([d.qpos[2:], d.qvel])
+      return bool(angle_low < d.qpos[2] < angle_high and np.all((state_low < state) & (state < state_high)))
+
+    def reset(rng):  # Brax's Hopper and Walker2d: uniform positions and velocities
+      return init_q + rng.uniform(-noise, noise, init_q.shape), rng.uniform(-noise, noise, model.nv)
+  else:
+    def posture(d):  # HalfCheetah never terminates
+      return True
+
+    def reset(rng):  # Brax's HalfCheetah: uniform positions, normal velocities
+      return init_q + rng.uniform(-noise, noise, init_q.shape), noise * rng.standard_normal(model.nv)
+
+  return ReferenceRobot(env_name, model, setting.name, env._n_frames, init_q, reward,
+                        _planar_observer(height_in_obs=legged, velocity_clip=10.0 if legged else None),
+                        to_ctrl=lambda action: action, forward_position=lambda d: d.xpos[1, 0], reset=reset,
+                        posture=posture)
+
+
+REFERENCE_ROBOTS = ("ant", "humanoid", "hopper", "walker2d", "halfcheetah")
 
 
 def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRobot:
-  """The MuJoCo C reference of robot ``env_name`` in a physics setting."""
+  """The MuJoCo C reference of robot ``env_name`` in a physics setting ('native': the MJCF's own options)."""
   from mjx_attack.envs import make_env
 
   if env_name not in REFERENCE_ROBOTS:
     raise ValueError(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(REFERENCE_ROBOTS)}")
-  setting = get_physics(physics)
-  env = make_env(env_name, physics=setting)
+  env = make_env(env_name, physics=physics if physics == NATIVE_PHYSICS else get_physics(physics))
+  setting = env.physics  # 'native': the MJCF's own options, as a setting
   model = setting.apply_mujoco(env.sys.mj_model)
+  if env_name in ("hopper", "walker2d", "halfcheetah"):
+    return _brax_robot(env_name, env, model, setting)
   reward = env.reward_config
   init_q = np.asarray(env.sys.init_q, np.float64)
   noise = reward.reset_noise_scale
@@ -190,10 +247,10 @@ def step(robot: ReferenceRobot, data: mujoco.MjData, ctrl: np.ndarray) -> StepRe
   return StepResult(terms, float(velocity), float(data.xpos[1, 2]), finite=True)
 
 
-def is_healthy(robot: ReferenceRobot, height: float) -> bool:
-  """The termination rule: the torso height inside the healthy range."""
+def is_healthy(robot: ReferenceRobot, data: mujoco.MjData) -> bool:
+  """The termination rule: the torso height inside the healthy range, and the robot's posture rule."""
   low, high = robot.reward.healthy_z_range
-  return bool(low <= height <= high)
+  return bool(low <= data.xpos[1, 2] <= high) and robot.posture(data)
 
 
 def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, seeds, horizon: int,
@@ -229,7 +286,7 @@ def run_episodes(robot: ReferenceRobot, policy: Callable, deltas: np.ndarray, se
       speed[i] += result.velocity
       lengths[i] += 1
       height[i] = result.height
-      if not is_healthy(robot, result.height):
+      if not is_healthy(robot, live[j]):
         alive[i], fell[i] = False, True
   return Episodes(returns, lengths, speed / np.maximum(lengths, 1), diverged, fell, horizon, height)
 
@@ -289,7 +346,7 @@ def record_trajectory(robot: ReferenceRobot, policy: Callable, delta: np.ndarray
     rows["obs"].append(robot.observe([data], ctrl[None])[0])
     for name, value in result.terms.items():
       terms.setdefault(name, []).append(value)
-    rows["done"].append(not is_healthy(robot, result.height))
+    rows["done"].append(not is_healthy(robot, data))
     if rows["done"][-1]:
       break
   return Trajectory(**{name: np.asarray(values) for name, values in rows.items()},
@@ -308,7 +365,7 @@ def step_from(robot: ReferenceRobot, trajectory: Trajectory) -> Trajectory:
     obs.append(robot.observe([data], ctrl[None])[0] if result.finite else np.full(trajectory.obs.shape[1], np.nan))
     for name in trajectory.terms:
       terms.setdefault(name, []).append(result.terms.get(name, np.nan))
-    done.append(not (result.finite and is_healthy(robot, result.height)))
+    done.append(not (result.finite and is_healthy(robot, data)))
   return dataclasses.replace(trajectory, obs=np.asarray(obs), done=np.asarray(done),
                              terms={name: np.asarray(values) for name, values in terms.items()})
 

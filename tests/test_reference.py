@@ -16,6 +16,9 @@ HORIZON = 8
 @pytest.mark.parametrize("env_name, physics", [
     ("ant", "newton4"),
     pytest.param("humanoid", "brax", marks=pytest.mark.slow),  # ~3 min on CI; its quality is scored in MuJoCo C
+    ("hopper", "native"),  # Brax's robots: the MJCF's own solve, observations without x, Brax's health rules
+    ("halfcheetah", "native"),
+    pytest.param("walker2d", "native", marks=pytest.mark.slow),
 ])
 def test_reference_episode_matches_the_engine(env_name, physics):
   """A short perturbed episode of the shipped policy from the engine's own initial state."""
@@ -50,5 +53,13 @@ def _data(robot, state):
 
 
 def test_reference_rejects_unknown_robot():
-  with pytest.raises(ValueError, match="no MuJoCo C reference for env 'hopper'"):
-    reference.make_reference("hopper", "brax")
+  with pytest.raises(ValueError, match="no MuJoCo C reference for env 'reacher'"):
+    reference.make_reference("reacher", "brax")
+
+
+def test_quality_cli_refuses_a_robot_without_a_reference_in_one_line(capsys):
+  from mjx_attack import quality
+
+  with pytest.raises(SystemExit) as refused:
+    quality.main(["--policy", "hopper", "--env", "reacher"])
+  assert refused.value.code == 2 and "no MuJoCo C reference for env 'reacher'" in capsys.readouterr().err
