@@ -58,21 +58,15 @@ def _quality(name: str) -> dict:
   return json.loads((resolve_policy_path(name) / "quality.json").read_text())
 
 
-# Shipped name -> why it misses its bar, with the measured numbers: a strict xfail, so the entry must go once
-# the policy meets its bar. None misses now.
-KNOWN_MISSES: dict[str, str] = {}
-
-
 @pytest.mark.committed_data
-@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xfail(reason=KNOWN_MISSES[name], strict=True))
-                                  if name in KNOWN_MISSES else name for name in shipped_policy_names()])
+@pytest.mark.parametrize("name", shipped_policy_names())
 def test_shipped_policy_meets_its_targets_on_fresh_rollouts(name):
   quality = _quality(name)
   env_name = name.split("/")[0]
   has_reference = env_name in REFERENCE_ROBOTS
   assert "training_physics" in quality and (not has_reference or "converged" in quality.get("mujoco_c", {})), (
       f"{name}: quality.json lacks the fresh or the converged MuJoCo C score "
-      "(python -m mjx_attack.quality --policy NAME --physics converged brax --episodes 1000 --write)")
+      "(python -m mjx_attack.quality --policy NAME --physics converged <its training physics> --write)")
   training, bar = quality["training_physics"], ROBOT_DEFAULTS[env_name].bar
   assert training["num_rollouts"] >= FRESH_ROLLOUTS and training["horizon"] == 1000
   assert training["fraction_reaching_horizon"] >= (bar.reach_horizon or 1.0), training  # no fall: all reach T
