@@ -138,30 +138,30 @@ def _brax_robot(env_name: str, env, model: mujoco.MjModel, setting: PhysicsSetti
       forward_weight=env._forward_reward_weight, ctrl_cost_weight=env._ctrl_cost_weight, contact_cost_weight=0.0,
       contact_force_range=(-np.inf, np.inf), healthy_reward=env._healthy_reward if legged else 0.0,
       healthy_z_range=tuple(env._healthy_z_range) if legged else (-np.inf, np.inf), reset_noise_scale=noise)
-  if legged:
-    angle_low, angle_high = env._healthy_angle_range
-    state_low, state_high = getattr(env, "_healthy_state_range", (-np.inf, np.inf))  # Walker2d has none
-
-    def posture(d):
-      state = np.concatenate([d.qpos[2:], d.qvel])
-      return bool(angle_low < d.qpos[2] < angle_high and np.all((state_low < state) & (state < state_high)))
-
-    def reset(rng):  # Brax's Hopper and Walker2d: uniform positions and velocities
-      return init_q + rng.uniform(-noise, noise, init_q.shape), rng.uniform(-noise, noise, model.nv)
-  else:
-    def posture(d):  # HalfCheetah never terminates
-      return True
-
+  observe = _planar_observer(height_in_obs=legged, velocity_clip=10.0 if legged else None)
+  common = dict(to_ctrl=lambda action: action, forward_position=lambda d: d.xpos[1, 0])
+  if not legged:
     def reset(rng):  # Brax's HalfCheetah: uniform positions, normal velocities
       return init_q + rng.uniform(-noise, noise, init_q.shape), noise * rng.standard_normal(model.nv)
 
-  return ReferenceRobot(env_name, model, setting.name, env._n_frames, init_q, reward,
-                        _planar_observer(height_in_obs=legged, velocity_clip=10.0 if legged else None),
-                        to_ctrl=lambda action: action, forward_position=lambda d: d.xpos[1, 0], reset=reset,
-                        posture=posture)
+    return ReferenceRobot(env_name, model, setting.name, env._n_frames, init_q, reward, observe, reset=reset,
+                          **common)
+  angle_low, angle_high = env._healthy_angle_range
+  state_low, state_high = getattr(env, "_healthy_state_range", (-np.inf, np.inf))  # Walker2d has none
+
+  def posture(d):
+    state = np.concatenate([d.qpos[2:], d.qvel])
+    return bool(angle_low < d.qpos[2] < angle_high and np.all((state_low < state) & (state < state_high)))
+
+  def reset(rng):  # Brax's Hopper and Walker2d: uniform positions and velocities
+    return init_q + rng.uniform(-noise, noise, init_q.shape), rng.uniform(-noise, noise, model.nv)
+
+  return ReferenceRobot(env_name, model, setting.name, env._n_frames, init_q, reward, observe, reset=reset,
+                        posture=posture, **common)
 
 
-REFERENCE_ROBOTS = ("ant", "humanoid", "hopper", "walker2d", "halfcheetah")
+BRAX_REFERENCE_ROBOTS = ("hopper", "walker2d", "halfcheetah")
+REFERENCE_ROBOTS = ("ant", "humanoid", *BRAX_REFERENCE_ROBOTS)
 
 
 def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRobot:
@@ -173,7 +173,7 @@ def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRob
   env = make_env(env_name, physics=physics if physics == NATIVE_PHYSICS else get_physics(physics))
   setting = env.physics  # 'native': the MJCF's own options, as a setting
   model = setting.apply_mujoco(env.sys.mj_model)
-  if env_name in ("hopper", "walker2d", "halfcheetah"):
+  if env_name in BRAX_REFERENCE_ROBOTS:
     return _brax_robot(env_name, env, model, setting)
   reward = env.reward_config
   init_q = np.asarray(env.sys.init_q, np.float64)
