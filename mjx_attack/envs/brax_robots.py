@@ -116,7 +116,8 @@ def load_total_mass_scaled(path) -> mujoco.MjModel:
   its scaling done the way MuJoCo's warning names (``mj_setTotalmass``, then ``mj_setConst``), and the
   two statistics the compiler takes after scaling, which ``mj_setConst`` leaves, are set as it sets
   them (the mean body mass, and the mean diagonal of the mass matrix at ``qpos0``: the solver's
-  tolerance scale). The model is the one the attribute compiles (``tests/test_robots.py``).
+  tolerance scale). The model is the one the attribute compiles (``tests/test_robots.py``). For an MJCF
+  without meshes or joint-less bodies (Brax's loader would fuse those), as half_cheetah.xml is.
   """
   root = ElementTree.fromstring(pathlib.Path(path).read_text())
   compiler = root.find("compiler")
