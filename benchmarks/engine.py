@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from benchmarks import common
 from benchmarks.victims import victim
 from mjx_attack.envs.pipeline import for_batch
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.evaluate import episodes, make_fitness
 from mjx_attack.perturb import perturb_action
 
 PAPER_SIZES = {"ant": (120, 100, 1000), "humanoid": (255, 100, 1000)}  # P, M, T: P×M = 12,000 / 25,500
@@ -30,15 +30,14 @@ QUICK_SIZES = {"ant": (4, 4, 20), "humanoid": (2, 4, 10)}
 def raw_stepping(env, policy, num_rollouts: int, horizon: int):
   """``run(key, deltas) -> [P×M] unmasked reward sums``: the evaluator's episodes, stepped with nothing else.
 
-  The same initial states (``split(key, M)`` for every candidate) and the same perturbed actions as
-  :func:`mjx_attack.evaluate.evaluate_perturbations`; a fallen robot keeps stepping on both sides.
+  The episodes of :func:`mjx_attack.evaluate.episodes` (the evaluator's starts and perturbations); a fallen
+  robot keeps stepping on both sides.
   """
 
   def run(key, deltas):
-    batch = deltas.shape[0] * num_rollouts
+    flat_deltas, reset_keys = episodes(key, deltas, num_rollouts)
+    batch = flat_deltas.shape[0]
     sized = for_batch(env, batch)  # MuJoCo Warp: contact buffers for the whole batch
-    reset_keys = jax.random.split(key, num_rollouts)[jnp.arange(batch) % num_rollouts]
-    flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)
 
     def step_one(state, delta):
       return sized.step(state, perturb_action(policy(state.obs), delta))

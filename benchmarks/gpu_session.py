@@ -400,6 +400,12 @@ def _head() -> str:
     return "<sha>"
 
 
+def _pack(state: Path, args: argparse.Namespace) -> tuple[list[Path], list[str]]:
+  """:func:`pack_state` of ``state`` into ``--out`` under the command line's archive limits."""
+  return pack_state(state, args.out, max_archives=args.max_archives, max_archive_bytes=int(args.max_archive_mb * MIB),
+                    max_total_bytes=int(args.max_state_mb * MIB))
+
+
 def main(argv: list[str] | None = None) -> int:
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--plan", default="queue", choices=sorted(PLANS))
@@ -441,8 +447,7 @@ def main(argv: list[str] | None = None) -> int:
         redo(Path(temp), args.redo, PLANS[args.plan])
       except ValueError as error:
         p.error(str(error))
-      pack_state(Path(temp), args.out, max_archives=args.max_archives,
-                 max_archive_bytes=int(args.max_archive_mb * MIB), max_total_bytes=int(args.max_state_mb * MIB))
+      _pack(Path(temp), args)
     print(f"[queue] to run again: {', '.join(args.redo)}; state -> {args.out}")
     return 0
   if args.state is None or args.out is None:
@@ -457,9 +462,7 @@ def main(argv: list[str] | None = None) -> int:
     status = run_plan(PLANS[args.plan], args.state, budget_s=args.budget_s, deadline_s=args.deadline_s,
                       grace_s=args.grace_s, max_attempts=args.max_attempts, log=lambda line: print(line, flush=True))
   finally:
-    archives, left_out = pack_state(args.state, args.out, max_archives=args.max_archives,
-                                    max_archive_bytes=int(args.max_archive_mb * MIB),
-                                    max_total_bytes=int(args.max_state_mb * MIB))
+    archives, left_out = _pack(args.state, args)
     for archive in archives:
       print(f"[queue] state -> {archive} ({archive.stat().st_size / 1e6:.1f} MB)", flush=True)
     if left_out:

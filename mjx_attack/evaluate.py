@@ -213,6 +213,20 @@ def _jitted_rollouts(env, policy, horizon, chunk_size, compaction, mesh, *, trac
     return _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh)
 
 
+def episodes(key: jax.Array, deltas: jax.Array, num_rollouts: int,
+             common_random_numbers: bool = True) -> tuple[jax.Array, jax.Array]:
+  """The P×M episodes the evaluator steps for ``deltas`` [P, N_a]: (flat δ [P·M, N_a], candidate-major, and
+  one reset key per episode). With common random numbers episode m of every candidate starts from
+  ``split(key, M)[m]``; without, each of the P·M episodes gets its own key."""
+  flat_count = deltas.shape[0] * num_rollouts
+  if common_random_numbers:
+    # Index, not jnp.tile: a typed key array has shape () per key, a legacy uint32 one (2,).
+    reset_keys = jax.random.split(key, num_rollouts)[jnp.arange(flat_count) % num_rollouts]
+  else:
+    reset_keys = jax.random.split(key, flat_count)
+  return jnp.repeat(deltas, num_rollouts, axis=0), reset_keys
+
+
 def evaluate_perturbations(
     key: jax.Array,
     env: Env,
@@ -264,13 +278,7 @@ def evaluate_perturbations(
   _validate_sizes(num_rollouts, horizon, chunk_size)
   deltas = validate_perturbations(deltas, env.action_size)
   num_candidates = deltas.shape[0]
-  flat_count = num_candidates * num_rollouts
-  if common_random_numbers:
-    # Index, not jnp.tile: a typed key array has shape () per key, a legacy uint32 one (2,).
-    reset_keys = jax.random.split(key, num_rollouts)[jnp.arange(flat_count) % num_rollouts]
-  else:
-    reset_keys = jax.random.split(key, flat_count)
-  flat_deltas = jnp.repeat(deltas, num_rollouts, axis=0)  # [P*M, N_a], candidate-major
+  flat_deltas, reset_keys = episodes(key, deltas, num_rollouts, common_random_numbers)
 
   tracing = isinstance(flat_deltas, jax.core.Tracer) or isinstance(reset_keys, jax.core.Tracer)
   run = _jitted_rollouts(env, policy, horizon, chunk_size, compaction, sharding.resolve_mesh(mesh), tracing=tracing)

@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
   from mjx_attack import provenance
   from mjx_attack.envs.base import ENV_PHYSICS_NAMES
   from mjx_attack.policies import resolve_policy_path
-  from mjx_attack.reference import REFERENCE_ROBOTS
+  from mjx_attack.reference import check_robot
 
   from mjx_attack.cli import HelpFormatter
 
@@ -217,8 +217,10 @@ def main(argv: list[str] | None = None) -> int:
   env_name = args.env or (json.loads(metadata_file.read_text())["env"] if metadata_file.is_file() else None)
   if env_name is None:
     p.error(f"{folder} has no metadata.json: give --env")
-  if env_name not in REFERENCE_ROBOTS:
-    p.error(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(REFERENCE_ROBOTS)}")
+  try:
+    check_robot(env_name)
+  except ValueError as error:
+    p.error(str(error))
   if args.mjx:
     metadata = json.loads(metadata_file.read_text()) if metadata_file.is_file() else {}
     training = score_training_physics(env_name, str(folder), metadata, horizon=args.horizon)

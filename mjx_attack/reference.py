@@ -164,12 +164,17 @@ BRAX_REFERENCE_ROBOTS = ("hopper", "walker2d", "halfcheetah")
 REFERENCE_ROBOTS = ("ant", "humanoid", *BRAX_REFERENCE_ROBOTS)
 
 
+def check_robot(env_name: str) -> None:
+  """Raises ValueError (one line) if ``env_name`` has no MuJoCo C reference."""
+  if env_name not in REFERENCE_ROBOTS:
+    raise ValueError(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(REFERENCE_ROBOTS)}")
+
+
 def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRobot:
   """The MuJoCo C reference of robot ``env_name`` in a physics setting ('native': the MJCF's own options)."""
   from mjx_attack.envs import make_env
 
-  if env_name not in REFERENCE_ROBOTS:
-    raise ValueError(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(REFERENCE_ROBOTS)}")
+  check_robot(env_name)
   env = make_env(env_name, physics=physics if physics == NATIVE_PHYSICS else get_physics(physics))
   setting = env.physics  # 'native': the MJCF's own options, as a setting
   model = setting.apply_mujoco(env.sys.mj_model)

@@ -99,8 +99,8 @@ ROBOT_DEFAULTS: dict[str, RobotDefaults] = {
         bar=quality.QualityBar(reach_horizon=0.95, speed=1.0, reference=_PAPER_TARGETS),
         source="Brax's MJX Humanoid settings (brax notebooks/training.ipynb), 30M steps"),
     "hopper": RobotDefaults(
-        # CleanRL's ratio clip and gradient clip too: without them its candidates swing (reach-T 0 % at 1.6M
-        # steps, 35 % at 3.2M) and none reaches the bar's speed (benchmarks/results/victims/hopper-seed0)
+        # CleanRL's ratio clip and gradient clip too: Brax's defaults let its updates undo its gait
+        # (benchmarks/results/victims/hopper-seed0)
         ppo=dataclasses.replace(_cpu_ppo(4_000_000), clipping_epsilon=0.2, max_grad_norm=0.5),
         physics=NATIVE_PHYSICS,
         bar=quality.QualityBar(reach_horizon=0.95, speed=1.38, mean_return=2382.86,
