@@ -377,13 +377,20 @@ def pack_state(state: Path, out: Path, *, max_archives: int = 8, max_archive_byt
 
 
 def unpack_state(archives: Path, state: Path) -> None:
-  """Unpacks what :func:`pack_state` wrote into ``archives`` (``state.tgz`` or its parts) into ``state``."""
-  parts = sorted(Path(archives).glob("state.tgz.[0-9][0-9]")) or sorted(Path(archives).glob("state.tgz"))
+  """Unpacks what :func:`pack_state` wrote (a ``state.tgz`` or the folder holding it or its parts) into ``state``."""
+  archives = Path(archives)
+  if archives.is_file():
+    parts = [archives]
+  else:
+    parts = sorted(archives.glob("state.tgz.[0-9][0-9]")) or sorted(archives.glob("state.tgz"))
   if not parts:
     raise FileNotFoundError(f"no state.tgz (or state.tgz.00, …) in {archives}")
-  state.mkdir(parents=True, exist_ok=True)
-  with tarfile.open(fileobj=io.BytesIO(b"".join(p.read_bytes() for p in parts)), mode="r:gz") as tar:
-    tar.extractall(state, filter="data")
+  try:
+    with tarfile.open(fileobj=io.BytesIO(b"".join(p.read_bytes() for p in parts)), mode="r:gz") as tar:
+      state.mkdir(parents=True, exist_ok=True)
+      tar.extractall(state, filter="data")
+  except (tarfile.TarError, EOFError, OSError) as error:
+    raise ValueError(f"{archives} is not a queue state ({error})") from error
 
 
 def recipe(commit: str) -> str:
@@ -404,6 +411,14 @@ def _pack(state: Path, args: argparse.Namespace) -> tuple[list[Path], list[str]]
   """:func:`pack_state` of ``state`` into ``--out`` under the command line's archive limits."""
   return pack_state(state, args.out, max_archives=args.max_archives, max_archive_bytes=int(args.max_archive_mb * MIB),
                     max_total_bytes=int(args.max_state_mb * MIB))
+
+
+def _unpack_or_exit(parser: argparse.ArgumentParser, archives: Path, state: Path) -> None:
+  """:func:`unpack_state`, a missing or broken archive reported as one line and exit 2."""
+  try:
+    unpack_state(archives, state)
+  except (FileNotFoundError, ValueError) as error:
+    parser.error(f"--resume-from: {error}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -433,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
       state = args.state
       if args.resume_from is not None:
         state = Path(temp)
-        unpack_state(args.resume_from, state)
+        _unpack_or_exit(p, args.resume_from, state)
       found = state if state is not None and state.is_dir() else None
       print("\n".join(status_lines(args.plan, PLANS[args.plan], found, args.budget_s, args.max_attempts,
                                    source=str(args.resume_from) if args.resume_from is not None else None)))
@@ -442,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume_from is None or args.out is None:
       p.error("--redo needs --resume-from (the state's archives) and --out (where the new ones go)")
     with tempfile.TemporaryDirectory() as temp:
-      unpack_state(args.resume_from, Path(temp))
+      _unpack_or_exit(p, args.resume_from, Path(temp))
       try:
         redo(Path(temp), args.redo, PLANS[args.plan])
       except ValueError as error:
@@ -455,7 +470,7 @@ def main(argv: list[str] | None = None) -> int:
   if not 0 < args.budget_s <= args.deadline_s:
     p.error(f"need 0 < --budget-s <= --deadline-s, got {args.budget_s} and {args.deadline_s}")
   if args.resume_from is not None:
-    unpack_state(args.resume_from, args.state)
+    _unpack_or_exit(p, args.resume_from, args.state)
   args.state.mkdir(parents=True, exist_ok=True)
   status = 1
   try:

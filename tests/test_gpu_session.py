@@ -270,6 +270,19 @@ def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
   assert gpu_session.main(["--status", "--resume-from", str(tmp_path / "archives")]) == 0
   printed = capsys.readouterr().out
   assert f"3 of 19 stages done; state: {tmp_path / 'archives'}" in printed and claims in printed
+  # The archive itself (benchmarks/results/gpu_queue/state.tgz) reads the same as its folder.
+  assert gpu_session.main(["--status", "--resume-from", str(tmp_path / "archives" / "state.tgz")]) == 0
+  assert claims in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("bad", ["missing", "not-a-tgz"])
+def test_a_missing_or_broken_state_is_one_line_and_exit_2(tmp_path, capsys, bad):
+  (tmp_path / "not-a-tgz").write_text("hello")
+  with pytest.raises(SystemExit) as exit_info:
+    gpu_session.main(["--status", "--resume-from", str(tmp_path / bad)])
+  assert exit_info.value.code == 2
+  error = capsys.readouterr().err.strip().splitlines()[-1]
+  assert "error: --resume-from: " in error and str(tmp_path / bad) in error
 
 
 def test_the_recipe_names_this_commit_and_the_wheels_install_line():
