@@ -476,6 +476,34 @@ def time_to_target(curve: list[dict], target_return: float) -> dict | None:
   return None
 
 
+DEEPER_FRACTIONS = (0.45, 0.4, 0.35, 0.3)
+
+
+def deeper_targets(contestants: dict[str, dict], unattacked: float,
+                   fractions: tuple[float, ...] = DEEPER_FRACTIONS) -> list[str]:
+  """One line per fraction: each contestant's time to a held-out return ≤ fraction × ``unattacked``.
+
+  A contestant that never gets there is given as "> its last point's seconds", and its ratio to the engine as a
+  lower bound; where the engine itself never gets there, no ratio is given.
+  """
+  lines = []
+  for fraction in fractions:
+    engine = time_to_target((contestants.get("engine") or {}).get("curve", []), fraction * unattacked)
+    cells = []
+    for c in contestants.values():
+      if not c["curve"]:
+        continue
+      hit = time_to_target(c["curve"], fraction * unattacked)
+      seconds = hit["seconds"] if hit else c["curve"][-1]["seconds"]
+      cell = f"{c['label']} {seconds:.4g} s" if hit else f"{c['label']} > {seconds:.4g} s"
+      if engine and c is not contestants.get("engine"):
+        cell += f" ({'' if hit else '≥ '}{seconds / engine['seconds']:.3g}×)"
+      cells.append(cell)
+    lines.append(f"To ≤ {100 * fraction:.0f} % of unattacked ({fraction * unattacked:.4g}), incl. compile / "
+                 f"set-up: {'; '.join(cells)}.")
+  return lines
+
+
 def _ratio(value: float | None, reference_value: float | None) -> str:
   return f"{value / reference_value:.3g}×" if value is not None and reference_value else "—"
 
@@ -554,6 +582,7 @@ def merge(out: Path, config: RaceConfig, victim: Victim, target: float) -> Path:
                  f"{t['first_generation']['generation_s']:.4g} s at the first generation"
                  + (f", {t['last_generation']['generation_s']:.4g} s at the engine's last" if "last_generation" in t
                     else "") + f", each timed on {config.one_core_subset} of its {2 * config.population} candidates).")
+  notes += deeper_targets(parts, held_out["unattacked_return"])
   for n in ("engine", "evosax"):
     if n in parts:
       notes.append(f"{parts[n]['label']}: the searcher's own ask + tell costs {1e3 * parts[n]['searcher_s_per_generation']:.3g} "

@@ -138,6 +138,20 @@ def test_search_race_quick(tmp_path):
   assert contestants["evosax"]["setup_s"] > 0
 
 
+def test_deeper_targets_bound_the_contestants_that_never_get_there():
+  from benchmarks import search_race
+
+  def contestant(label, points):
+    return {"label": label, "curve": [{"seconds": t, "search_seconds": t, "generation": i, "evaluations": i,
+                                       "held_out_return": r} for i, (t, r) in enumerate(points)]}
+
+  contestants = {"engine": contestant("E", [(10.0, 60.0), (20.0, 38.0)]),
+                 "scipy": contestant("S", [(50.0, 55.0), (300.0, 44.0)])}
+  forty, thirty = search_race.deeper_targets(contestants, 100.0, (0.4, 0.3))
+  assert forty == "To ≤ 40 % of unattacked (40), incl. compile / set-up: E 20 s; S > 300 s (≥ 15×)."
+  assert thirty == "To ≤ 30 % of unattacked (30), incl. compile / set-up: E > 20 s; S > 300 s."
+
+
 def test_side_by_side_compares_steady_rates_and_wall_clock(tmp_path):
   from benchmarks import side_by_side
 
