@@ -70,7 +70,7 @@ harden:                ## the defenses and their fresh evaluation for Ant at ε 
 harden-quick:          ## the same at toy sizes (CPU smoke test)
 	$(PY) -m mjx_attack.harden --env ant --epsilon 0.3 --preset cpu --out runs/harden-quick --resume --max-minutes 0
 
-bench:                 ## all benchmarks at paper sizes (GPU, ~10 min; scaling at T = 250 to fit one session)
+bench:                 ## all benchmarks at paper sizes (GPU, ~10 min; scaling at T = 250)
 	$(PY) -m benchmarks.engine --repeats 2
 	$(PY) -m benchmarks.generation
 	$(PY) -m benchmarks.scaling --horizon 250
