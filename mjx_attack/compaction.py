@@ -157,17 +157,22 @@ class Crossover(NamedTuple):
   device: str  # what measured it, at which sizes
 
 
-# Per JAX backend: copy ``crossover.living_fraction`` of ``python -m benchmarks.compaction`` (``--quick`` on a
-# CPU) here when a device is measured; a backend not listed uses the CPU's, the only measurement so far: the
-# GPU is not measured yet (``python -m benchmarks.compaction`` on an H100 writes benchmarks/results/compaction.json;
-# add "gpu": Crossover(<its crossover.living_fraction>, "benchmarks/results/compaction.json", "H100, ...")).
-# On the 2-core CPU the compacted evaluator was >= 1.1× faster at every set, the most alive one included
-# (its segmented loop alone gains there), so its crossover is the most alive set measured, 99.4 % living;
-# its compile (3-5× the plain one's) took 89-340 evaluations to repay, which is why the CLI leaves it off
-# on a CPU.
+# Per JAX backend: ``crossover.living_fraction`` of ``python -m benchmarks.compaction`` (``--quick`` on a CPU),
+# 0 where that found no crossover (compaction then never switches itself on); a backend not listed uses the
+# CPU's.
+# - CPU (2 cores): the compacted evaluator was >= 1.1× faster at every set, the most alive one included (its
+#   segmented loop alone gains there), so its crossover is the most alive set measured, 99.4 % living; its
+#   compile (3-5× the plain one's) took 89-340 evaluations to repay, which is why the CLI leaves it off on a CPU.
+# - GPU (H200, Warp, paper sizes): no set was faster, from 95 % living down to the harshest late-search set's
+#   85 %. The compacted evaluator took what the segmented loop alone takes at every set (within 0.3 %), so
+#   its halvings, which start only where at most half the batch still stands, saved nothing there. The
+#   crossover, if any, lies below 85 %; ``--compaction-threshold`` sets one.
 MEASURED_CROSSOVER = {
     "cpu": Crossover(0.994, "benchmarks/results/compaction_quick.json",
                      "2-core CPU, toy sizes (8 candidates × M = 8 × T = 300, Compaction(50, 3))"),
+    "gpu": Crossover(0.0, "benchmarks/results/compaction.json",
+                     "NVIDIA H200, Warp, paper sizes (240 candidates × M = 100 × T = 1000, Compaction(50, 3)): "
+                     "no crossover from 95 % to 85 % living"),
 }
 
 PLAIN, COMPACTED = "plain", "compacted"  # the evaluators a CompactionPolicy picks between

@@ -155,7 +155,8 @@ def test_default_threshold_is_the_crossover_measured_in_the_benchmark_it_cites()
   for backend, crossover in MEASURED_CROSSOVER.items():
     measured = json.loads((ROOT / crossover.source).read_text())
     assert measured["benchmark"] == "compaction" and measured["device"]["backend"] == backend
-    assert crossover.living_fraction == pytest.approx(measured["crossover"]["living_fraction"], abs=0.005)
+    found = measured["crossover"]["living_fraction"]  # None: no crossover, so never switched on by itself
+    assert crossover.living_fraction == pytest.approx(0.0 if found is None else found, abs=0.005)
     assert (measured["compaction"]["segment"], measured["compaction"]["levels"]) == (50, 3)
 
 
