@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo demo-results audit-quick test test-all policies gpu gpu-status gpu-call-command bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
+.PHONY: setup demo demo-results audit-quick test test-all policies gpu gpu-status gpu-call-command victims-warp bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -39,6 +39,11 @@ test: setup            ## the fast CPU test suite (what CI runs)
 
 test-all: setup        ## every test, slow ones included
 	MJX_ATTACK_SLOW=1 $(PYTEST)
+
+victims-warp: setup    ## every shipped victim's reach-T on 1000 fresh episodes under MuJoCo Warp (CPU, 9-16 min a policy on one core)
+	for p in $$($(VENV)/bin/python -c "from mjx_attack.policies import shipped_policy_names as n; print(*n())"); do \
+	  $(VENV)/bin/python -m benchmarks.impl_quality --episodes 1000 --impls warp --policies $$p \
+	    --out runs/victims-warp/$$(echo $$p | tr / -) || exit 1; done
 
 # --- GPU targets: run where `python3` already has the dependencies ---------------
 policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)

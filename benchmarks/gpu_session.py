@@ -134,15 +134,6 @@ def _reproduce(*envs: str, policy_seeds: tuple[int, ...] = ()) -> tuple[str, ...
                  "--out", "{state}/reproduction")
 
 
-def _victims_in_warp(label: str, policies: tuple[str, ...], seconds: int) -> Stage:
-  """The shipped victims' 1000-episode reach-T under Warp, one robot a stage (one call each)."""
-  return Stage(f"victims-in-warp-{label}",
-               (_bench("impl_quality", "--episodes", "1000", "--impls", "warp", "--policies", *policies,
-                       out=f"{{state}}/bench/victims-{label}"),), seconds,
-               target="every shipped victim reaches T in >= 95 % of 1000 fresh episodes under Warp (its default "
-                      "on a GPU); one that misses is retrained")
-
-
 # --- the plans -------------------------------------------------------------------------------------------
 
 # The race's warm start: the engine's compiled programs from an earlier process, through JAX's cache.
@@ -164,9 +155,6 @@ BENCH = [
           target="evaluator over raw MJX, one device through the sharded path: ≤ 2 %", check=check_engine),
     Stage("compaction", (_bench("compaction"),), 480, target="the living fraction below which compaction pays",
           check=check_compaction),
-    _victims_in_warp("ant", ("ant/seed0", "ant/seed1", "ant/seed2"), 300),
-    _victims_in_warp("humanoid", ("humanoid/seed0", "humanoid/seed1", "humanoid/seed2"), 360),
-    _victims_in_warp("brax-robots", ("hopper/seed0", "walker2d/seed0", "halfcheetah/seed0"), 300),
 ]
 RACE_PARTS = ("race-engine", "race-engine-compacted", "race-evosax", "race-scipy", "race-one-core")
 RACE = [

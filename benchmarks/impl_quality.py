@@ -3,6 +3,9 @@
     python -m benchmarks.impl_quality [--episodes 200] [--policies ant/seed0 humanoid/seed0 ...]
                                       [--physics converged] [--impls jax warp]
 
+Default: every shipped policy. ``make victims-warp`` runs the 1000-episode score under Warp, one
+process a policy; it needs no GPU: Warp's CPU kernels are the same implementation.
+
 Each policy is scored unattacked in its training physics (or ``--physics``), once per implementation, on
 the same initial states (the fresh key stream of ``quality.json``, so with ``--episodes 1000`` the JAX row
 is that file's score). Whether a victim still meets its targets under MuJoCo Warp decides whether it must
@@ -16,9 +19,8 @@ import time
 from benchmarks import common
 from mjx_attack import quality
 from mjx_attack.physics import IMPLS, resolve_impl
-from mjx_attack.policies import read_metadata, resolve_policy_path
+from mjx_attack.policies import read_metadata, resolve_policy_path, shipped_policy_names
 
-SHIPPED = ("ant/seed0", "ant/seed1", "ant/seed2", "humanoid/seed0", "humanoid/seed1", "humanoid/seed2")
 ROLLOUTS_PER_BATCH = 100
 
 
@@ -35,7 +37,7 @@ def score(policy_name: str, physics: str | None, impl: str, episodes: int, horiz
 
 def main(argv=None) -> None:
   parser = common.parser(__doc__.splitlines()[0])
-  parser.add_argument("--policies", nargs="+", default=list(SHIPPED))
+  parser.add_argument("--policies", nargs="+", default=list(shipped_policy_names()))
   parser.add_argument("--physics", default=None, help="solver setting (default: each policy's training physics)")
   parser.add_argument("--impls", nargs="+", default=list(IMPLS), choices=IMPLS)
   parser.add_argument("--episodes", type=int, default=200)

@@ -51,13 +51,7 @@ def test_the_queue_runs_every_plan_in_order_and_the_reproduction_claims_first():
   plans = gpu_session.PLANS
   assert plans["queue"] == plans["bench"] + plans["race"] + plans["reproduce"] + plans["harden"]
   assert [s.name for s in plans["bench"]] == ["physics-cost-ant", "physics-cost-humanoid", "generation", "engine",
-                                              "compaction", "victims-in-warp-ant", "victims-in-warp-humanoid",
-                                              "victims-in-warp-brax-robots"]
-  # every shipped victim is scored under Warp by one of them
-  from mjx_attack.policies import shipped_policy_names
-
-  scored = {arg for s in plans["bench"] if s.name.startswith("victims-in-warp") for arg in s.commands[0]}
-  assert set(shipped_policy_names()) <= scored
+                                              "compaction"]
   assert all(s.resumable for s in plans["reproduce"] + plans["harden"])
   assert all(s.estimate_s <= 500 for s in plans["bench"] + plans["race"])  # a one-shot stage fits one call
   names = [s.name for s in plans["queue"]]
@@ -234,7 +228,7 @@ def test_the_state_round_trips_under_the_archive_limits(tmp_path):
 def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
   empty = gpu_status.status_lines("queue", gpu_session.PLANS["queue"], None)
   text = "\n".join(empty)
-  assert "0 of 19 stages done" in text and "committed" in text
+  assert "0 of 16 stages done" in text and "committed" in text
   rows = [line for line in empty if line[:3].strip().isdigit()]
   assert rows[0].split()[1:3] == ["physics-cost-ant", "next"] and all(" to run " in row for row in rows[1:])
   assert "≥ 30× MuJoCo C on all cores" in text and "≤ 2 %" in text and "< 10 s" in text and "≥ 80 %" in text
@@ -256,7 +250,7 @@ def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
   (state / "reproduction" / "ant" / "sweep-p0-s0.json").write_text("{}")
   lines = gpu_status.status_lines("queue", gpu_session.PLANS["queue"], state)
   text = "\n".join(lines)
-  assert "3 of 19 stages done" in text and "ant newton4 4.00M env-steps/s (jax; generation.json, this queue)" in text
+  assert "3 of 16 stages done" in text and "ant newton4 4.00M env-steps/s (jax; generation.json, this queue)" in text
   assert "all 16 cores 20× (target ≥ 30×: missed by 1.5×); one core 330× (target ≥ 300×: met)" in text
   assert next(line for line in lines if " engine " in line).split()[2] == "next"
   claims = next(line for line in lines if "reproduce-claims-ant" in line)
@@ -269,7 +263,7 @@ def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
   gpu_session.pack_state(state, tmp_path / "archives")
   assert gpu_session.main(["--status", "--resume-from", str(tmp_path / "archives")]) == 0
   printed = capsys.readouterr().out
-  assert f"3 of 19 stages done; state: {tmp_path / 'archives'}" in printed and claims in printed
+  assert f"3 of 16 stages done; state: {tmp_path / 'archives'}" in printed and claims in printed
   # The archive itself (benchmarks/results/gpu_queue/state.tgz) reads the same as its folder.
   assert gpu_session.main(["--status", "--resume-from", str(tmp_path / "archives" / "state.tgz")]) == 0
   assert claims in capsys.readouterr().out
