@@ -40,7 +40,7 @@ test: setup            ## the fast CPU test suite (what CI runs)
 test-all: setup        ## every test, slow ones included
 	MJX_ATTACK_SLOW=1 $(PYTEST)
 
-victims-warp: setup    ## every shipped victim's reach-T on 1000 fresh episodes under MuJoCo Warp (CPU, 9-16 min a policy on one core)
+victims-warp: setup    ## every shipped victim's reach-T on 1000 fresh episodes under MuJoCo Warp (CPU, 9-17 min a policy on one core)
 	for p in $$($(VENV)/bin/python -c "from mjx_attack.policies import shipped_policy_names as n; print(*n())"); do \
 	  $(VENV)/bin/python -m benchmarks.impl_quality --episodes 1000 --impls warp --policies $$p \
 	    --out runs/victims-warp/$$(echo $$p | tr / -) || exit 1; done

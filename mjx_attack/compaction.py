@@ -150,7 +150,8 @@ def run_compacted(
 
 
 class Crossover(NamedTuple):
-  """A measured crossover: at or below ``living_fraction`` the compacted evaluator was faster (compile apart)."""
+  """A measured crossover: at or below ``living_fraction`` the compacted evaluator was faster (compile apart);
+  0 where it was faster at no set measured."""
 
   living_fraction: float
   source: str  # the benchmark JSON holding it (``crossover.living_fraction``)
