@@ -373,11 +373,12 @@ def unpack_state(archives: Path, state: Path) -> None:
     parts = sorted(archives.glob("state.tgz.[0-9][0-9]")) or sorted(archives.glob("state.tgz"))
   if not parts:
     raise FileNotFoundError(f"no state.tgz (or state.tgz.00, …) in {archives}")
+  data = b"".join(p.read_bytes() for p in parts)
   try:
-    with tarfile.open(fileobj=io.BytesIO(b"".join(p.read_bytes() for p in parts)), mode="r:gz") as tar:
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r:gz") as tar:
       state.mkdir(parents=True, exist_ok=True)
       tar.extractall(state, filter="data")
-  except (tarfile.TarError, EOFError, OSError) as error:
+  except (tarfile.TarError, EOFError) as error:  # not a gzipped tar, or a truncated one
     raise ValueError(f"{archives} is not a queue state ({error})") from error
 
 
