@@ -25,10 +25,10 @@ ROLLOUTS_PER_BATCH = 100
 
 
 def score(policy_name: str, physics: str | None, impl: str, episodes: int, horizon: int) -> dict:
-  env_name = policy_name.split("/")[0]
+  metadata = read_metadata(resolve_policy_path(policy_name))  # a shipped name or a policy folder
   batch = min(ROLLOUTS_PER_BATCH, episodes)
   start = time.perf_counter()
-  summary = quality.score_training_physics(env_name, policy_name, read_metadata(resolve_policy_path(policy_name)),
+  summary = quality.score_training_physics(metadata.get("env", policy_name.split("/")[0]), policy_name, metadata,
                                            horizon=horizon, rollouts_per_batch=batch, batches=-(-episodes // batch),
                                            physics=physics, impl=impl)
   return {"policy": policy_name, **summary, "episodes": summary["num_rollouts"], "horizon": horizon,

@@ -95,6 +95,17 @@ def test_scaling_quick(tmp_path):
     assert r["env_steps_per_s"] == pytest.approx(r["env_steps"] / r["median_s"])
 
 
+def test_impl_quality_scores_a_policy_folder_as_its_metadata_names_it(tmp_path):
+  from benchmarks import impl_quality
+  from mjx_attack.policies import resolve_policy_path
+
+  folder = resolve_policy_path("hopper/seed0")  # a folder path, as a freshly trained candidate is given
+  impl_quality.main(["--quick", "--impls", "jax", "--policies", str(folder), "--out", str(tmp_path)])
+  [row] = _load(tmp_path / "impl_quality_quick.json")["rows"]
+  assert row["policy"] == str(folder) and row["impl"] == "jax" and row["physics"] == "native"
+  assert row["episodes"] == 4 and row["horizon"] == 20 and 0.0 <= row["fraction_reaching_horizon"] <= 1.0
+
+
 def test_a_victim_is_benchmarked_in_its_training_physics_unless_told_otherwise():
   assert victim_physics("ant") == policy_physics("ant") == "newton4"
   assert victim_physics("humanoid") == policy_physics("humanoid") == "brax"
