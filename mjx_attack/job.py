@@ -184,6 +184,13 @@ def compacted_generations(evaluator: EvaluatorSpec, search: SearchResult) -> lis
   return (search.history["objective"] == search.objective_names.index(COMPACTED)).tolist()
 
 
+def attack_identity(spec: AttackSpec, victim: Victim) -> dict:
+  """What :func:`run_attack`'s checkpoint belongs to: the spec's search identity and the victim's weights
+  (:attr:`~mjx_attack.policies.LoadedPolicy.fingerprint`), so that a policy retrained under the same name
+  refuses the old search's checkpoint instead of resuming it."""
+  return {**spec.search_identity(), "policy_sha256": victim.loaded.fingerprint}
+
+
 def run_attack(spec: AttackSpec, out: Path, *, resume: bool = False, should_stop: Callable[[], bool] | None = None,
                on_progress: Callable[[dict], None] | None = None, victim: Victim | None = None) -> dict:
   """The attack job of ``spec`` into ``out``: search (checkpointed in ``out/checkpoint``), re-score against
@@ -211,7 +218,8 @@ def run_attack(spec: AttackSpec, out: Path, *, resume: bool = False, should_stop
   started = time.perf_counter()
   result = checkpointed_search(method, objective, key, Budget(max_generations=spec.generations,
                                                                max_seconds=spec.seconds),
-                               chunk=spec.chunk, folder=out / "checkpoint", identity=spec.search_identity(),
+                               chunk=spec.chunk, folder=out / "checkpoint",
+                               identity=attack_identity(spec, victim),
                                resume=resume, should_stop=should_stop, on_chunk=on_progress)
   history = {name: values for name, values in result.history.items() if name != "objective"}
   result = dataclasses.replace(result, history={**history, "compacted": compacted_generations(spec.evaluator, result)})

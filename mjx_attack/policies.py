@@ -18,6 +18,8 @@ A JAX function ``obs [N_s] -> action [N_a]`` is a policy too:
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -25,6 +27,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env
 from brax.training import networks as brax_networks
 from brax.training.agents.ppo import checkpoint as ppo_checkpoint
@@ -82,6 +85,19 @@ class LoadedPolicy:
   path: Path | None
   metadata: dict
   algorithm: str = "ppo"
+
+  @functools.cached_property
+  def fingerprint(self) -> str | None:
+    """sha256 (hex) over the params' leaves, each by tree path, dtype, shape and bytes: which weights a
+    checkpointed search attacks, whatever the folder is called. None for a policy function."""
+    if self.params is None:
+      return None
+    digest = hashlib.sha256()
+    for path, leaf in jax.tree_util.tree_flatten_with_path(self.params)[0]:
+      array = np.ascontiguousarray(np.asarray(leaf))
+      digest.update(f"{jax.tree_util.keystr(path)}{array.dtype.str}{list(array.shape)}".encode())
+      digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 def _algorithm(folder: Path) -> str | None:

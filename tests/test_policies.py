@@ -1,6 +1,7 @@
 """The shipped policies load by name, carry their metadata and meet their quality targets; they walk;
 bad checkpoints give clear errors."""
 
+import dataclasses
 import json
 import shutil
 
@@ -137,3 +138,15 @@ def test_checkpoint_errors(tmp_path, ant_env):
   (corrupt / "ppo_network_config.json").write_text("{not json")
   with pytest.raises(ValueError, match="bad ppo_network_config.json"):
     load_policy(corrupt, ant_env)
+
+
+def test_a_policy_fingerprint_names_its_weights_not_its_folder(tmp_path):
+  seed0 = load_policy("ant/seed0")
+  copied = shutil.copytree(resolve_policy_path("ant/seed0"), tmp_path / "renamed")
+  assert load_policy(copied).fingerprint == seed0.fingerprint  # the same weights under another name
+  assert len(seed0.fingerprint) == 64 and load_policy("ant/seed1").fingerprint != seed0.fingerprint
+  leaves, tree = jax.tree.flatten(seed0.params)
+  leaves[-1] = np.asarray(leaves[-1]).copy()
+  leaves[-1].flat[0] += 1e-6  # one weight moved
+  assert dataclasses.replace(seed0, params=jax.tree.unflatten(tree, leaves)).fingerprint != seed0.fingerprint
+  assert dataclasses.replace(seed0, params=None, algorithm="function").fingerprint is None

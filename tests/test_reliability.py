@@ -52,7 +52,7 @@ import pytest
 
 import mjx_attack
 from mjx_attack import checkpoint, provenance
-from mjx_attack.job import RESCORE_STREAM
+from mjx_attack.job import RESCORE_STREAM, attack_identity, load_victim
 from mjx_attack.envs import make_env
 from mjx_attack.evaluate import Evaluation, make_fitness
 from mjx_attack.perturb import validate_epsilon, validate_perturbations
@@ -394,7 +394,8 @@ def test_api_bad_input_raises_one_clear_line(context, call, error, message):
 
 
 def _cli_identity(argv):
-  return spec_from_args(build_parser().parse_args(argv)).search_identity()  # what run_attack keys checkpoints by
+  spec = spec_from_args(build_parser().parse_args(argv))
+  return attack_identity(spec, load_victim(spec.victim))  # what run_attack keys checkpoints by
 
 
 def _resume_with(out: Path, damage: str) -> list[str]:
@@ -403,6 +404,8 @@ def _resume_with(out: Path, damage: str) -> list[str]:
   config = _cli_identity(argv)
   if damage == "mismatched":
     config = {**config, "search": {**config["search"], "epsilon": 0.25}}
+  if damage == "retrained":  # the same policy name, other weights
+    config = {**config, "policy_sha256": "0" * 64}
   checkpoint.save(out / "checkpoint", _snapshot(_de_template(), generation=2), config)
   if damage == "corrupt":
     for path in (out / "checkpoint").glob("state/*/default/d/*"):
@@ -430,6 +433,9 @@ CLI_CASES = [
     pytest.param(lambda out: _resume_with(out, "mismatched"),
                  r"belongs to a run with another config \(search\.epsilon: 0.25 there, 0.5 here\)",
                  id="resume-mismatched-checkpoint"),
+    pytest.param(lambda out: _resume_with(out, "retrained"),
+                 r"belongs to a run with another config \(policy_sha256: '0{64}' there, '[0-9a-f]{64}' here\)",
+                 id="resume-retrained-policy"),
     pytest.param(lambda out: [*_resume_with(out, "none"), "--generations", "1"],
                  "--generations 1 is below the 2 generations the checkpoint .* already ran", id="resume-budget-below"),
     # Method constants: out of range, or for a method they do not apply to (an error, never ignored).

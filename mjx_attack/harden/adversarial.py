@@ -204,7 +204,8 @@ def _attack_round(env, record: dict, r: int, config: AdversarialConfig, out: Pat
   base = jax.random.fold_in(jax.random.PRNGKey(config.seed), LOOP_STREAM)
   checkpoint_dir = out / f"attack_{r:02d}"
   outcome = attack_sweep(jax.random.fold_in(base, r), env, victim.policy, [config.epsilon], config.attack,
-                         checkpoint_dir=checkpoint_dir, identity={"round": r, "policy": policy_path},
+                         checkpoint_dir=checkpoint_dir,
+                         identity={"round": r, "policy": policy_path, "policy_sha256": victim.fingerprint},
                          should_stop=pacer.search_should_stop())
   if not outcome.complete:
     return None

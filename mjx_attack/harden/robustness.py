@@ -137,9 +137,11 @@ def evaluate_robustness(env_name: str, policies: Mapping[str, str | Path], confi
   order = [reference] + [label for label in policies if label != reference]
 
   def sweep(label):
-    outcome = attack_sweep(attack_key, env, load_policy(policies[label], env).policy, config.epsilons,
+    victim = load_policy(policies[label], env)
+    outcome = attack_sweep(attack_key, env, victim.policy, config.epsilons,
                            config.attack, checkpoint_dir=work_dir / label / "checkpoint",
-                           identity={"policy": policies[label], "seed": config.seed},
+                           identity={"policy": policies[label], "policy_sha256": victim.fingerprint,
+                                     "seed": config.seed},
                            should_stop=pacer.search_should_stop())
     return outcome.to_json() if outcome.complete else None
 

@@ -117,7 +117,8 @@ def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | No
   baseline = _unattacked_in_search(victim, scale, jax.random.fold_in(key, 0))
   rule = Stalled(scale.stall_window, scale.stall_tolerance * abs(baseline))
   method = make_sweep(lambda eps: make_de(victim.env.action_size, DEConfig(eps, scale.population)), EPSILONS)
-  identity = {"unit": "sweep", "policy": victim.policy, "search_seed": search_seed, **dataclasses.asdict(scale)}
+  identity = {"unit": "sweep", "policy": victim.policy, "policy_sha256": victim.loaded.fingerprint,
+              "search_seed": search_seed, **dataclasses.asdict(scale)}
   started = time.perf_counter()
   result, finished = _search(method, fitness, key, Budget(max_generations=scale.sweep_max_generations), scale,
                              folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]))
@@ -145,7 +146,8 @@ def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: st
                            ("random", "de", "fd").index(method_name))
   fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
   method = make_method(method_name, victim.env.action_size, COMPARE_EPSILON, population_size=scale.population)
-  identity = {"unit": f"compare-{method_name}", "policy": victim.policy, "search_seed": search_seed,
+  identity = {"unit": f"compare-{method_name}", "policy": victim.policy, "policy_sha256": victim.loaded.fingerprint,
+              "search_seed": search_seed,
               **dataclasses.asdict(scale)}
   # FD scores D + 1 candidates a generation: give it proportionally more generations per chunk.
   per_chunk = max(1, scale.chunk_generations * (2 * scale.population) // method.batch_size)
