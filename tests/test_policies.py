@@ -147,6 +147,6 @@ def test_a_policy_fingerprint_names_its_weights_not_its_folder(tmp_path):
   assert len(seed0.fingerprint) == 64 and load_policy("ant/seed1").fingerprint != seed0.fingerprint
   leaves, tree = jax.tree.flatten(seed0.params)
   leaves[-1] = np.asarray(leaves[-1]).copy()
-  leaves[-1].flat[0] += 1e-6  # one weight moved
+  leaves[-1].flat[0] = np.nextafter(leaves[-1].flat[0], np.inf)  # one weight moved by one ulp
   assert dataclasses.replace(seed0, params=jax.tree.unflatten(tree, leaves)).fingerprint != seed0.fingerprint
   assert dataclasses.replace(seed0, params=None, algorithm="function").fingerprint is None

@@ -147,8 +147,7 @@ def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: st
   fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
   method = make_method(method_name, victim.env.action_size, COMPARE_EPSILON, population_size=scale.population)
   identity = {"unit": f"compare-{method_name}", "policy": victim.policy, "policy_sha256": victim.loaded.fingerprint,
-              "search_seed": search_seed,
-              **dataclasses.asdict(scale)}
+              "search_seed": search_seed, **dataclasses.asdict(scale)}
   # FD scores D + 1 candidates a generation: give it proportionally more generations per chunk.
   per_chunk = max(1, scale.chunk_generations * (2 * scale.population) // method.batch_size)
   chunk_scale = dataclasses.replace(scale, chunk_generations=per_chunk)
