@@ -32,28 +32,13 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from mjx_attack import provenance, sharding
+from mjx_attack.provenance import array_digest, named_leaves
 from mjx_attack._orbax import quiet_orbax
 
 CHECKPOINT_VERSION = 2
 INDEX = "search.json"
 STATE = "state"
 ITEM = "default"  # the folder of a step that holds the manager's one item, the PyTree
-
-
-def _leaf_name(path) -> str:
-  return "/".join(str(getattr(key, "key", getattr(key, "idx", key))) for key in path)
-
-
-def _named_leaves(tree) -> dict[str, np.ndarray]:
-  return {_leaf_name(path): np.asarray(leaf) for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]}
-
-
-def array_digest(array: np.ndarray) -> str:
-  """sha256 over an array's dtype, shape and C-order bytes (hex)."""
-  array = np.ascontiguousarray(array)
-  digest = hashlib.sha256(f"{array.dtype.str}{list(array.shape)}".encode())
-  digest.update(array.tobytes())
-  return digest.hexdigest()
 
 
 def _file_digests(step_folder: Path) -> dict[str, dict]:
@@ -89,7 +74,7 @@ def save(folder: Path, snapshot: dict, config: dict) -> None:
       "logs": {name: np.asarray(values, np.float64) for name, values in snapshot["logs"].items()},
   }
   arrays = {name: {"dtype": leaf.dtype.str, "shape": list(leaf.shape), "sha256": array_digest(leaf)}
-            for name, leaf in _named_leaves(tree).items()}
+            for name, leaf in named_leaves(tree).items()}
   with quiet_orbax():
     manager = _manager(folder / STATE)
     try:
@@ -181,7 +166,7 @@ def _restore_arrays(folder: Path, step: int, arrays: dict) -> dict[str, np.ndarr
     except Exception as error:  # orbax and tensorstore raise many types, with multi-line specs, on damage
       first_line = (str(error).strip().splitlines() or [""])[0][:200]
       raise _corrupt(step_folder, f"cannot be read ({type(error).__name__}: {first_line})") from None
-  restored = _named_leaves(tree)
+  restored = named_leaves(tree)
   for name, spec in arrays.items():
     leaf = restored.get(name)
     if leaf is None or leaf.dtype != spec["dtype"] or array_digest(leaf) != spec["sha256"]:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -27,7 +26,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from brax.envs.base import Env
 from brax.training import networks as brax_networks
 from brax.training.agents.ppo import checkpoint as ppo_checkpoint
@@ -35,6 +33,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.sac import checkpoint as sac_checkpoint
 from brax.training.agents.sac import networks as sac_networks
 
+from mjx_attack import provenance
 from mjx_attack._orbax import quiet_orbax
 from mjx_attack.evaluate import Policy, check_policy
 from mjx_attack.physics import DEFAULT_PHYSICS
@@ -88,16 +87,9 @@ class LoadedPolicy:
 
   @functools.cached_property
   def fingerprint(self) -> str | None:
-    """sha256 (hex) over the params' leaves, each by tree path, dtype, shape and bytes: which weights a
+    """sha256 (hex) over the params' leaves (:func:`~mjx_attack.provenance.tree_digest`): which weights a
     checkpointed search attacks, whatever the folder is called. None for a policy function."""
-    if self.params is None:
-      return None
-    digest = hashlib.sha256()
-    for path, leaf in jax.tree_util.tree_flatten_with_path(self.params)[0]:
-      array = np.ascontiguousarray(np.asarray(leaf))
-      digest.update(f"{jax.tree_util.keystr(path)}{array.dtype.str}{list(array.shape)}".encode())
-      digest.update(array.tobytes())
-    return digest.hexdigest()
+    return None if self.params is None else provenance.tree_digest(self.params)
 
 
 def _algorithm(folder: Path) -> str | None:

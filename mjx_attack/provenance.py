@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 import os
 import platform
@@ -128,3 +129,25 @@ def default_file_mode() -> int:
 def write_json(path: str | Path, payload: dict) -> None:
   """Atomically writes ``payload`` as indented JSON."""
   write_atomic(path, json.dumps(to_jsonable(payload), indent=2, allow_nan=False) + "\n")
+
+
+def named_leaves(tree) -> dict[str, np.ndarray]:
+  """A PyTree's leaves as numpy arrays, by their '/'-joined key path ('lanes/population', 'params/0/bias')."""
+  return {"/".join(str(getattr(key, "key", getattr(key, "idx", key))) for key in path): np.asarray(leaf)
+          for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
+def array_digest(array: np.ndarray) -> str:
+  """sha256 over an array's dtype, shape and C-order bytes (hex)."""
+  array = np.ascontiguousarray(array)
+  digest = hashlib.sha256(f"{array.dtype.str}{list(array.shape)}".encode())
+  digest.update(array.tobytes())
+  return digest.hexdigest()
+
+
+def tree_digest(tree) -> str:
+  """sha256 (hex) over a PyTree's leaves, each by its key path and :func:`array_digest`."""
+  digest = hashlib.sha256()
+  for name, leaf in named_leaves(tree).items():
+    digest.update(f"{name}:{array_digest(leaf)};".encode())
+  return digest.hexdigest()
