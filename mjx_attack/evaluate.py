@@ -27,6 +27,35 @@ from mjx_attack.perturb import perturb_action, validate_perturbations
 Policy = Callable[[jax.Array], jax.Array]  # observation [N_s] -> action [N_a]
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class PolicyLanes:
+  """Several victims of one robot as one policy: an episode acts with the policy its row names.
+
+  Lets searches against different policies (policy seeds, say) share one batch: every episode runs each
+  policy on its observation and keeps the action of its own (the victims' networks are small beside the
+  physics, so this costs little and keeps every episode independent of the batch's layout).
+
+  Attributes:
+    policies: the deterministic policies, observation [N_s] -> action [N_a]; index i is policy i.
+  """
+
+  policies: tuple[Policy, ...]
+
+  def __post_init__(self):
+    if not self.policies:
+      raise ValueError("PolicyLanes needs at least one policy")
+
+  def act(self, obs: jax.Array, index: jax.Array) -> jax.Array:
+    """The action of policy ``index`` (a traced int) at ``obs``."""
+    if len(self.policies) == 1:
+      return self.policies[0](obs)
+    return jnp.stack([policy(obs) for policy in self.policies])[index]
+
+
+def _act(policy, obs: jax.Array, index: jax.Array) -> jax.Array:
+  return policy.act(obs, index) if isinstance(policy, PolicyLanes) else policy(obs)
+
+
 @struct.dataclass
 class Evaluation:
   """Scores of P candidates over M rollouts each.
@@ -71,7 +100,12 @@ class Evaluation:
 
 
 def check_policy(env: Env, policy: Policy) -> None:
-  """Raises ValueError if ``policy`` does not map env observations to env actions."""
+  """Raises ValueError if ``policy`` (or any of a :class:`PolicyLanes`) does not map env observations to
+  env actions."""
+  if isinstance(policy, PolicyLanes):
+    for member in policy.policies:
+      check_policy(env, member)
+    return
   obs = jax.ShapeDtypeStruct((env.observation_size,), jnp.float32)
   try:
     action = jax.eval_shape(policy, obs)
@@ -95,9 +129,9 @@ def _validate_sizes(num_rollouts: int, horizon: int, chunk_size: int | None) -> 
     raise ValueError(f"chunk_size must be an integer >= 1 or None, got {chunk_size!r}")
 
 
-def _step(env: Env, policy: Policy, rollout: Rollout, delta: jax.Array) -> Rollout:
+def _step(env: Env, policy: Policy, rollout: Rollout, delta: jax.Array, policy_index: jax.Array) -> Rollout:
   """One perturbed env step of one rollout; a fallen or diverged rollout's results stop changing."""
-  action = policy(rollout.state.obs)
+  action = _act(policy, rollout.state.obs, policy_index)
   state = traced_once(env.step)(rollout.state, perturb_action(action, delta))
   finite = jnp.isfinite(state.reward) & jnp.all(jnp.isfinite(state.obs))
   counted = rollout.alive & finite
@@ -125,15 +159,17 @@ def _starts(env: Env, reset_keys: jax.Array) -> Rollout:
   return jax.vmap(lambda key: _start(env, key))(reset_keys)
 
 
-def _rollouts(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array) -> tuple:
+def _rollouts(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
+              policy_index: jax.Array) -> tuple:
   """N perturbed episodes side by side, stepped to the horizon (fallen steps masked): their results.
 
   One scan over the horizon of the vmapped step. Scanning outside the vmap gives the same program as a
   vmapped per-episode scan (the same results, bit for bit), but JAX traces the step once instead of
   tracing it and then batching the scan's body: an Ant evaluator traces in about half the time.
   """
-  step = jax.vmap(lambda rollout, delta: _step(env, policy, rollout, delta))
-  rollout, _ = jax.lax.scan(lambda r, _: (step(r, deltas), None), _starts(env, reset_keys), None, length=horizon)
+  step = jax.vmap(lambda rollout, delta, index: _step(env, policy, rollout, delta, index))
+  rollout, _ = jax.lax.scan(lambda r, _: (step(r, deltas, policy_index), None), _starts(env, reset_keys), None,
+                            length=horizon)
   return _results(rollout)
 
 
@@ -145,22 +181,22 @@ def _results(rollout: Rollout) -> tuple:
 def _rollouts_compacted(env: Env, policy: Policy, horizon: int, deltas: jax.Array, reset_keys: jax.Array,
                         compaction: Compaction) -> tuple[jax.Array, ...]:
   """The batch's episode results with the physics of fallen robots skipped (see :mod:`mjx_attack.compaction`)."""
-  return _results(run_compacted(lambda r, d: _step(env, policy, r, d), _starts(env, reset_keys), deltas, horizon,
-                                compaction))
+  index = jnp.int32(0)  # one policy: make_fitness refuses compaction for PolicyLanes of several
+  return _results(run_compacted(lambda r, d: _step(env, policy, r, d, index), _starts(env, reset_keys), deltas,
+                                horizon, compaction))
 
 
-def _in_chunks(rollouts: Callable, deltas: jax.Array, reset_keys: jax.Array,
-               chunk_size: int | None) -> tuple[jax.Array, ...]:
-  """``rollouts(deltas, reset_keys)``, at most ``chunk_size`` episodes at once, one chunk after another (the
+def _in_chunks(rollouts: Callable, rows: tuple[jax.Array, ...], chunk_size: int | None) -> tuple[jax.Array, ...]:
+  """``rollouts(*rows)`` (every row array [N, ...], one episode a row), at most ``chunk_size`` episodes at once, one chunk after another (the
   last chunk padded with repeats of its last episode, whose results are dropped).
 
   Not lax.map(batch_size=...): that vmaps a per-episode function over a chunk (a vmapped lax.switch of the
   compacted evaluator would run every branch) and traces it again for the remainder. Here each chunk is one
   call of the batched function.
   """
-  count = deltas.shape[0]
+  count = rows[0].shape[0]
   if chunk_size is None or chunk_size >= count:
-    return rollouts(deltas, reset_keys)
+    return rollouts(*rows)
   chunks = -(-count // chunk_size)
   pad = chunks * chunk_size - count
 
@@ -168,26 +204,27 @@ def _in_chunks(rollouts: Callable, deltas: jax.Array, reset_keys: jax.Array,
     x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
     return x.reshape((chunks, chunk_size) + x.shape[1:])
 
-  out = jax.lax.map(lambda args: rollouts(*args), (split(deltas), split(reset_keys)))
+  out = jax.lax.map(lambda args: rollouts(*args), tuple(split(x) for x in rows))
   return jax.tree.map(lambda x: x.reshape((chunks * chunk_size,) + x.shape[2:])[:count], out)
 
 
 def _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh):
-  """``(flat_deltas [N, N_a], reset_keys [N]) -> five [N] results``, jitted and split over ``mesh``.
+  """``(flat_deltas [N, N_a], reset_keys [N], policy_index [N]) -> the [N] results``, jitted and split over
+  ``mesh``.
 
   Jitted even when called eagerly: otherwise every MJX op of reset and of the code
   around the scan would be dispatched and compiled one by one (minutes on CPU);
   inside a caller's jit it is inlined.
   """
 
-  def batch(deltas, reset_keys):
+  def batch(deltas, reset_keys, policy_index):
     sized = for_batch(env, deltas.shape[0])  # MuJoCo Warp: contact buffers for this many rollouts
     if compaction is not None:
       return _rollouts_compacted(sized, policy, horizon, deltas, reset_keys, compaction)
-    return _rollouts(sized, policy, horizon, deltas, reset_keys)
+    return _rollouts(sized, policy, horizon, deltas, reset_keys, policy_index)
 
-  def rollouts(flat_deltas, reset_keys):  # N: this device's share
-    return _in_chunks(batch, flat_deltas, reset_keys, chunk_size)
+  def rollouts(flat_deltas, reset_keys, policy_index):  # N: this device's share
+    return _in_chunks(batch, (flat_deltas, reset_keys, policy_index), chunk_size)
 
   return jax.jit(sharding.shard_rollouts(rollouts, mesh))
 
@@ -230,7 +267,7 @@ def episodes(key: jax.Array, deltas: jax.Array, num_rollouts: int,
 def evaluate_perturbations(
     key: jax.Array,
     env: Env,
-    policy: Policy,
+    policy: Policy | PolicyLanes,
     deltas: jax.Array,
     *,
     num_rollouts: int,
@@ -239,6 +276,7 @@ def evaluate_perturbations(
     chunk_size: int | None = None,
     compaction: Compaction | None = None,
     mesh: Mesh | None = None,
+    policy_index: jax.Array | None = None,
 ) -> Evaluation:
   """Scores candidate perturbations by their mean cumulative perturbed reward.
 
@@ -249,7 +287,8 @@ def evaluate_perturbations(
   Args:
     key: PRNG key for the initial states.
     env: a Brax env (see :func:`mjx_attack.envs.make_env`).
-    policy: deterministic policy, observation [N_s] -> torque signal [N_a].
+    policy: deterministic policy, observation [N_s] -> torque signal [N_a], or a
+      :class:`PolicyLanes` of several (``policy_index`` says whose each candidate is).
     deltas: [P, N_a] candidate perturbations δ (a' = a + δ⊙a).
     num_rollouts: M, rollouts per candidate.
     horizon: T, steps per rollout (episodes end earlier on a fall).
@@ -271,18 +310,36 @@ def evaluate_perturbations(
       On several devices ``chunk_size`` and compaction apply per device, and
       the returned arrays are replicated on all of them. A one-device mesh runs
       the unsharded code.
+    policy_index: [P] which policy of a :class:`PolicyLanes` acts for each
+      candidate (default: the first).
 
   Returns:
     An :class:`Evaluation` with [P] means and [P, M] per-rollout results.
   """
   _validate_sizes(num_rollouts, horizon, chunk_size)
   deltas = validate_perturbations(deltas, env.action_size)
-  num_candidates = deltas.shape[0]
   flat_deltas, reset_keys = episodes(key, deltas, num_rollouts, common_random_numbers)
+  return _evaluate_episodes(env, policy, flat_deltas, reset_keys, _candidate_policies(policy_index, deltas.shape[0]),
+                            num_rollouts=num_rollouts, horizon=horizon, chunk_size=chunk_size, compaction=compaction,
+                            mesh=mesh)
 
-  tracing = isinstance(flat_deltas, jax.core.Tracer) or isinstance(reset_keys, jax.core.Tracer)
+
+def _candidate_policies(policy_index: jax.Array | None, count: int) -> jax.Array:
+  if policy_index is None:
+    return jnp.zeros((count,), jnp.int32)
+  return jnp.broadcast_to(jnp.asarray(policy_index, jnp.int32), (count,))
+
+
+def _evaluate_episodes(env: Env, policy, flat_deltas: jax.Array, reset_keys: jax.Array, policy_index: jax.Array, *,
+                       num_rollouts: int, horizon: int, chunk_size: int | None, compaction: Compaction | None,
+                       mesh: Mesh | None) -> Evaluation:
+  """The :class:`Evaluation` of P candidates' P·M episodes (candidate-major rows: flat δ, reset keys), each
+  candidate acting with policy ``policy_index`` [P]."""
+  num_candidates = flat_deltas.shape[0] // num_rollouts
+  rows = (flat_deltas, reset_keys, jnp.repeat(policy_index, num_rollouts))
+  tracing = any(isinstance(x, jax.core.Tracer) for x in rows)
   run = _jitted_rollouts(env, policy, horizon, chunk_size, compaction, sharding.resolve_mesh(mesh), tracing=tracing)
-  flat = run(flat_deltas, reset_keys)
+  flat = run(*rows)
 
   returns, lengths, diverged, speed_sum, fell, terms = jax.tree.map(
       lambda x: x.reshape(num_candidates, num_rollouts), flat)
@@ -305,22 +362,43 @@ class Fitness:
     horizon: T, steps per rollout.
     mesh: the devices the rollouts are split over.
     common_random_numbers, chunk_size, compaction: as :func:`evaluate_perturbations`.
+    lane_policies: for :meth:`score_lanes` with a :class:`PolicyLanes`: the policy of each search lane
+      (default: the first for every lane).
   """
 
   env: Env
-  policy: Policy
+  policy: Policy | PolicyLanes
   num_rollouts: int
   horizon: int
   mesh: Mesh
   common_random_numbers: bool = True
   chunk_size: int | None = None
   compaction: Compaction | None = None
+  lane_policies: tuple[int, ...] | None = None
 
   def __call__(self, key: jax.Array, deltas: jax.Array) -> Evaluation:
     return evaluate_perturbations(
         key, self.env, self.policy, deltas, num_rollouts=self.num_rollouts, horizon=self.horizon,
         common_random_numbers=self.common_random_numbers, chunk_size=self.chunk_size, compaction=self.compaction,
         mesh=self.mesh)
+
+  def score_lanes(self, keys: jax.Array, deltas: jax.Array) -> Evaluation:
+    """L searches' candidates in one batch: lane l's B rows of ``deltas`` [L·B, N_a] on the episodes that
+    ``fitness(keys[l], its rows)`` would step (so a lane scores as it would alone), against policy
+    ``lane_policies[l]``. Returns the :class:`Evaluation` of all L·B candidates, lane-major."""
+    count = keys.shape[0]
+    deltas = validate_perturbations(deltas, self.env.action_size)
+    per_lane = deltas.reshape((count, -1) + deltas.shape[1:])  # [L, B, N_a]
+    flat_deltas, reset_keys = jax.vmap(
+        lambda key, lane: episodes(key, lane, self.num_rollouts, self.common_random_numbers))(keys, per_lane)
+    lanes = self.lane_policies if self.lane_policies is not None else (0,) * count
+    if len(lanes) != count:
+      raise ValueError(f"the fitness has {len(lanes)} lane policies, the search {count} lanes")
+    policy_index = jnp.repeat(jnp.asarray(lanes, jnp.int32), per_lane.shape[1])
+    return _evaluate_episodes(self.env, self.policy, flat_deltas.reshape((-1,) + flat_deltas.shape[2:]),
+                              reset_keys.reshape((-1,) + reset_keys.shape[2:]), policy_index,
+                              num_rollouts=self.num_rollouts, horizon=self.horizon, chunk_size=self.chunk_size,
+                              compaction=self.compaction, mesh=self.mesh)
 
 
 def make_fitness(
@@ -333,17 +411,27 @@ def make_fitness(
     chunk_size: int | None = None,
     compaction: Compaction | None = None,
     mesh: Mesh | None = None,
+    lane_policies: tuple[int, ...] | None = None,
 ) -> Fitness:
   """The evaluator closed over a robot, a policy and sizes: a :class:`Fitness`, ``fitness(key, deltas)``.
 
   Checks the policy against the env once, here, so a mismatched action size is
   a clear error before anything is compiled. ``mesh`` (default: every visible
-  device) is fixed here.
+  device) is fixed here. ``policy`` may be a :class:`PolicyLanes`, with
+  ``lane_policies`` naming each search lane's policy (:meth:`Fitness.score_lanes`).
   """
   _validate_sizes(num_rollouts, horizon, chunk_size)
   check_policy(env, policy)
+  if lane_policies is not None:
+    lane_policies = tuple(int(i) for i in lane_policies)
+    available = len(policy.policies) if isinstance(policy, PolicyLanes) else 1
+    if not lane_policies or not all(0 <= i < available for i in lane_policies):
+      raise ValueError(f"lane_policies must name policies 0 … {available - 1}, got {lane_policies!r}")
+  if compaction is not None and isinstance(policy, PolicyLanes) and len(policy.policies) > 1:
+    raise ValueError("compaction moves episodes within the batch and cannot carry each one's policy; "
+                     "score several policies without compaction")
   return Fitness(env, policy, num_rollouts, horizon, sharding.resolve_mesh(mesh), common_random_numbers, chunk_size,
-                 compaction)
+                 compaction, lane_policies)
 
 
 def summarize(evaluation: Evaluation, index: int = 0) -> dict:

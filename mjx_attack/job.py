@@ -33,7 +33,7 @@ from mjx_attack.evaluate import Fitness, make_fitness, summarize
 from mjx_attack.policies import LoadedPolicy, load_policy
 from mjx_attack.search import (Budget, DEConfig, FDConfig, SearchMethod, SearchResult, make_de, make_fd,
                                make_random_search, run_search)
-from mjx_attack.search.driver import ObjectiveChoice
+from mjx_attack.search.driver import ObjectiveChoice, initial_state
 from mjx_attack.spec import AttackSpec, EvaluatorSpec, VictimSpec, VideoSpec
 from mjx_attack.stats import paired_t_test
 
@@ -122,7 +122,7 @@ def checkpointed_search(method: SearchMethod, objective, key: jax.Array, budget:
   """
   initial = None
   if resume and folder is not None and (folder / "search.json").is_file():
-    initial = checkpoint.load(folder, method.init(jax.random.split(key)[0]), identity)
+    initial = checkpoint.load(folder, initial_state(method, key), identity)
     done = int(initial["generation"])
     if budget.max_generations is not None and budget.max_generations < done:
       raise ValueError(f"the generation budget {budget.max_generations} is below the {done} generations the "

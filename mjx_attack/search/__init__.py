@@ -9,9 +9,10 @@ env, the evaluator or brax.
 
 from mjx_attack.search.base import BestSoFar, SearchMethod, sanitize_fitness
 from mjx_attack.search.de import PAPER_POPULATION_SIZE, DEConfig, DEState, make_de
-from mjx_attack.search.driver import (Budget, Objective, ObjectiveChoice, SearchResult, make_chunk, objective_sizes,
-                                     run_search)
+from mjx_attack.search.driver import (Budget, Objective, ObjectiveChoice, SearchResult, lane_history, make_chunk,
+                                     objective_sizes, run_search)
 from mjx_attack.search.fd import FDConfig, FDState, make_fd
+from mjx_attack.search.lanes import LanesState, make_lanes
 from mjx_attack.search.random_search import RandomSearchConfig, RandomSearchState, make_random_search
 from mjx_attack.search.sweep import SweepState, make_sweep
 
@@ -35,7 +36,7 @@ def make_method(name: str, dimension: int, epsilon: float, *, population_size: i
 
 
 __all__ = [
-    "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "DEConfig", "DEState", "FDConfig", "FDState",
+    "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "LanesState", "lane_history", "make_lanes", "DEConfig", "DEState", "FDConfig", "FDState",
     "Objective", "ObjectiveChoice", "RandomSearchConfig", "RandomSearchState", "SearchMethod", "SearchResult", "make_chunk", "make_de",
     "make_fd", "make_method", "make_random_search", "make_sweep", "objective_sizes", "run_search", "sanitize_fitness",
     "SweepState",

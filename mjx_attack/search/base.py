@@ -34,8 +34,10 @@ class SearchMethod(NamedTuple):
     init: key -> state.
     ask: (key, state) -> (candidates [batch_size, D], state).
     tell: (state, candidates, fitness [batch_size]) -> state.
-    batch_size: candidates per ask (static).
+    batch_size: candidates per ask (static); of all lanes together for lanes.
     dimension: D (static).
+    lanes: 0 for one search; L for :func:`~mjx_attack.search.make_lanes`' L independent searches, whose
+      init and ask take one key per lane ([L]) and whose objective scores each lane's rows with its own key.
   """
 
   name: str
@@ -44,6 +46,7 @@ class SearchMethod(NamedTuple):
   tell: Callable[[Any, jax.Array, jax.Array], Any]
   batch_size: int
   dimension: int
+  lanes: int = 0
 
 
 @struct.dataclass

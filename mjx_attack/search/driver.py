@@ -149,6 +149,7 @@ class SearchResult:
   search_seconds: float
   objective_names: tuple[str, ...] = ()
   compile_seconds_by_objective: dict[str, float] = dataclasses.field(default_factory=dict)
+  lane_generations: np.ndarray | None = None  # lanes: the generations each lane ran (see lane_history)
 
 
 def _fitness_and_divergence(result) -> tuple[jax.Array, jax.Array]:
@@ -190,41 +191,84 @@ def objective_mesh(objective: Objective, mesh: Mesh | None = None) -> Mesh:
   return sharding.resolve_mesh(mesh if mesh is not None else getattr(objective, "mesh", None))
 
 
+def _split_keys(key: jax.Array, lanes: int) -> tuple[jax.Array, jax.Array]:
+  """Two keys from ``key`` as a search splits it (per lane for lanes: ``key`` [L] gives two [L])."""
+  if not lanes:
+    first, second = jax.random.split(key)
+    return first, second
+  pairs = jax.vmap(jax.random.split)(key)
+  return pairs[:, 0], pairs[:, 1]
+
+
+def _fold_in(key: jax.Array, generation: jax.Array, lanes: int) -> jax.Array:
+  return jax.vmap(jax.random.fold_in, in_axes=(0, None))(key, generation) if lanes else jax.random.fold_in(key, generation)
+
+
+def initial_state(method: SearchMethod, key: jax.Array):
+  """The state :func:`run_search` starts ``method`` from with ``key`` (a template for a checkpoint's restore)."""
+  return method.init(_split_keys(key, method.lanes)[0])
+
+
+def _score(objective: Objective, keys: jax.Array, candidates: jax.Array, lanes: int):
+  """The objective's output for a generation's candidates; for lanes, each lane's rows with its own key."""
+  if not lanes:
+    return objective(keys, candidates)
+  score_lanes = getattr(objective, "score_lanes", None)
+  if score_lanes is not None:
+    return score_lanes(keys, candidates)
+  per_lane = jax.vmap(objective)(keys, candidates.reshape((lanes, -1) + candidates.shape[1:]))
+  return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), per_lane)
+
+
+def _keep_where(active: jax.Array, new, old):
+  """``new`` in the lanes where ``active`` [L], ``old`` elsewhere (a lane past its budget stands still)."""
+  return jax.tree.map(lambda n, o: jnp.where(active.reshape(active.shape + (1,) * (n.ndim - active.ndim)), n, o),
+                      new, old)
+
+
 def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk: int, *, mesh: Mesh | None = None):
   """A jitted ``(state, key, first_generation, generation_limit) -> (state, logs)``.
 
   Runs ``generations_per_chunk`` generations in one ``lax.scan``; generations at
-  or past ``generation_limit`` (a traced value) are skipped by ``lax.cond``, so
-  a budget that ends mid-chunk costs no recompilation. On a mesh of several
-  devices (default: :func:`objective_mesh`) every input and output is
-  replicated over it; on one device it is a plain ``jax.jit``.
+  or past ``generation_limit`` (a traced value; for lanes one per lane, [L]) are
+  skipped by ``lax.cond``, so a budget that ends mid-chunk costs no
+  recompilation. On a mesh of several devices (default: :func:`objective_mesh`)
+  every input and output is replicated over it; on one device it is a plain
+  ``jax.jit``.
   """
+  lanes = method.lanes
 
-  def generation(state, key):
-    ask_key, eval_key = jax.random.split(key)
-    candidates, state = method.ask(ask_key, state)
-    scored = objective(eval_key, candidates)
+  def skipped(best_fitness):
+    shape = best_fitness.shape
+    return GenerationLog(best_fitness, jnp.full(shape, jnp.inf, jnp.float32), jnp.zeros(shape, jnp.int32),
+                         jnp.full(shape, jnp.nan, jnp.float32))
+
+  def generation(state, key, active):
+    ask_key, eval_key = _split_keys(key, lanes)
+    candidates, asked = method.ask(ask_key, state)
+    scored = _score(objective, eval_key, candidates, lanes)
     fitness, diverged = _fitness_and_divergence(scored)
     living = _living_fraction(scored, fitness.shape[0])
-    state = method.tell(state, candidates, fitness)
-    # Per lane: a plain method has one (shape ()), a sweep K (shape [K]).
-    lanes = state.best.fitness.shape
-    fitness = sanitize_fitness(fitness).reshape(lanes + (-1,))
-    log = GenerationLog(state.best.fitness, jnp.min(fitness, axis=-1),
-                        jnp.sum(diverged.reshape(lanes + (-1,)), axis=-1),
-                        jnp.mean(living.reshape(lanes + (-1,)), axis=-1))
-    return state, log
+    told = method.tell(asked, candidates, fitness)
+    # Per lane: a plain method has one (shape ()), a sweep K ([K]), lanes L ([L] or, of sweeps, [L, K]).
+    shape = told.best.fitness.shape
+    fitness = sanitize_fitness(fitness).reshape(shape + (-1,))
+    log = GenerationLog(told.best.fitness, jnp.min(fitness, axis=-1), jnp.sum(diverged.reshape(shape + (-1,)), axis=-1),
+                        jnp.mean(living.reshape(shape + (-1,)), axis=-1))
+    if not lanes:
+      return told, log
+    told = _keep_where(active, told, state)
+    return told, _keep_where(active, log, skipped(told.best.fitness))
 
-  def skip(state, key):
-    del key
-    lanes = state.best.fitness.shape
-    return state, GenerationLog(state.best.fitness, jnp.full(lanes, jnp.inf, jnp.float32),
-                                jnp.zeros(lanes, jnp.int32), jnp.full(lanes, jnp.nan, jnp.float32))
+  def skip(state, key, active):
+    del key, active
+    return state, skipped(state.best.fitness)
 
   def chunk(state, key, first_generation, generation_limit):
     def body(state, g):
-      key_g = jax.random.fold_in(key, g)
-      return jax.lax.cond(g < generation_limit, generation, skip, state, key_g)
+      key_g = _fold_in(key, g, lanes)
+      active = g < generation_limit
+      return jax.lax.cond(jnp.any(active), generation, skip, state, key_g, active)
 
     generations = first_generation + jnp.arange(generations_per_chunk)
     return jax.lax.scan(body, state, generations)
@@ -239,7 +283,7 @@ def run_search(
     method: SearchMethod,
     objective: Objective | ObjectiveChoice,
     key: jax.Array,
-    budget: Budget,
+    budget: Budget | list[Budget],
     *,
     generations_per_chunk: int = 10,
     initial: dict | None = None,
@@ -256,8 +300,11 @@ def run_search(
       (see the module docstring); non-finite fitness counts as +inf. Or an
       :class:`ObjectiveChoice`: its rule picks the objective of every chunk,
       and each objective is compiled when first picked.
-    key: the run's PRNG key; generation g uses ``fold_in(key, g)``.
-    budget: when to stop.
+    key: the run's PRNG key; generation g uses ``fold_in(key, g)``. For lanes
+      (:func:`~mjx_attack.search.make_lanes`) one key per lane, stacked ([L]).
+    budget: when to stop; for lanes one Budget for every lane or a list of one
+      per lane (the group's seconds: the smallest lane's). A lane past its
+      budget stands still while the others go on.
     generations_per_chunk: generations per jitted call (progress granularity).
     initial: a snapshot from :func:`snapshot` (a resumed run) or None.
     on_chunk: called after every chunk with the current snapshot (progress,
@@ -275,14 +322,13 @@ def run_search(
   choice = objective if isinstance(objective, ObjectiveChoice) else None
   objectives = dict(choice.objectives) if choice is not None else {"objective": objective}
   rollouts_per_candidate, steps_per_rollout = _common_sizes(objectives)
-  init_key, run_key = jax.random.split(key)
-  per_generation = method.batch_size
-  limit = budget.generation_limit(per_generation)
-  for count_limit, per in ((budget.max_rollouts, rollouts_per_candidate),
-                           (budget.max_env_steps, rollouts_per_candidate * steps_per_rollout)):
-    if count_limit is not None:
-      by_count = math.ceil(count_limit / (per_generation * per))
-      limit = by_count if limit is None else min(limit, by_count)
+  budgets = _lane_budgets(budget, method.lanes)
+  init_key, run_key = _split_keys(key, method.lanes)
+  per_generation = method.batch_size // max(method.lanes, 1)  # one lane's candidates a generation
+  lane_limits = [_generation_limit(b, per_generation, rollouts_per_candidate, steps_per_rollout) for b in budgets]
+  limit = None if None in lane_limits else max(lane_limits)
+  budget = dataclasses.replace(budgets[0], max_seconds=min(
+      (b.max_seconds for b in budgets if b.max_seconds is not None), default=None))
 
   log_names = LOG_NAMES + (("objective",) if choice is not None else ())
   if initial is None:
@@ -309,15 +355,17 @@ def run_search(
   mesh = objective_mesh(next(iter(objectives.values())), mesh)
   state, run_key = sharding.replicate((state, run_key), mesh)
   chunks = _LazyChunks(method, objectives, generations_per_chunk, mesh)
-  chunks.get(pick(generation), state, run_key)  # the first pick is compiled before the loop (timed apart)
+  chunks.get(pick(generation), state, run_key, _chunk_limits(0, lane_limits, method.lanes))  # compiled before the
+  # loop (timed apart)
 
   def snapshot() -> dict:
     return {"state": state, "generation": generation, "elapsed_s": elapsed, "logs": logs}
 
+  bounds_like = _chunk_limits(0, lane_limits, method.lanes)
   stopped_by = "budget"
   while True:
     if limit is not None and generation >= limit:
-      stopped_by = "generations" if limit == budget.max_generations else "count budget"
+      stopped_by = "generations" if limit == budgets[lane_limits.index(limit)].max_generations else "count budget"
       break
     if budget.max_seconds is not None and elapsed >= budget.max_seconds:
       stopped_by = "seconds"
@@ -326,11 +374,11 @@ def run_search(
       stopped_by = "interrupted"
       break
     name = pick(generation)
-    compiled = chunks.get(name, state, run_key)
+    compiled = chunks.get(name, state, run_key, bounds_like)
     chunk_limit = generation - generation % generations_per_chunk + generations_per_chunk
     chunk_limit = chunk_limit if limit is None else min(limit, chunk_limit)
     start = time.perf_counter()
-    bounds = sharding.replicate((jnp.int32(generation), jnp.int32(chunk_limit)), mesh)
+    bounds = sharding.replicate((jnp.int32(generation), _chunk_limits(chunk_limit, lane_limits, method.lanes)), mesh)
     state, chunk_logs = compiled(state, run_key, *bounds)
     chunk_logs = jax.device_get(chunk_logs)
     seconds = time.perf_counter() - start
@@ -354,7 +402,45 @@ def run_search(
       stopped_by, sum(chunks.compile_seconds.values()), elapsed,
       objective_names=choice.names if choice is not None else (),
       compile_seconds_by_objective=dict(chunks.compile_seconds) if choice is not None else {},
+      lane_generations=(np.asarray([generation if lane is None else min(generation, lane) for lane in lane_limits])
+                        if method.lanes else None),
   )
+
+
+def _lane_budgets(budget: Budget | list[Budget], lanes: int) -> list[Budget]:
+  """One Budget per lane (one for a plain method); ValueError for a list of the wrong length."""
+  if isinstance(budget, Budget):
+    return [budget] * max(lanes, 1)
+  budgets = list(budget)
+  if len(budgets) != max(lanes, 1) or not all(isinstance(b, Budget) for b in budgets):
+    raise ValueError(f"give one Budget, or a list of one Budget per lane ({max(lanes, 1)}), got {budget!r}")
+  return budgets
+
+
+def _generation_limit(budget: Budget, per_generation: int, rollouts_per_candidate: int,
+                      steps_per_rollout: int) -> int | None:
+  """The generations ``budget``'s count limits allow a search of ``per_generation`` candidates (None: seconds only)."""
+  limit = budget.generation_limit(per_generation)
+  for count_limit, per in ((budget.max_rollouts, rollouts_per_candidate),
+                           (budget.max_env_steps, rollouts_per_candidate * steps_per_rollout)):
+    if count_limit is not None:
+      by_count = math.ceil(count_limit / (per_generation * per))
+      limit = by_count if limit is None else min(limit, by_count)
+  return limit
+
+
+def _chunk_limits(chunk_limit: int, lane_limits: list[int | None], lanes: int) -> jax.Array:
+  """The generation limit a chunk is given: the chunk's end, and for lanes each lane's own limit within it."""
+  if not lanes:
+    return jnp.int32(chunk_limit)
+  return jnp.asarray([chunk_limit if lane is None else min(chunk_limit, lane) for lane in lane_limits], jnp.int32)
+
+
+def lane_history(result: SearchResult, lane: int) -> dict[str, np.ndarray]:
+  """Lane ``lane``'s history in a lanes search: its own column of every per-lane log, up to its own last
+  generation (a lane stood still once its budget was spent)."""
+  count = int(result.lane_generations[lane])
+  return {name: (values[:count, lane] if values.ndim > 1 else values[:count]) for name, values in result.history.items()}
 
 
 LOG_NAMES = ("best_fitness", "generation_best", "num_diverged", "living_fraction")  # per generation, besides elapsed_s
@@ -387,11 +473,11 @@ class _LazyChunks:
     self._compiled = {}
     self.compile_seconds: dict[str, float] = {}
 
-  def get(self, name: str, state, run_key: jax.Array):
-    """The compiled chunk of objective ``name``; ``state`` and ``run_key`` give the argument types."""
+  def get(self, name: str, state, run_key: jax.Array, limits: jax.Array):
+    """The compiled chunk of objective ``name``; ``state``, ``run_key`` and ``limits`` give the argument types."""
     if name not in self._compiled:
       start = time.perf_counter()
-      lowered = self._make(self._objectives[name]).lower(state, run_key, jnp.int32(0), jnp.int32(0))
+      lowered = self._make(self._objectives[name]).lower(state, run_key, jnp.int32(0), limits)
       self._compiled[name] = lowered.compile()
       self.compile_seconds[name] = time.perf_counter() - start
     return self._compiled[name]
