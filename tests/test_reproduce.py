@@ -1,5 +1,6 @@
 """The reproduction: the whole pipeline at toy sizes on CPU (slow), and its report from a toy JSON (fast)."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -7,8 +8,10 @@ import numpy as np
 import pytest
 
 from mjx_attack.policies import load_policy
-from mjx_attack.reproduce import report
+from mjx_attack.reproduce import report, units
 from mjx_attack.reproduce.__main__ import main
+from mjx_attack.reproduce.plan import lane_groups, planned_units
+from mjx_attack.reproduce.scale import SCALES
 from mjx_attack.reproduce.units import Stalled, attribution_candidates
 
 TOY = Path(__file__).with_name("data") / "reproduction_toy"  # `make reproduce-quick`'s ant.json, committed
@@ -86,3 +89,53 @@ def test_whole_pipeline_at_toy_sizes_resumes_after_a_deadline(tmp_path):
         assert run["env_steps"] <= run["env_step_budget"] + run["candidates_per_generation"] * 2 * 20
   assert main(["report", "--out", str(tmp_path), "--no-render"]) == 0
   assert "### Claims" in (tmp_path / "report.md").read_text()
+
+
+TOY_SCALE = dataclasses.replace(SCALES["cpu"]["ant"], rollouts=2, horizon=10, compare_env_steps=9 * 2 * 10 * 4,
+                          chunk_generations=1)
+
+
+@pytest.fixture(scope="module")
+def ant_victims():
+  return {seed: units.load_victim("ant", seed, impl="jax") for seed in (0, 1)}
+
+
+def test_lanes_of_two_victims_give_each_unit_as_it_runs_alone(ant_victims):
+  lanes = units.compare_lanes([(ant_victims[0], 0), (ant_victims[1], 1)], TOY_SCALE, "fd")
+  alone = units.compare(ant_victims[1], TOY_SCALE, 1, "fd")
+  assert [lane["search_seed"] for lane in lanes] == [0, 1] and lanes[1]["policy_seed"] == 1
+  np.testing.assert_allclose(lanes[1]["best_delta"], alone["best_delta"], rtol=1e-4, atol=1e-5)
+  np.testing.assert_allclose(lanes[1]["in_search_fitness"], alone["in_search_fitness"], rtol=1e-4)
+  for name in ("generation", "env_steps", "rollouts"):
+    np.testing.assert_array_equal(lanes[1]["history"][name], alone["history"][name])
+  np.testing.assert_allclose(lanes[1]["history"]["best_fitness"], alone["history"]["best_fitness"], rtol=1e-4)
+  batch = lanes[0]["lanes"]
+  assert batch["units"] == ["compare-fd-p0-s0", "compare-fd-p1-s1"]
+  assert batch["env_steps"] == lanes[0]["env_steps"] + lanes[1]["env_steps"]
+  assert sum(lane["search_s"] for lane in lanes) == pytest.approx(batch["search_s"])
+
+
+def test_the_plan_runs_small_compare_units_as_lanes():
+  pending = [unit for unit in planned_units(SCALES["paper"]["ant"]) if unit.policy_seed > 0]
+  steps = lane_groups(pending, SCALES["paper"]["ant"], actuators=8)
+  fd = [step for step in steps if step[0].method == "fd"]
+  assert len(fd) == 1 and [u.name for u in fd[0]] == [f"compare-fd-p{p}-s{s}" for p in (1, 2) for s in (0, 1, 2)]
+  # DE and random search fill a batch on their own at the paper's sizes: one unit a step, in plan order.
+  assert all(len(step) == 1 for step in steps if step[0].method != "fd")
+  flat = [unit.name for step in steps for unit in step]
+  assert sorted(flat) == sorted(unit.name for unit in pending)
+  assert flat.index("compare-fd-p2-s2") < flat.index("rescore-p1")  # the group runs before what reads it
+
+
+def test_a_unit_resumed_under_the_other_implementation_is_refused(tmp_path, ant_victims, capsys):
+  folder = tmp_path / "ant" / "checkpoints" / "compare-fd-p0-s0"
+  assert units.compare(ant_victims[0], TOY_SCALE, 0, "fd", folder, deadline=0.0) is None  # stopped after a chunk
+  assert (folder / "search.json").is_file()
+  warp = units.load_victim("ant", 0, impl="warp")
+  with pytest.raises(ValueError, match="impl: 'jax' there, 'warp' here"):
+    units.compare(warp, TOY_SCALE, 0, "fd", folder)
+  capsys.readouterr()
+  code = main(["run", "--preset", "cpu", "--env", "ant", "--policy-seeds", "0", "--out", str(tmp_path), "--resume",
+               "--impl", "warp"])
+  err = capsys.readouterr().err
+  assert code == 2 and len(err.strip().splitlines()) == 1 and "impl: 'jax' there, 'warp' here" in err

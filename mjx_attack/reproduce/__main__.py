@@ -43,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="attack this policy (name or folder) as policy seed SEED (default: the shipped '<env>/seed<SEED>')")
   run.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the units and the assembled <env>.json")
   run.add_argument("--resume", action="store_true", help="continue the units already in --out")
+  run.add_argument("--impl", choices=["jax", "warp"], default=None,
+                   help="MJX implementation the victims step in (default: warp where warp-lang runs, else jax)")
   report = commands.add_parser("report", help="figures, Fig. 8 frames and report.md from the JSON",
                                formatter_class=cli.HelpFormatter)
   report.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the assembled <env>.json")
@@ -79,8 +81,11 @@ def main(argv: list[str] | None = None) -> int:
       scale = SCALES[preset][env_name]
       if args.policy_seeds:
         scale = dataclasses.replace(scale, policy_seeds=tuple(args.policy_seeds))
-      complete &= run_robot(env_name, scale, args.out, policies=policies, deadline=deadline,
-                            log=lambda line: print(line, flush=True))
+      try:
+        complete &= run_robot(env_name, scale, args.out, policies=policies, deadline=deadline, impl=args.impl,
+                              log=lambda line: print(line, flush=True))
+      except (ValueError, FileNotFoundError) as error:  # a refused resume, an unknown policy or implementation
+        return cli.report_error(error)
       if not complete:
         break
     return cli.DONE if complete else cli.PAUSED

@@ -10,6 +10,11 @@ Units come in tiers, the ones that decide the paper's claims first:
 * ``transfer``: ``transfer-p{q}``, every other seed's best δ scored on policy
   seed q's re-score rollouts (once all policy seeds are re-scored).
 
+Compare units too small to fill an accelerator (FD scores D + 1 candidates a generation) run together:
+:func:`lane_groups` puts every pending compare unit of one method whose generation is below
+:data:`LANE_BATCH` rollouts into one lanes search (:func:`~mjx_attack.reproduce.units.compare_lanes`),
+which writes each unit's JSON as the unit alone would.
+
 A search stopped by the deadline leaves a checkpoint under ``checkpoints/``
 and resumes from it on the next call. After every call the units that exist
 are assembled into ``<env>.json`` with the list of those still to run, so a
@@ -34,6 +39,7 @@ from mjx_attack.reproduce.scale import (COMPARE_EPSILON, COMPARE_METHODS, EPSILO
 
 SCHEMA_VERSION = 2
 SCORING_MARGIN_S = 90.0  # a scoring unit (no checkpoint inside) starts only this long before the deadline
+LANE_BATCH = 24_000  # rollouts a generation (a paper-sized Ant DE generation) below which compare units share a batch
 TIERS = {
     "claims": "F1–F3: methods at ε = 0.5 and the ε sweep on the first policy seed, every search seed, re-scored",
     "joints": "F4–F5: the first policy seed's best δ taken apart joint by joint (Table 1, Figs. 7–8)",
@@ -96,6 +102,34 @@ def estimate_units(env_name: str, scale: RobotScale, env_steps_per_s: float, ove
   return estimates
 
 
+def generation_rollouts(unit: PlannedUnit, scale: RobotScale, actuators: int) -> int:
+  """Rollouts a unit steps at once: a search's generation (candidates, of every ε lane of a sweep, × M), a
+  scoring unit's δ × its fresh rollouts (at most :data:`~mjx_attack.reproduce.units.MAX_BATCH` at a time)."""
+  if unit.kind == "sweep":
+    return len(EPSILONS) * 2 * scale.population * scale.rollouts
+  if unit.kind == "compare":
+    return (actuators + 1 if unit.method == "fd" else 2 * scale.population) * scale.rollouts
+  return min(units.MAX_BATCH, unit_env_steps(scale, unit.kind, actuators) // scale.horizon)
+
+
+def lane_groups(pending: list[PlannedUnit], scale: RobotScale, actuators: int) -> list[list[PlannedUnit]]:
+  """The pending units as the steps that run them, in plan order: one unit a step, except that every compare
+  unit of one method whose generation is below :data:`LANE_BATCH` rollouts joins the step of that method's
+  first such unit (its lanes). Each step comes after the units it reads, since a group only moves later units
+  earlier."""
+  steps, groups = [], {}
+  for unit in pending:
+    small = unit.kind == "compare" and generation_rollouts(unit, scale, actuators) < LANE_BATCH
+    if small and unit.method in groups:
+      groups[unit.method].append(unit)
+      continue
+    step = [unit]
+    if small:
+      groups[unit.method] = step
+    steps.append(step)
+  return steps
+
+
 def _write(path: Path, payload: dict) -> None:
   provenance.write_json(path, {**payload, **provenance.provenance()})
 
@@ -116,9 +150,15 @@ def best_at_compare_epsilon(rescored: dict, search_seeds) -> str:
 
 
 def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int, str] | None = None,
-              deadline: float | None = None, log: Callable[[str], None] = lambda line: None) -> bool:
-  """Runs every unit not yet in ``out/<env>/``, in plan order, until ``deadline`` (time.time()); writes
-  ``out/<env>.json`` from the units that exist. True when none is left."""
+              deadline: float | None = None, impl: str | None = None,
+              log: Callable[[str], None] = lambda line: None) -> bool:
+  """Runs every unit not yet in ``out/<env>/``, in plan order (small compare units as lanes, see
+  :func:`lane_groups`), until ``deadline`` (time.time()), the victims stepping in ``impl`` (default: the
+  platform's); writes ``out/<env>.json`` from the units that exist. True when none is left.
+
+  Raises:
+    ValueError: a checkpoint of another search (policy weights, physics, implementation, sizes) is in the way.
+  """
   folder = out / env_name
   (folder / "checkpoints").mkdir(parents=True, exist_ok=True)
   policies = policies or {}
@@ -126,7 +166,7 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
 
   def victim(seed: int) -> units.Victim:
     if seed not in victims:
-      victims[seed] = units.load_victim(env_name, seed, policies.get(seed))
+      victims[seed] = units.load_victim(env_name, seed, policies.get(seed), impl)
     return victims[seed]
 
   def run(unit: PlannedUnit, checkpoints: Path) -> dict | None:
@@ -142,24 +182,39 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
     transfers = {f"transfer_from_p{q}": _best_delta(folder, q, scale) for q in scale.policy_seeds if q != p}
     return {**units.rescore(victim(p), scale, transfers), "unit": "transfer"}  # on the re-score's rollouts
 
+  def checkpoints(step: list[PlannedUnit]) -> Path:
+    if len(step) == 1:
+      return folder / "checkpoints" / step[0].name
+    return folder / "checkpoints" / (f"compare-{step[0].method}-lanes-"
+                                     + "-".join(f"p{u.policy_seed}s{u.search_seed}" for u in step))
+
+  def run_step(step: list[PlannedUnit]) -> list[dict] | None:
+    if len(step) == 1:
+      result = run(step[0], checkpoints(step))
+      return None if result is None else [result]
+    return units.compare_lanes([(victim(u.policy_seed), u.search_seed) for u in step], scale, step[0].method,
+                               checkpoints(step), deadline)
+
+  pending = [unit for unit in planned_units(scale) if not (folder / f"{unit.name}.json").is_file()]
+  actuators = victim(scale.policy_seeds[0]).env.action_size if pending else 0
   complete = True
-  for unit in planned_units(scale):
-    path = folder / f"{unit.name}.json"
-    if path.is_file():
-      continue
-    searching = unit.kind in ("sweep", "compare")
+  for step in lane_groups(pending, scale, actuators):
+    searching = step[0].kind in ("sweep", "compare")
     if deadline is not None and time.time() > deadline - (0.0 if searching else SCORING_MARGIN_S):
       complete = False
       break
-    log(f"[{env_name}] {unit.name}: running")
-    result = run(unit, folder / "checkpoints" / unit.name)
-    if result is None:
-      log(f"[{env_name}] {unit.name}: stopped at the deadline, checkpointed")
+    label = ", ".join(unit.name for unit in step) + (f" (as {len(step)} lanes of one batch)" if len(step) > 1 else "")
+    log(f"[{env_name}] {label}: running")
+    results = run_step(step)
+    if results is None:
+      log(f"[{env_name}] {label}: stopped at the deadline, checkpointed")
       complete = False
       break
-    _write(path, result)
-    shutil.rmtree(folder / "checkpoints" / unit.name, ignore_errors=True)
-    log(f"[{env_name}] {unit.name}: done in {result['wall_s']:.0f} s")
+    for unit, result in zip(step, results):
+      _write(folder / f"{unit.name}.json", result)
+    shutil.rmtree(checkpoints(step), ignore_errors=True)
+    wall = results[0].get("lanes", {}).get("wall_s", results[0]["wall_s"])
+    log(f"[{env_name}] {label}: done in {wall:.0f} s")
   if any((folder / f"{unit.name}.json").is_file() for unit in planned_units(scale)):
     attributed = _read(folder / f"attribution-p{scale.policy_seeds[0]}.json")
     actuators = attributed["actuators"] if attributed else victim(scale.policy_seeds[0]).actuators

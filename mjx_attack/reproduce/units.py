@@ -2,7 +2,9 @@
 
 * :func:`sweep`: DE at ε = 0.1 … 0.5 as one :func:`~mjx_attack.search.make_sweep`
   (every ε's generation in one batch), until every lane's best has stalled.
-* :func:`compare`: random search, DE or FD at ε = 0.5 under an env-step budget.
+* :func:`compare`: random search, DE or FD at ε = 0.5 under an env-step budget;
+  :func:`compare_lanes`: several such searches (other search seeds, other policy seeds of the robot) as
+  lanes of one batch (:func:`~mjx_attack.search.make_lanes`), each the search it would be alone.
 * :func:`rescore`: δ = 0 and many δ on fresh rollouts with common random numbers,
   each split into its reward terms.
 * :func:`attribution`: a δ's actuators one at a time (alone at ±ε, and left out).
@@ -22,9 +24,10 @@ import jax
 import numpy as np
 
 from mjx_attack import job
+from mjx_attack.evaluate import PolicyLanes, make_fitness
 from mjx_attack.policies import load_policy, training_physics
-from mjx_attack.reproduce.scale import COMPARE_EPSILON, EPSILONS, RobotScale
-from mjx_attack.search import Budget, DEConfig, make_de, make_method, make_sweep
+from mjx_attack.reproduce.scale import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale
+from mjx_attack.search import Budget, DEConfig, lane_history, make_de, make_lanes, make_method, make_sweep
 from mjx_attack.spec import EvaluatorSpec, VictimSpec
 
 STREAMS = {"sweep": 1, "compare": 2, "rescore": 3, "attribution": 4}  # folded into keys: disjoint rollouts
@@ -49,6 +52,12 @@ class Victim(job.Victim):
   @property
   def physics(self) -> str:
     return self.spec.physics
+
+  def identity(self) -> dict:
+    """What a search against this victim belongs to besides its own sizes and seed: the policy's name and
+    weights, and the physics and implementation it steps in (a checkpoint of another refuses to resume)."""
+    return {"policy": self.policy, "policy_sha256": self.loaded.fingerprint, "physics": self.physics,
+            "impl": self.spec.impl}
 
 
 def load_victim(env_name: str, policy_seed: int, policy: str | Path | None = None, impl: str | None = None) -> Victim:
@@ -80,9 +89,12 @@ class Stalled:
     return self.stalled
 
 
-def _history(result) -> dict:
-  return {name: result.history[name] for name in ("generation", "best_fitness", "generation_best", "num_diverged",
-                                                  "rollouts", "env_steps", "elapsed_s")}
+HISTORY_FIELDS = ("generation", "best_fitness", "generation_best", "num_diverged", "rollouts", "env_steps",
+                  "elapsed_s")  # what every search unit records of its history
+
+
+def _history(history: dict) -> dict:
+  return {name: history[name] for name in HISTORY_FIELDS}
 
 
 def _search(method, fitness, key, budget, scale: RobotScale, folder: Path | None, identity: dict,
@@ -117,8 +129,7 @@ def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | No
   baseline = _unattacked_in_search(victim, scale, jax.random.fold_in(key, 0))
   rule = Stalled(scale.stall_window, scale.stall_tolerance * abs(baseline))
   method = make_sweep(lambda eps: make_de(victim.env.action_size, DEConfig(eps, scale.population)), EPSILONS)
-  identity = {"unit": "sweep", "policy": victim.policy, "policy_sha256": victim.loaded.fingerprint,
-              "search_seed": search_seed, **dataclasses.asdict(scale)}
+  identity = {"unit": "sweep", **victim.identity(), "search_seed": search_seed, **dataclasses.asdict(scale)}
   started = time.perf_counter()
   result, finished = _search(method, fitness, key, Budget(max_generations=scale.sweep_max_generations), scale,
                              folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]))
@@ -135,35 +146,103 @@ def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | No
       "stopped_by": result.stopped_by,
       "final_population": np.asarray(state.lanes.population) * np.asarray(EPSILONS)[:, None, None],  # [K, NP, D]
       "compile_s": result.compile_seconds, "search_s": result.search_seconds,
-      "wall_s": time.perf_counter() - started, "history": _history(result),
+      "wall_s": time.perf_counter() - started, "history": _history(result.history),
+  }
+
+
+def _compare_key(search_seed: int, method_name: str) -> jax.Array:
+  return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["compare"]),
+                            COMPARE_METHODS.index(method_name))
+
+
+def _compare_method(victim: Victim, scale: RobotScale, method_name: str):
+  return make_method(method_name, victim.env.action_size, COMPARE_EPSILON, population_size=scale.population)
+
+
+def _compare_chunk(scale: RobotScale, batch_size: int) -> RobotScale:
+  """FD scores D + 1 candidates a generation: proportionally more generations per chunk."""
+  return dataclasses.replace(scale, chunk_generations=max(1, scale.chunk_generations * (2 * scale.population)
+                                                          // batch_size))
+
+
+def _compare_result(victim: Victim, scale: RobotScale, search_seed: int, method_name: str, batch_size: int,
+                    best_delta, best_fitness, history: dict) -> dict:
+  return {
+      "unit": "compare", "method": method_name, "policy_seed": victim.policy_seed, "search_seed": search_seed,
+      "epsilon": COMPARE_EPSILON, "best_delta": best_delta, "in_search_fitness": best_fitness,
+      "candidates_per_generation": batch_size, "generations": int(history["generation"][-1]),
+      "env_steps": int(history["env_steps"][-1]), "env_step_budget": scale.compare_env_steps,
+      "history": _history(history),
   }
 
 
 def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: str, folder: Path | None = None,
             deadline: float | None = None) -> dict | None:
   """One method at :data:`COMPARE_EPSILON` with ``scale.compare_env_steps``; None if stopped by the deadline."""
-  key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["compare"]),
-                           ("random", "de", "fd").index(method_name))
   fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
-  method = make_method(method_name, victim.env.action_size, COMPARE_EPSILON, population_size=scale.population)
-  identity = {"unit": f"compare-{method_name}", "policy": victim.policy, "policy_sha256": victim.loaded.fingerprint,
-              "search_seed": search_seed, **dataclasses.asdict(scale)}
-  # FD scores D + 1 candidates a generation: give it proportionally more generations per chunk.
-  per_chunk = max(1, scale.chunk_generations * (2 * scale.population) // method.batch_size)
-  chunk_scale = dataclasses.replace(scale, chunk_generations=per_chunk)
+  method = _compare_method(victim, scale, method_name)
+  identity = {"unit": f"compare-{method_name}", **victim.identity(), "search_seed": search_seed,
+              **dataclasses.asdict(scale)}
   started = time.perf_counter()
-  result, finished = _search(method, fitness, key, Budget(max_env_steps=scale.compare_env_steps), chunk_scale,
+  result, finished = _search(method, fitness, _compare_key(search_seed, method_name),
+                             Budget(max_env_steps=scale.compare_env_steps), _compare_chunk(scale, method.batch_size),
                              folder, identity, deadline)
   if not finished:
     return None
-  return {
-      "unit": "compare", "method": method_name, "policy_seed": victim.policy_seed, "search_seed": search_seed,
-      "epsilon": COMPARE_EPSILON, "best_delta": result.best_params, "in_search_fitness": result.best_fitness,
-      "candidates_per_generation": method.batch_size, "generations": int(result.history["generation"][-1]),
-      "env_steps": int(result.history["env_steps"][-1]), "env_step_budget": scale.compare_env_steps,
-      "compile_s": result.compile_seconds, "search_s": result.search_seconds,
-      "wall_s": time.perf_counter() - started, "history": _history(result),
-  }
+  return {**_compare_result(victim, scale, search_seed, method_name, method.batch_size, result.best_params,
+                            result.best_fitness, result.history),
+          "compile_s": result.compile_seconds, "search_s": result.search_seconds,
+          "wall_s": time.perf_counter() - started}
+
+
+def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_name: str, folder: Path | None = None,
+                  deadline: float | None = None) -> list[dict] | None:
+  """:func:`compare` of every (victim, search seed) of ``lanes`` as lanes of one search: one batch a
+  generation for all (the victims: policies of one robot in one physics and implementation). Lane l is the
+  search ``compare(*lanes[l])`` runs alone, on the same episodes, up to the batch layout's floating-point
+  noise. Returns each lane's unit, as :func:`compare` writes it, or None if the deadline stopped them.
+
+  A lane's ``search_s`` is its share of the batch's search seconds, in proportion to its env steps (so its
+  env steps over its ``search_s`` is the batch's rate); ``lanes`` records the batch: its units, env steps,
+  compile and search seconds.
+  """
+  victims = []  # each victim once, by identity: its policy's index in the batch
+  for victim, _ in lanes:
+    if not any(victim is seen for seen in victims):
+      victims.append(victim)
+  first = victims[0]
+  for victim in victims[1:]:
+    if (victim.env_name, victim.physics, victim.spec.impl) != (first.env_name, first.physics, first.spec.impl):
+      raise ValueError("lanes share one robot, physics and implementation; got "
+                       f"{(victim.env_name, victim.physics, victim.spec.impl)} beside "
+                       f"{(first.env_name, first.physics, first.spec.impl)}")
+  fitness = make_fitness(first.env, PolicyLanes(tuple(v.loaded.policy for v in victims)),
+                         num_rollouts=scale.rollouts, horizon=scale.horizon,
+                         lane_policies=tuple(next(i for i, seen in enumerate(victims) if seen is victim)
+                                             for victim, _ in lanes))
+  unit = _compare_method(first, scale, method_name)
+  method = make_lanes(unit, len(lanes))
+  keys = jax.numpy.stack([_compare_key(seed, method_name) for _, seed in lanes])
+  identity = {"unit": f"compare-{method_name}-lanes", **dataclasses.asdict(scale),
+              "lanes": [{**victim.identity(), "search_seed": seed} for victim, seed in lanes]}
+  started = time.perf_counter()
+  result, finished = _search(method, fitness, keys, Budget(max_env_steps=scale.compare_env_steps),
+                             _compare_chunk(scale, unit.batch_size), folder, identity, deadline)
+  if not finished:
+    return None
+  histories = [lane_history(result, lane) for lane in range(len(lanes))]
+  batch_steps = sum(int(history["env_steps"][-1]) for history in histories)
+  names = [f"compare-{method_name}-p{victim.policy_seed}-s{seed}" for victim, seed in lanes]
+  batch = {"units": names, "env_steps": batch_steps, "compile_s": result.compile_seconds,
+           "search_s": result.search_seconds, "wall_s": time.perf_counter() - started}
+  out = []
+  for lane, ((victim, seed), history) in enumerate(zip(lanes, histories)):
+    share = int(history["env_steps"][-1]) / batch_steps
+    out.append({**_compare_result(victim, scale, seed, method_name, unit.batch_size, result.best_params[lane],
+                                  float(result.best_fitness[lane]), history),
+                "compile_s": result.compile_seconds * share, "search_s": result.search_seconds * share,
+                "wall_s": batch["wall_s"] * share, "lanes": batch})
+  return out
 
 
 def _score(victim: Victim, deltas: np.ndarray, rollouts: int, horizon: int, key: jax.Array) -> list[dict]:
