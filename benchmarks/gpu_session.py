@@ -81,7 +81,12 @@ PY = sys.executable
 ROOT = Path(__file__).resolve().parents[1]
 PAUSED = 3  # exit status of a resumable command that stopped with work left
 MIB = 1024 * 1024
-SCRATCH = "scratch"  # a folder of the state that is not carried (compilation caches)
+SCRATCH = "scratch"  # a folder of the state that is not carried
+COMPILE_CACHE = "compile-cache"  # JAX's compilation cache and Warp's kernels, carried: a later call loads them
+# Every command compiles into the carried caches unless its stage names others.
+CACHE_ENV = (("MJX_ATTACK_CACHE", "{state}/" + COMPILE_CACHE + "/jax"),
+             ("JAX_COMPILATION_CACHE_DIR", "{state}/" + COMPILE_CACHE + "/jax"),
+             ("WARP_CACHE_PATH", "{state}/" + COMPILE_CACHE + "/warp"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,7 +235,8 @@ def run_stage(stage: Stage, state: Path, log_dir: Path, deadline: float, grace_s
   for i, command in enumerate(stage.commands):
     seconds_left = max(1.0, deadline - time.perf_counter() - stage.margin_s)
     argv = [_fill(arg, state, seconds_left) for arg in command]
-    env = dict(os.environ, PYTHONUNBUFFERED="1", **{k: _fill(v, state, seconds_left) for k, v in stage.env})
+    env = dict(os.environ, PYTHONUNBUFFERED="1",
+               **{k: _fill(v, state, seconds_left) for k, v in CACHE_ENV + stage.env})
     argvs.append(" ".join(argv))
     with open(log_dir / f"{stage.name}-{i}.log", "w") as log:
       proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
@@ -275,6 +281,8 @@ def run_plan(stages: list[Stage], state: Path, *, budget_s: float, deadline_s: f
       log(f"[queue] {stage.name}: needs ~{needed:.0f} s, {left:.0f} s left; a later call")
       continue
     log(f"[queue] {stage.name}: starting")
+    if "estimate_s" not in entry:  # what the queue expected before the stage's first run, beside what it took
+      entry["estimate_s"] = stage.estimator(state) if stage.estimator is not None else stage.estimate_s
     run = run_stage(stage, state, log_dir, start + deadline_s, grace_s)
     resumed = stage.resumable and run["status"] in ("paused", "killed")
     entry.update(status="in progress" if resumed else run["status"], gpu_s=entry["gpu_s"] + run["wall_s"])
@@ -345,7 +353,9 @@ def pack_state(state: Path, out: Path, *, max_archives: int = 8, max_archive_byt
   left_out: list[str] = []
   data = _tar_gz(state, files, left_out)
   while len(data) > limit:
-    droppable = sorted((p for p in files if p != state / RECORD), key=lambda p: p.stat().st_size, reverse=True)
+    # The compilation cache goes first (a later call only compiles again), then the largest files.
+    droppable = sorted((p for p in files if p != state / RECORD),
+                       key=lambda p: (p.relative_to(state).parts[0] != COMPILE_CACHE, -p.stat().st_size))
     if not droppable:
       break
     ratio = sum(p.stat().st_size for p in files) / max(1, len(data))  # raw bytes per packed byte

@@ -228,13 +228,55 @@ def reproduction_estimates(state: Path | None, env_names=("ant", "humanoid")) ->
 
 
 def reproduction_left_s(state: Path | None, env_names: tuple[str, ...], tiers: tuple[str, ...]) -> float:
-  """GPU seconds of the units of ``tiers`` not yet in the state."""
+  """GPU seconds of the units of ``tiers`` not yet in the state, run as the plan runs them (small compare
+  units as lanes): from the rates of the units already run (:mod:`benchmarks.unit_rates`), else, for a
+  robot with none, from the benchmarks' rates."""
+  from benchmarks.unit_rates import measured_units, models, pick_model
+  from mjx_attack.reproduce.plan import generation_rollouts, lane_groups, planned_units
+  from mjx_attack.reproduce.scale import PAPER, SCALES, unit_env_steps
+
+  fitted = models(measured_units(_unit_folders(state, env_names)))
   total = 0.0
-  for env_name, (_, _, estimates) in reproduction_estimates(state, env_names).items():
-    folder = state / "reproduction" / env_name if state is not None else None
-    total += sum(e.seconds for e in estimates if e.unit.tier in tiers
-                 and not (folder is not None and (folder / f"{e.unit.name}.json").is_file()))
+  for env_name in env_names:
+    model = pick_model(fitted, env_name, None)
+    if model is None:
+      _, _, estimates = reproduction_estimates(state, (env_name,))[env_name]
+      done = _done_units(state, env_name)
+      total += sum(e.seconds for e in estimates if e.unit.tier in tiers and e.unit.name not in done)
+      continue
+    scale, actuators = SCALES["paper"][env_name], PAPER[env_name]["actuators"]
+    done = _done_units(state, env_name)
+    pending = [unit for unit in planned_units(scale) if unit.tier in tiers and unit.name not in done]
+    for step in lane_groups(pending, scale, actuators):
+      steps = sum(unit_env_steps(scale, unit.kind, actuators) for unit in step)
+      total += model.seconds(steps, sum(generation_rollouts(unit, scale, actuators) for unit in step))
   return total
+
+
+def _unit_folders(state: Path | None, env_names) -> list[Path]:
+  """Where the units already run are: the state's, else the committed reproduction's."""
+  base = state / "reproduction" if state is not None and (state / "reproduction").is_dir() else RESULTS_DIR / "reproduction"
+  return [base / env for env in env_names if (base / env).is_dir()]
+
+
+def _done_units(state: Path | None, env_name: str) -> set[str]:
+  folder = state / "reproduction" / env_name if state is not None else None
+  return {path.stem for path in folder.glob("*.json")} if folder is not None and folder.is_dir() else set()
+
+
+def estimate_check_lines(state: Path | None, env_names=("ant", "humanoid")) -> list[str]:
+  """How well the unit-rate model predicts the units already run, each from the others."""
+  from benchmarks.unit_rates import leave_one_out, measured_units
+
+  checked = leave_one_out(measured_units(_unit_folders(state, env_names)))
+  if not checked:
+    return ["Estimates: no measured units yet; the reproduction is estimated at the benchmarks' rates."]
+  errors = [predicted / actual - 1 for _, predicted, actual in checked]
+  worst = max(zip(errors, checked), key=lambda pair: abs(pair[0]))
+  return [f"Estimates from the units' own rates (rate against batch, per robot and device kind): each of "
+          f"{len(checked)} units run, predicted from the others, within {100 * max(abs(e) for e in errors):.0f} % "
+          f"(median |error| {100 * float(sorted(abs(e) for e in errors)[len(errors) // 2]):.0f} %; worst "
+          f"{worst[1][0]}: {worst[1][1]:.0f} s predicted, {worst[1][2]:.0f} s run)."]
 
 
 def harden_estimate_s(state: Path | None) -> float:
@@ -287,6 +329,8 @@ def status_lines(plan: str, stages: list, state: Path | None, budget_s: float = 
       if next_stage is None and all(name in done for name in stage.needs):
         next_stage, status = stage.name, f"next ({status})" if status != "to run" else "next"
     spent = f", {_minutes(entry['gpu_s'])} min spent" if entry["gpu_s"] else ""
+    if entry["gpu_s"] and entry.get("estimate_s"):
+      spent += f" (estimated {_minutes(entry['estimate_s'])})"
     shown = "" if status == "done" or given_up else _minutes(expected)
     rows.append(f"{number:>3}  {stage.name:<28} {status + spent:<34} {shown:>7}")
     # A stage marked to run again (--redo) has a result of its earlier benchmark: not shown.
@@ -302,7 +346,7 @@ def status_lines(plan: str, stages: list, state: Path | None, budget_s: float = 
                for env, (physics, rate, _) in rates.items()), "",
            f"{'#':>3}  {'stage':<28} {'status':<34} {'GPU min':>7}", *rows, "",
            f"Left: {_minutes(left)} GPU-min, at least {math.ceil(left / budget_s)} calls of {budget_s:.0f} s of work "
-           "each.",
+           "each.", *estimate_check_lines(state),
            "", "Targets:"]
   targets = {stage.target: stage.name for stage in reversed(stages) if stage.target}
   lines += [f"  {name}: {target}" for target, name in reversed(targets.items())]

@@ -99,8 +99,26 @@ def test_the_reproduction_budget_is_the_documented_one_and_fits():
   assert float(whole.split("|")[3]) == pytest.approx(sum(e.seconds for e in robots["ant"][2]) / 60, abs=0.05)
   share = next(line for line in budget_lines(rates) if line.startswith("| per search at the caps"))
   assert share.split("|")[2:6] == [" 120M / 120M ", " 16.0 % / 16.0 % ", " 153M / 153M ", " 12.8 % / 12.8 % "]
-  claims_ant = gpu_status.reproduction_left_s(None, ("ant",), ("claims", "joints"))
+
+
+def test_what_is_left_is_estimated_from_the_units_run_else_from_the_benchmarks(monkeypatch):
+  from benchmarks import unit_rates
+  from mjx_attack.reproduce.scale import SCALES
+
+  robots = gpu_status.reproduction_estimates(None)
+  with monkeypatch.context() as patch:  # no unit run yet: the benchmarks' rates
+    patch.setattr(gpu_status, "_unit_folders", lambda state, envs: [])
+    claims_ant = gpu_status.reproduction_left_s(None, ("ant",), ("claims", "joints"))
   assert claims_ant == pytest.approx(sum(e.seconds for e in robots["ant"][2] if e.unit.tier in ("claims", "joints")))
+  # From the committed units: the Ant's FD units of the other policy seeds run as one lanes batch.
+  model = unit_rates.pick_model(unit_rates.models(unit_rates.measured_units(
+      gpu_status._unit_folders(None, ("ant",)))), "ant", None)
+  scale = SCALES["paper"]["ant"]
+  seeds = gpu_status.reproduction_left_s(None, ("ant",), ("seeds",))
+  fd_alone = 6 * model.seconds(scale.compare_env_steps, 9 * scale.rollouts)
+  fd_lanes = model.seconds(6 * scale.compare_env_steps, 6 * 9 * scale.rollouts)
+  assert fd_lanes < fd_alone / 3
+  assert seeds < sum(e.seconds for e in robots["ant"][2] if e.unit.tier == "seeds") + fd_lanes
 
 
 def test_a_unit_overhead_is_the_measured_compile_and_first_call_excess():
@@ -319,8 +337,9 @@ def test_the_reproduction_stage_resumes_unit_by_unit_and_its_result_says_what_is
     found = search(f"sweep-p{victim.seed}-s{search_seed}", [[eps, -eps] for eps in EPSILONS])
     return found and {**found, "unit": "sweep"}
 
-  monkeypatch.setattr(units, "load_victim", lambda env, seed, policy=None: types.SimpleNamespace(seed=seed,
-                                                                                                    actuators=["a", "b"]))
+  monkeypatch.setattr(units, "load_victim", lambda env, seed, policy=None, impl=None: types.SimpleNamespace(
+      seed=seed, actuators=["a", "b"], env=types.SimpleNamespace(action_size=2)))
+  monkeypatch.setattr(plan, "LANE_BATCH", 0)  # one unit a step: lanes are tested in test_reproduce.py
   monkeypatch.setattr(units, "sweep", sweep)
   monkeypatch.setattr(units, "compare", lambda v, sc, s, m, ck, dl: search(f"compare-{m}-p{v.seed}-s{s}", [0.5, 0.5]))
   monkeypatch.setattr(units, "rescore", lambda v, sc, deltas: scored(  # the transfer scores on the re-score's rollouts
@@ -348,3 +367,51 @@ def test_the_reproduction_stage_resumes_unit_by_unit_and_its_result_says_what_is
   assert transfer["transfer_from_p0"]["delta"] == result["policies"]["0"]["rescore"]["scores"][
       f"de_eps_{EPSILONS[-1]}_s0"]["delta"] and transfer.keys() == {"none", "transfer_from_p0"}
   assert len(COMPARE_METHODS) * 2 * 2 == sum(name.startswith("compare-") for name in names)
+
+
+def test_the_compile_cache_travels_with_the_state_and_is_left_out_first(tmp_path):
+  rng = random.Random(1)
+  state = tmp_path / "state"
+  files = {"done.json": "{}", "big/result.bin": bytes(rng.randrange(256) for _ in range(20_000)).hex(),
+           f"{gpu_session.COMPILE_CACHE}/jax/entry": bytes(rng.randrange(256) for _ in range(20_000)).hex()}
+  for name, text in files.items():
+    (state / name).parent.mkdir(parents=True, exist_ok=True)
+    (state / name).write_text(text)
+  _, left_out = gpu_session.pack_state(state, tmp_path / "roomy")
+  assert left_out == []  # carried while it fits
+  _, left_out = gpu_session.pack_state(state, tmp_path / "tight", max_total_bytes=30_000)
+  assert left_out == [f"{gpu_session.COMPILE_CACHE}/jax/entry"]  # the cache goes before a larger result
+
+
+def test_a_stage_records_its_estimate_and_its_commands_compile_into_the_carried_cache(tmp_path, monkeypatch):
+  show = "import os; print(os.environ['MJX_ATTACK_CACHE'], os.environ['WARP_CACHE_PATH'])"
+  stage = gpu_session.Stage("show", ((sys.executable, "-c", show),), estimate_s=0.1)
+  monkeypatch.setitem(gpu_session.PLANS, "fake", [stage])
+  code, state = _call(tmp_path, 0, "fake", budget=5, deadline=5)
+  entry = json.loads((state / "done.json").read_text())["show"]
+  assert code == 0 and entry["estimate_s"] == 0.1 and entry["gpu_s"] > 0
+  printed = (state / "logs" / "show-0.log").read_text().split()
+  assert printed[0].endswith(f"{gpu_session.COMPILE_CACHE}/jax") and printed[1].endswith(f"{gpu_session.COMPILE_CACHE}/warp")
+
+
+def test_unit_rates_follow_the_batch_and_predict_the_units_run(tmp_path):
+  from benchmarks import unit_rates
+
+  top, half = 5e6, 12_000.0
+  folder = tmp_path / "ant"
+  folder.mkdir()
+  for name, batch, generations in (("compare-de-p0-s0", 24_000, 5), ("compare-fd-p0-s0", 900, 134),
+                                   ("sweep-p0-s0", 120_000, 5), ("compare-de-p0-s1", 24_000, 5)):
+    steps = batch * 1000 * generations
+    history = {"generation": list(range(1, generations + 1)),
+               "env_steps": [batch * 1000 * g for g in range(1, generations + 1)],
+               "rollouts": [batch * g for g in range(1, generations + 1)]}
+    unit = {"unit": name.split("-")[0], "history": history, "device": {"kind": "GPU X"}, "compile_s": 4.0,
+            "search_s": steps / (top * batch / (batch + half))}
+    (folder / f"{name}.json").write_text(json.dumps(unit))
+  measured = unit_rates.measured_units([folder])
+  assert sorted(u.batch for u in measured) == [900, 24_000, 24_000, 120_000]
+  model = unit_rates.fit(measured)
+  assert model.top == pytest.approx(top, rel=0.02) and model.half == pytest.approx(half, rel=0.05)
+  for _, predicted, actual in unit_rates.leave_one_out(measured):
+    assert predicted == pytest.approx(actual, rel=0.05)
