@@ -16,7 +16,7 @@ from mjx_attack.audit import report, summary
 from mjx_attack.audit.__main__ import main
 from mjx_attack.envs import make_env, register_env, unregister_env
 from mjx_attack.policies import load_policy, save_random_checkpoint
-from mjx_attack.reproduce import units
+from mjx_attack.experiments import units
 from mjx_attack.stats import format_p
 
 EPSILONS = (0.1, 0.2, 0.3, 0.4, 0.5)

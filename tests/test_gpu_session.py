@@ -314,8 +314,10 @@ def test_the_reproduction_stage_resumes_unit_by_unit_and_its_result_says_what_is
 
   import numpy as np
 
-  from mjx_attack.reproduce import plan, report, units
-  from mjx_attack.reproduce.scale import COMPARE_METHODS, EPSILONS, SCALES
+  from mjx_attack.experiments import units
+  from mjx_attack.experiments.sizes import COMPARE_METHODS, EPSILONS
+  from mjx_attack.reproduce import plan, report
+  from mjx_attack.reproduce.scale import SCALES
 
   scale = SCALES["cpu"]["ant"]
   ran, stop_at = [], {"sweep-p0-s1"}  # the deadline stops this search in the first call

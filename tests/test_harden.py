@@ -392,3 +392,13 @@ def test_cli_writes_its_plan_then_hands_the_run_to_the_pipeline(tmp_path, capsys
   written = (out / PLAN_FILE).read_text()
   assert main(["--out", str(out), "--env", "ant", "--epsilon", "0.3", "--preset", "cpu", "--resume"]) == cli.PAUSED
   assert (out / PLAN_FILE).read_text() == written  # a resumed run keeps the plan file it started with
+
+
+def test_a_robustness_folder_of_the_other_implementation_is_refused(tmp_path):
+  from mjx_attack.harden import robustness
+
+  identity = {"env": "ant", "policies": {"original": "ant"}, "reference": "original", "config": {}, "impl": "jax"}
+  robustness._check_work_dir(tmp_path / "eval", identity)
+  robustness._check_work_dir(tmp_path / "eval", identity)  # the same: resumes
+  with pytest.raises(ValueError, match="another config or policies"):
+    robustness._check_work_dir(tmp_path / "eval", {**identity, "impl": "warp"})

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from mjx_attack.policies import load_policy
-from mjx_attack.reproduce import report, units
+from mjx_attack.experiments import units
+from mjx_attack.experiments.units import Stalled, attribution_candidates
+from mjx_attack.reproduce import report
 from mjx_attack.reproduce.__main__ import main
 from mjx_attack.reproduce.plan import lane_groups, planned_units
 from mjx_attack.reproduce.scale import SCALES
-from mjx_attack.reproduce.units import Stalled, attribution_candidates
 
 TOY = Path(__file__).with_name("data") / "reproduction_toy"  # `make reproduce-quick`'s ant.json, committed
 
@@ -128,12 +129,13 @@ def test_the_plan_runs_small_compare_units_as_lanes():
 
 
 def test_a_unit_resumed_under_the_other_implementation_is_refused(tmp_path, ant_victims, capsys):
-  folder = tmp_path / "ant" / "checkpoints" / "compare-fd-p0-s0"
-  assert units.compare(ant_victims[0], TOY_SCALE, 0, "fd", folder, deadline=0.0) is None  # stopped after a chunk
+  scale = dataclasses.replace(SCALES["cpu"]["ant"], policy_seeds=(0,))  # what the command below runs
+  folder = tmp_path / "ant" / "checkpoints" / "sweep-p0-s0"
+  assert units.sweep(ant_victims[0], scale, 0, folder, deadline=0.0) is None  # stopped after a chunk
   assert (folder / "search.json").is_file()
   warp = units.load_victim("ant", 0, impl="warp")
   with pytest.raises(ValueError, match="impl: 'jax' there, 'warp' here"):
-    units.compare(warp, TOY_SCALE, 0, "fd", folder)
+    units.sweep(warp, scale, 0, folder)
   capsys.readouterr()
   code = main(["run", "--preset", "cpu", "--env", "ant", "--policy-seeds", "0", "--out", str(tmp_path), "--resume",
                "--impl", "warp"])

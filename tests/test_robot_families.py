@@ -10,7 +10,7 @@ import pytest
 
 from mjx_attack import job
 from mjx_attack.policies import shipped_policy_names
-from mjx_attack.reproduce.scale import RobotScale
+from mjx_attack.experiments.sizes import RobotScale
 from mjx_attack.spec import VideoSpec, attack_spec
 
 TINY_AUDIT = RobotScale(population=4, rollouts=2, horizon=20, sweep_max_generations=2, stall_window=2,

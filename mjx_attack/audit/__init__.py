@@ -2,7 +2,7 @@
 
     python -m mjx_attack.audit --env hopper --policy path/to/brax_checkpoint --physics native
 
-Built from the reproduction's parts (:mod:`mjx_attack.reproduce`): the ε sweep
+Built from the experiments' units (:mod:`mjx_attack.experiments`): the ε sweep
 (DE at ε = 0.1 … 0.5 as lanes of one search), fresh re-scores of every ε's
 worst δ against δ = 0 on shared initial states, the joint attribution of the
 ε = 0.5 attack, their figures and tables; then a paired t-test per ε

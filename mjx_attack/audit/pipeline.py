@@ -1,8 +1,8 @@
 """Runs one policy's audit with the reproduction's units and assembles ``audit.json``.
 
-Steps (each a unit of :mod:`mjx_attack.reproduce.units`, at the sizes of a
-:class:`~mjx_attack.reproduce.scale.RobotScale`): the ε sweep (DE at every ε of
-:data:`~mjx_attack.reproduce.scale.EPSILONS` as lanes of one search, until every
+Steps (each a unit of :mod:`mjx_attack.experiments.units`, at the sizes of a
+:class:`~mjx_attack.experiments.sizes.RobotScale`): the ε sweep (DE at every ε of
+:data:`~mjx_attack.experiments.sizes.EPSILONS` as lanes of one search, until every
 lane stalls), the fresh re-score of δ = 0 and every ε's worst δ on shared
 initial states, and the joint attribution of the ε = 0.5 δ that scored lowest
 there (each actuator alone at ±ε, and the δ with each left out); then, for a
@@ -41,8 +41,8 @@ import numpy as np
 
 from mjx_attack import defaults, job, provenance
 from mjx_attack.audit import summary
-from mjx_attack.reproduce import plan, units
-from mjx_attack.reproduce.scale import COMPARE_EPSILON, EPSILONS, SCALES, RobotScale
+from mjx_attack.experiments import units
+from mjx_attack.experiments.sizes import COMPARE_EPSILON, EPSILONS, RobotScale, paper_sizes
 from mjx_attack.spec import PRESETS, VictimSpec, VideoSpec
 
 SCHEMA_VERSION = 2
@@ -55,8 +55,8 @@ def audit_scale(scale_name: str, env_name: str, search_seed: int = 0) -> RobotSc
   """The audit's sizes: 'paper' is the paper's (its NP for Ant and Humanoid, else 15 per actuator, M = 100,
   T = 1000, 1000 fresh rollouts); 'cpu' a few minutes on a CPU (NP = 6, M = 4, T = 300, 32 fresh)."""
   if scale_name == "paper":
-    return dataclasses.replace(SCALES["paper"]["ant"], population=defaults.paper_population(env_name),
-                               policy_seeds=(0,), search_seeds=(search_seed,))
+    # The Ant reproduction's budgets (5 sweep generations; 5 DE generations' env steps a method), any robot's NP
+    return paper_sizes(defaults.paper_population(env_name), 5, 5, search_seeds=(search_seed,))
   if scale_name == "cpu":
     # T = 300 as the demo's: long enough that falling (not only slowing down) is what lowers the return most
     return RobotScale(population=6, rollouts=4, horizon=300, sweep_max_generations=6, stall_window=2,
@@ -84,11 +84,11 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
       f"T = {scale.horizon}, at most {scale.sweep_max_generations} generations")
   sweep = units.sweep(victim, scale, search_seed, checkpoints)
   log(f"  {sweep['history']['generation'][-1]} generations ({sweep['stopped_by']}) in {sweep['wall_s']:.0f} s")
-  labels = plan.sweep_labels(scale.search_seeds)  # label -> (search seed, ε index)
+  labels = units.sweep_labels(scale.search_seeds)  # label -> (search seed, ε index)
   deltas = {label: np.asarray(sweep["best_delta"][k]) for label, (_, k) in labels.items()}
   log(f"fresh re-score: δ = 0 and {len(deltas)} δ on {scale.rescore_rollouts} shared rollouts")
   rescore = units.rescore(victim, scale, deltas)
-  strongest = plan.best_at_compare_epsilon(rescore, scale.search_seeds)  # the ε = 0.5 δ lowest on fresh rollouts
+  strongest = units.best_at_compare_epsilon(rescore, scale.search_seeds)  # the ε = 0.5 δ lowest on fresh rollouts
   attacked = np.asarray(rescore["scores"][strongest]["delta"])
   log(f"joint attribution at ε = {COMPARE_EPSILON}: {2 + 3 * victim.env.action_size} δ on "
       f"{scale.attribution_rollouts} fresh rollouts")

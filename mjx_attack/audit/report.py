@@ -1,7 +1,7 @@
 """``report.md`` from ``audit.json``: the verdict first, then the ε sweep, the worst δ, the joints, the video.
 
 Figures and the attribution and reward tables are the reproduction's
-(:mod:`mjx_attack.reproduce.figures`, :mod:`mjx_attack.reproduce.report`) on
+(:mod:`mjx_attack.experiments.figures`, :mod:`mjx_attack.reproduce.report`) on
 the audit's one policy; the per-ε table and the verdict carry the paired
 t-test of :mod:`mjx_attack.stats`. Reads nothing but the JSON.
 """
@@ -16,7 +16,7 @@ import numpy as np
 from mjx_attack import provenance
 from mjx_attack.audit.summary import (CLEAR_DROP, SIGNIFICANCE_LEVEL, audited, epsilon_summary, first_clear_epsilon,
                                       unattacked)
-from mjx_attack.reproduce import figures
+from mjx_attack.experiments import figures
 from mjx_attack.reproduce import report as reproduction_report
 from mjx_attack.stats import T_TEST, change_words, describe_change, format_p
 

@@ -15,7 +15,7 @@ def audited(audit: dict) -> dict:
 
 
 def epsilon_label(audit: dict, epsilon: float) -> str:
-  """The rescore label of the sweep's worst δ at ``epsilon`` (as :func:`mjx_attack.reproduce.plan.sweep_labels`)."""
+  """The rescore label of the sweep's worst δ at ``epsilon`` (as :func:`mjx_attack.experiments.units.sweep_labels`)."""
   return f"de_eps_{epsilon}_s{audit['search_seed']}"
 
 

@@ -44,6 +44,7 @@ from mjx_attack.harden.defenses import TrainingConfig, gain_defense, train_with_
 from mjx_attack.harden.pacing import Pacer
 from mjx_attack.harden.wrapper import GainDistribution
 from mjx_attack.perturb import validate_epsilon
+from mjx_attack.physics import resolve_impl
 from mjx_attack.policies import load_policy, resolve_policy_path
 
 LOG_FILE = "rounds.json"
@@ -169,7 +170,7 @@ def run_adversarial(env_name: str, start_policy: str | Path, config: Adversarial
   out.mkdir(parents=True, exist_ok=True)
   record = _load_or_start(out, env_name, start_policy, config)
   pacer = pacer or Pacer()
-  env = make_env(env_name, physics=config.training.physics)
+  env = make_env(env_name, physics=config.training.physics, impl=resolve_impl(None))
   while True:
     kind, r = _next_unit(record)
     if kind == "done":
@@ -205,7 +206,8 @@ def _attack_round(env, record: dict, r: int, config: AdversarialConfig, out: Pat
   checkpoint_dir = out / f"attack_{r:02d}"
   outcome = attack_sweep(jax.random.fold_in(base, r), env, victim.policy, [config.epsilon], config.attack,
                          checkpoint_dir=checkpoint_dir,
-                         identity={"round": r, "policy": policy_path, "policy_sha256": victim.fingerprint},
+                         identity={"round": r, "policy": policy_path, "policy_sha256": victim.fingerprint,
+                                   "physics": config.training.physics, "impl": env.physics.impl},
                          should_stop=pacer.search_should_stop())
   if not outcome.complete:
     return None

@@ -32,7 +32,7 @@ from mjx_attack.envs import make_env
 from mjx_attack.harden.attacks import AttackConfig, attack_sweep, rescore, retained_fraction
 from mjx_attack.harden.pacing import Pacer
 from mjx_attack.perturb import validate_epsilon
-from mjx_attack.physics import DEFAULT_PHYSICS
+from mjx_attack.physics import DEFAULT_PHYSICS, resolve_impl
 from mjx_attack.policies import load_policy, resolve_policy_path
 from mjx_attack.search import PAPER_POPULATION_SIZE
 
@@ -128,10 +128,11 @@ def evaluate_robustness(env_name: str, policies: Mapping[str, str | Path], confi
   if reference not in policies:
     raise ValueError(f"the reference policy {reference!r} must be one of the policies {list(policies)}")
   policies = {label: str(path) for label, path in policies.items()}
+  impl = resolve_impl(None)  # the platform's: a resume on the other implementation is refused
   _check_work_dir(work_dir, {"env": env_name, "policies": policies, "reference": reference,
-                             "config": config.to_json()})
+                             "config": config.to_json(), "impl": impl})
   pacer = pacer or Pacer()
-  env = make_env(env_name, physics=config.physics)
+  env = make_env(env_name, physics=config.physics, impl=impl)
   attack_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_STREAM)
   rescore_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_RESCORE_STREAM)
   order = [reference] + [label for label in policies if label != reference]
@@ -141,7 +142,7 @@ def evaluate_robustness(env_name: str, policies: Mapping[str, str | Path], confi
     outcome = attack_sweep(attack_key, env, victim.policy, config.epsilons,
                            config.attack, checkpoint_dir=work_dir / label / "checkpoint",
                            identity={"policy": policies[label], "policy_sha256": victim.fingerprint,
-                                     "seed": config.seed},
+                                     "seed": config.seed, "physics": config.physics, "impl": impl},
                            should_stop=pacer.search_should_stop())
     return outcome.to_json() if outcome.complete else None
 

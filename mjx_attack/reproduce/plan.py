@@ -12,7 +12,7 @@ Units come in tiers, the ones that decide the paper's claims first:
 
 Compare units too small to fill an accelerator (FD scores D + 1 candidates a generation) run together:
 :func:`lane_groups` puts every pending compare unit of one method whose generation is below
-:data:`LANE_BATCH` rollouts into one lanes search (:func:`~mjx_attack.reproduce.units.compare_lanes`),
+:data:`LANE_BATCH` rollouts into one lanes search (:func:`~mjx_attack.experiments.units.compare_lanes`),
 which writes each unit's JSON as the unit alone would.
 
 A search stopped by the deadline leaves a checkpoint under ``checkpoints/``
@@ -33,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from mjx_attack import provenance
-from mjx_attack.reproduce import units
-from mjx_attack.reproduce.scale import (COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, PAPER, RobotScale,
-                                        unit_env_steps)
+from mjx_attack.experiments import units
+from mjx_attack.experiments.sizes import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale
+from mjx_attack.experiments.units import best_at_compare_epsilon, sweep_labels  # noqa: F401 (assemble's readers)
+from mjx_attack.reproduce.scale import PAPER, unit_env_steps
 
 SCHEMA_VERSION = 2
 SCORING_MARGIN_S = 90.0  # a scoring unit (no checkpoint inside) starts only this long before the deadline
@@ -104,7 +105,7 @@ def estimate_units(env_name: str, scale: RobotScale, env_steps_per_s: float, ove
 
 def generation_rollouts(unit: PlannedUnit, scale: RobotScale, actuators: int) -> int:
   """Rollouts a unit steps at once: a search's generation (candidates, of every ε lane of a sweep, × M), a
-  scoring unit's δ × its fresh rollouts (at most :data:`~mjx_attack.reproduce.units.MAX_BATCH` at a time)."""
+  scoring unit's δ × its fresh rollouts (at most :data:`~mjx_attack.experiments.units.MAX_BATCH` at a time)."""
   if unit.kind == "sweep":
     return len(EPSILONS) * 2 * scale.population * scale.rollouts
   if unit.kind == "compare":
@@ -136,17 +137,6 @@ def _write(path: Path, payload: dict) -> None:
 
 def _read(path: Path) -> dict | None:
   return json.loads(path.read_text()) if path.is_file() else None
-
-
-def sweep_labels(search_seeds) -> dict[str, tuple[int, int]]:
-  """Rescore label -> (search seed, ε index) of every sweep's best δ."""
-  return {f"de_eps_{eps}_s{s}": (s, k) for s in search_seeds for k, eps in enumerate(EPSILONS)}
-
-
-def best_at_compare_epsilon(rescored: dict, search_seeds) -> str:
-  """The label of the ε = 0.5 sweep δ with the lowest fresh mean return over the search seeds."""
-  labels = [f"de_eps_{COMPARE_EPSILON}_s{s}" for s in search_seeds]
-  return min(labels, key=lambda label: rescored["scores"][label]["mean_return"])
 
 
 def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int, str] | None = None,

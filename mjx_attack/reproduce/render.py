@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 
 from mjx_attack.perturb import perturb_action  # noqa: E402
 from mjx_attack.rendering import render_frames  # noqa: E402
-from mjx_attack.reproduce.figures import save  # noqa: E402
+from mjx_attack.experiments.figures import save  # noqa: E402
 
 
 def trajectory(env, policy, delta: np.ndarray, key: jax.Array, horizon: int) -> tuple[np.ndarray, int]:

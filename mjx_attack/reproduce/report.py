@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_attack import provenance
-from mjx_attack.reproduce import figures
+from mjx_attack.experiments import figures
 from mjx_attack.stats import change_words, format_ci, is_clear_drop, paired_wilcoxon, return_change
 
 SIGNIFICANT_DROP = 0.20  # a "significant" reduction: ≥ 20 % of the unattacked mean, paired p < 0.01
@@ -376,7 +376,7 @@ def _rescored_sections(result: dict, out: Path) -> list[str]:
 
 def _render(name: str, result: dict, out: Path) -> list[str]:
   from mjx_attack.reproduce.render import locomotion_figure
-  from mjx_attack.reproduce.units import load_victim
+  from mjx_attack.experiments.units import load_victim
 
   p, entry = next(iter(result["policies"].items()))
   victim = load_victim(name, int(p), entry["policy"])

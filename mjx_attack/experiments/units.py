@@ -1,4 +1,4 @@
-"""The reproduction's units of work, each a pure function of a victim, sizes and a seed -> a JSON-able dict.
+"""The experiments' units of work, each a pure function of a victim, sizes and a seed -> a JSON-able dict.
 
 * :func:`sweep`: DE at ε = 0.1 … 0.5 as one :func:`~mjx_attack.search.make_sweep`
   (every ε's generation in one batch), until every lane's best has stalled.
@@ -26,7 +26,7 @@ import numpy as np
 from mjx_attack import job
 from mjx_attack.evaluate import PolicyLanes, make_fitness
 from mjx_attack.policies import load_policy, training_physics
-from mjx_attack.reproduce.scale import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale
+from mjx_attack.experiments.sizes import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale
 from mjx_attack.search import Budget, DEConfig, lane_history, make_de, make_lanes, make_method, make_sweep
 from mjx_attack.spec import EvaluatorSpec, VictimSpec
 
@@ -243,6 +243,17 @@ def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_nam
                 "compile_s": result.compile_seconds * share, "search_s": result.search_seconds * share,
                 "wall_s": batch["wall_s"] * share, "lanes": batch})
   return out
+
+
+def sweep_labels(search_seeds) -> dict[str, tuple[int, int]]:
+  """Rescore label -> (search seed, ε index) of every sweep's best δ."""
+  return {f"de_eps_{eps}_s{s}": (s, k) for s in search_seeds for k, eps in enumerate(EPSILONS)}
+
+
+def best_at_compare_epsilon(rescored: dict, search_seeds) -> str:
+  """The label of the ε = 0.5 sweep δ with the lowest fresh mean return over the search seeds."""
+  labels = [f"de_eps_{COMPARE_EPSILON}_s{s}" for s in search_seeds]
+  return min(labels, key=lambda label: rescored["scores"][label]["mean_return"])
 
 
 def _score(victim: Victim, deltas: np.ndarray, rollouts: int, horizon: int, key: jax.Array) -> list[dict]:

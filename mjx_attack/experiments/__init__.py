@@ -1,0 +1,5 @@
+"""The units every experiment is made of, beside :mod:`mjx_attack.job`: the ε sweep, the method comparison
+(alone or as lanes of one batch), the fresh re-score, the joint attribution and the transfer, at the sizes of
+:class:`~mjx_attack.experiments.sizes.RobotScale`, and the figures drawn from their results. The workflows
+(:mod:`mjx_attack.reproduce`, :mod:`mjx_attack.audit`) compose them; none imports another.
+"""
