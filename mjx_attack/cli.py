@@ -36,7 +36,7 @@ FLAG_OF = {
     "F range": "--f-min and --f-max", "DEConfig.base": "--de-base", "finite-difference step h": "--fd-step",
     "learning_rate α": "--fd-learning-rate", "compaction segment": "--compaction-segment",
     "compaction levels": "--compaction-levels", "compaction threshold": "--compaction-threshold",
-    "the generation budget": "--generations",
+    "the generation budget": "--generations", "method options": "--method-options",
 }
 
 

@@ -31,8 +31,7 @@ from mjx_attack.compaction import COMPACTED, PLAIN, Compaction, CompactionPolicy
 from mjx_attack.envs import actuator_names, make_env
 from mjx_attack.evaluate import Fitness, make_fitness, summarize
 from mjx_attack.policies import LoadedPolicy, load_policy
-from mjx_attack.search import (Budget, DEConfig, FDConfig, SearchMethod, SearchResult, make_de, make_fd,
-                               make_random_search, run_search)
+from mjx_attack.search import Budget, SearchMethod, SearchResult, build_method, run_search
 from mjx_attack.search.driver import ObjectiveChoice
 from mjx_attack.spec import AttackSpec, EvaluatorSpec, VictimSpec, VideoSpec
 from mjx_attack.stats import paired_t_test
@@ -72,15 +71,6 @@ def load_victim(spec: VictimSpec, policy=None) -> Victim:
     env = make_env(spec.env, physics=spec.physics, impl=spec.impl)
     loaded = load_policy(spec.policy if policy is None else policy, env)
   return Victim(spec, env, loaded)
-
-
-def build_method(search, dimension: int) -> SearchMethod:
-  """The search method of a :data:`~mjx_attack.spec.SearchConfig` over δ ∈ [−ε, ε]^dimension."""
-  if isinstance(search, DEConfig):
-    return make_de(dimension, search)
-  if isinstance(search, FDConfig):
-    return make_fd(dimension, search)
-  return make_random_search(dimension, search)
 
 
 def build_fitness(victim: Victim, evaluator: EvaluatorSpec, num_rollouts: int | None = None,

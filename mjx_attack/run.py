@@ -29,20 +29,25 @@ from mjx_attack import cli
 
 DISTRIBUTED_FLAGS = ("--coordinator-address", "--num-processes", "--process-id")
 # flag -> the methods it applies to (given for another method it is an error, not ignored)
-METHOD_FLAGS = {"--population": ("de", "random"), "--cr": ("de",), "--f-min": ("de",), "--f-max": ("de",),
-                "--de-base": ("de",), "--fd-step": ("fd",), "--fd-learning-rate": ("fd",)}
+METHOD_FLAGS = {"--population": ("de", "random", "de-race", "evosax:<strategy>"), "--cr": ("de", "de-race"),
+                "--f-min": ("de", "de-race"), "--f-max": ("de", "de-race"), "--de-base": ("de", "de-race"),
+                "--fd-step": ("fd",), "--fd-learning-rate": ("fd",)}
 COMPACTION_SEGMENT, COMPACTION_LEVELS = 50, 3
 OWNED = ("result.json", "history.png", "attack.mp4", "attack.gif", "checkpoint")  # what --overwrite replaces
 
 
 def build_parser() -> argparse.ArgumentParser:
-  from mjx_attack.search import METHODS
+  from mjx_attack.search.methods import METHOD_NAMES_HELP
   from mjx_attack.spec import AUTO, PRESET_NAMES, PRESETS, describe_presets
 
   p = cli.parser("python -m mjx_attack.run", __doc__.splitlines()[0])
   cli.add_victim_flags(p)
-  p.add_argument("--method", default="de", help=f"search: {', '.join(METHODS)} (de: differential evolution, fd: "
-                 "finite-difference descent)")
+  p.add_argument("--method", default="de", help=f"search: {METHOD_NAMES_HELP} (de: differential evolution, fd: "
+                 "finite-difference descent, de-race: DE whose trial-target comparisons stop once a sequential test "
+                 "decides them, evosax:CMA_ES, evosax:SNES, ...: evosax's strategies)")
+  p.add_argument("--method-options", help="the method's own constants as a JSON object, e.g. '{\"std_init\": 0.5}' "
+                 "for evosax:CMA_ES or '{\"error_rate\": 0.01}' for de-race (mjx_attack.search.method_options "
+                 "lists a method's keys)")
   p.add_argument("--epsilon", type=float, default=0.5, help="attack strength ε: ‖δ‖∞ ≤ ε")
   p.add_argument("--preset", default=AUTO, choices=PRESET_NAMES, help=f"sizes to start from ({describe_presets()})")
   cpu = PRESETS["cpu"]
@@ -110,12 +115,14 @@ def _given(args: argparse.Namespace, flag: str) -> bool:
 
 def _check_applicable(args: argparse.Namespace) -> None:
   """Flags given for a method, evaluator mode or output they do not apply to are errors, not ignored."""
-  from mjx_attack.search import METHODS
+  from mjx_attack.search.evosax_method import EVOSAX_PREFIX
+  from mjx_attack.search.methods import METHOD_NAMES_HELP, METHODS
 
-  if args.method not in METHODS:
-    raise cli.UsageError(f"unknown method {args.method!r}; choose one of {', '.join(METHODS)}")
+  if args.method not in METHODS and not args.method.startswith(EVOSAX_PREFIX):
+    raise cli.UsageError(f"unknown method {args.method!r}; choose one of {METHOD_NAMES_HELP}")
+  family = f"{EVOSAX_PREFIX}<strategy>" if args.method.startswith(EVOSAX_PREFIX) else args.method
   for flag, methods in METHOD_FLAGS.items():
-    if _given(args, flag) and args.method not in methods:
+    if _given(args, flag) and family not in methods:
       raise cli.UsageError(f"{flag} applies to --method {' or '.join(methods)} only, not {args.method}")
   for flag in ("--compaction-segment", "--compaction-levels"):
     if _given(args, flag) and args.compaction == "off":
@@ -152,14 +159,34 @@ def spec_from_args(args: argparse.Namespace):
                            if value is not None})
     search = {"crossover_rate": args.cr, "f_low": args.f_min, "f_high": args.f_max, "base": args.de_base,
               "step": args.fd_step, "learning_rate": args.fd_learning_rate}
+    search = {**{name: value for name, value in search.items() if value is not None},
+              **method_options_of(args.method_options, search)}
     return attack_spec(victim.env, policy=victim.policy, physics=victim.physics, impl=victim.impl,
                        method=args.method, epsilon=args.epsilon, preset=args.preset, population=args.population,
                        rollouts=args.rollouts, horizon=args.horizon, generations=args.generations,
                        seconds=args.seconds, chunk=args.chunk, rescore_rollouts=args.rescore_rollouts, seed=args.seed,
-                       search={name: value for name, value in search.items() if value is not None},
+                       search=search,
                        evaluator=evaluator, video=video)
   except ValueError as error:
     raise cli.UsageError(cli.flag_message(error)) from None
+
+
+def method_options_of(text: str | None, flags: dict) -> dict:
+  """The JSON object of --method-options; UsageError (one line) if it is not one or repeats a flag given."""
+  import json
+
+  if text is None:
+    return {}
+  try:
+    options = json.loads(text)
+  except json.JSONDecodeError as error:
+    raise cli.UsageError(f"--method-options is not JSON ({error.msg} at character {error.pos}): {text!r}") from None
+  if not isinstance(options, dict):
+    raise cli.UsageError(f"--method-options must be a JSON object such as '{{\"std_init\": 0.5}}', got {text!r}")
+  repeated = sorted(name for name in options if flags.get(name) is not None)
+  if repeated:
+    raise cli.UsageError(f"--method-options sets {', '.join(repeated)}, which a flag sets too; give it once")
+  return options
 
 
 def start_distributed(args: argparse.Namespace) -> None:
@@ -225,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
       start_distributed(args)  # before anything touches a JAX backend
     cli.enable_cache(args.cache_dir)
     spec = spec_from_args(args)
-    out = args.out or Path("runs") / f"{spec.victim.env}-{spec.method}-eps{spec.epsilon:g}-seed{spec.seed}"
+    out = args.out or Path("runs") / f"{spec.victim.env}-{spec.method.replace(':', '-')}-eps{spec.epsilon:g}-seed{spec.seed}"
     cli.check_folder(out, holds="result.json", resume=args.resume, overwrite=args.overwrite,
                      resumable="checkpoint/search.json")
     from mjx_attack import job

@@ -25,11 +25,10 @@ import math
 from typing import Any
 
 from mjx_attack.compaction import Compaction, CompactionPolicy
-from mjx_attack.search import DEConfig, FDConfig, RandomSearchConfig
-from mjx_attack.search.de import BASES
+from mjx_attack.search import DEConfig, DERaceConfig, EvosaxConfig, FDConfig, RandomSearchConfig
+from mjx_attack.search.methods import SEARCH_CONFIGS, config_from_json, config_name, config_to_json, method_config
 
-SearchConfig = DEConfig | FDConfig | RandomSearchConfig
-METHOD_OF = {DEConfig: "de", FDConfig: "fd", RandomSearchConfig: "random"}
+SearchConfig = DEConfig | FDConfig | RandomSearchConfig | DERaceConfig | EvosaxConfig
 AUTO = "auto"
 
 
@@ -166,9 +165,10 @@ class AttackSpec:
 
   Attributes:
     victim: what is attacked (:class:`VictimSpec`).
-    search: the search method's config: :class:`~mjx_attack.search.DEConfig`,
-      :class:`~mjx_attack.search.FDConfig` or :class:`~mjx_attack.search.RandomSearchConfig`
-      (each holds ε).
+    search: the search method's config (each holds ε): :class:`~mjx_attack.search.DEConfig`,
+      :class:`~mjx_attack.search.FDConfig`, :class:`~mjx_attack.search.RandomSearchConfig`,
+      :class:`~mjx_attack.search.DERaceConfig` or :class:`~mjx_attack.search.EvosaxConfig`
+      (:mod:`mjx_attack.search.methods`).
     evaluator: M, T and how they are stepped (:class:`EvaluatorSpec`).
     generations / seconds: the budget (at least one; seconds count search time after compilation).
     chunk: generations per jitted call (progress and checkpoint granularity).
@@ -190,8 +190,8 @@ class AttackSpec:
   preset: str | None = None
 
   def __post_init__(self):
-    if type(self.search) not in METHOD_OF:
-      raise ValueError(f"AttackSpec.search must be a DEConfig, FDConfig or RandomSearchConfig, got "
+    if type(self.search) not in SEARCH_CONFIGS:
+      raise ValueError(f"AttackSpec.search must be one of {', '.join(c.__name__ for c in SEARCH_CONFIGS)}, got "
                        f"{type(self.search).__name__}")
     if self.generations is None and self.seconds is None:
       raise ValueError("AttackSpec needs a budget: generations, seconds or both")
@@ -206,8 +206,8 @@ class AttackSpec:
 
   @property
   def method(self) -> str:
-    """'de', 'fd' or 'random'."""
-    return METHOD_OF[type(self.search)]
+    """'de', 'fd', 'random', 'de-race' or 'evosax:<strategy>'."""
+    return config_name(self.search)
 
   @property
   def epsilon(self) -> float:
@@ -216,7 +216,7 @@ class AttackSpec:
   def to_json(self) -> dict:
     """The spec as nested JSON (``search`` gains its ``method``); :func:`from_json` reads it back."""
     data = dataclasses.asdict(self)
-    data["search"] = {"method": self.method, **data["search"]}
+    data["search"] = config_to_json(self.search)
     return data
 
   def search_identity(self) -> dict:
@@ -235,45 +235,24 @@ class AttackSpec:
 
 def from_json(data: dict) -> AttackSpec:
   """The :class:`AttackSpec` of :meth:`AttackSpec.to_json`'s dict."""
-  search = dict(data["search"])
-  config_class = {method: cls for cls, method in METHOD_OF.items()}[search.pop("method")]
   evaluator = dict(data["evaluator"])
   if evaluator.get("compaction") is not None:
     evaluator["compaction"] = Compaction(**evaluator["compaction"])
-  return AttackSpec(victim=VictimSpec(**data["victim"]), search=config_class(**search),
+  return AttackSpec(victim=VictimSpec(**data["victim"]), search=config_from_json(data["search"]),
                     evaluator=EvaluatorSpec(**evaluator),
                     video=VideoSpec(**data["video"]) if data.get("video") is not None else None,
                     **{name: data[name] for name in ("generations", "seconds", "chunk", "rescore_rollouts", "seed",
                                                      "preset")})
 
 
-def search_config(method: str, epsilon: float, population: int, *, crossover_rate: float | None = None,
-                  f_low: float | None = None, f_high: float | None = None, base: str | None = None,
-                  step: float | None = None, learning_rate: float | None = None) -> SearchConfig:
-  """The config of ``method`` ('de', 'fd' or 'random'), each constant left None taking its default.
-
-  Random search scores 2·NP candidates a generation (the candidates one DE generation scores); FD scores
-  D + 1 and has no population.
+def search_config(method: str, epsilon: float, population: int, options: dict | None = None) -> SearchConfig:
+  """The config of ``method`` (:func:`mjx_attack.search.methods.method_config`): its constants from ``options``,
+  the rest at their defaults. Random search scores 2·NP candidates a generation; FD has no population.
 
   Raises:
-    ValueError: an unknown method, a constant of another method, or a value out of range.
+    ValueError: an unknown method, an option of another method, or a value out of range.
   """
-  given = {"crossover_rate": crossover_rate, "f_low": f_low, "f_high": f_high, "base": base, "step": step,
-           "learning_rate": learning_rate}
-  own = {"de": ("crossover_rate", "f_low", "f_high", "base"), "fd": ("step", "learning_rate"), "random": ()}
-  if method not in own:
-    raise ValueError(f"unknown method {method!r}; choose one of {', '.join(own)}")
-  foreign = [name for name, value in given.items() if value is not None and name not in own[method]]
-  if foreign:
-    raise ValueError(f"{', '.join(foreign)} apply to another method, not {method}")
-  settings = {name: value for name, value in given.items() if value is not None}
-  if method == "de":
-    if settings.get("base", BASES[0]) not in BASES:
-      raise ValueError(f"DEConfig.base must be {' or '.join(BASES)}, got {settings['base']!r}")
-    return DEConfig(epsilon, population, **settings)
-  if method == "fd":
-    return FDConfig(epsilon, **settings)
-  return RandomSearchConfig(epsilon, 2 * population)
+  return method_config(method, epsilon, population, options)
 
 
 def attack_spec(env: str = "ant", *, policy: str | None = None, physics: str | None = None, impl: str | None = None,
@@ -295,7 +274,7 @@ def attack_spec(env: str = "ant", *, policy: str | None = None, physics: str | N
       :class:`AttackSpec` (population: DE's NP; random search scores 2·NP a generation).
       Without ``generations`` the preset's apply unless ``seconds`` is given. Without
       ``rescore_rollouts`` the preset's apply, or M when ``rollouts`` is given.
-    search: the method's other constants (:func:`search_config`'s keywords).
+    search: the method's other constants by name (:func:`search_config`'s options).
     evaluator: :class:`EvaluatorSpec`'s other fields (rollout_chunk, compaction, compaction_threshold).
     video: the video, or None.
 
@@ -319,7 +298,7 @@ def attack_spec(env: str = "ant", *, policy: str | None = None, physics: str | N
     raise ValueError(f"population must be >= 1, got {population}")
   return AttackSpec(
       victim=VictimSpec(env, policy, physics if physics is not None else policy_physics(policy), resolve_impl(impl)),
-      search=search_config(method, epsilon, population, **(search or {})),
+      search=search_config(method, epsilon, population, search),
       evaluator=EvaluatorSpec(rollouts if rollouts is not None else sizes.rollouts,
                               horizon if horizon is not None else sizes.horizon, **(evaluator or {})),
       generations=generations, seconds=seconds, chunk=chunk if chunk is not None else sizes.chunk,

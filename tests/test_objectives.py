@@ -17,7 +17,7 @@ from mjx_attack.search import Budget, make_method, objective_sizes, run_search
 
 SEARCH_DIR = Path(mjx_attack.search.__file__).parent
 ALLOWED_INTERNAL = ("mjx_attack.search", "mjx_attack.perturb", "mjx_attack.sharding")
-ALLOWED_EXTERNAL = ("jax", "numpy", "flax")
+ALLOWED_EXTERNAL = ("jax", "numpy", "flax", "evosax", "optax", "scipy")  # evosax: its strategies; scipy: t quantiles
 
 
 def _imports(path: Path) -> list[str]:
@@ -42,7 +42,7 @@ def test_search_package_imports_no_env_evaluator_or_brax():
         if not module.startswith(ALLOWED_INTERNAL):
           bad.append(f"{path.name}: {module}")
       elif top not in ALLOWED_EXTERNAL and top not in ("__future__", "dataclasses", "math", "time", "collections",
-                                                         "typing", "functools"):
+                                                         "typing", "functools", "inspect"):
         bad.append(f"{path.name}: {module}")
   assert not bad, bad
 

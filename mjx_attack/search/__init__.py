@@ -1,4 +1,6 @@
-"""The paper's three black-box searches behind one pure ``init / ask / tell`` interface.
+"""Black-box searches behind one pure ``init / ask / tell`` interface: the paper's three (random, DE, FD),
+racing DE (``de-race``) and evosax's strategies (``evosax:<strategy>``), built by name in one place
+(:mod:`mjx_attack.search.methods`).
 
 Nothing here knows the problem: a method sees candidates and fitness values, and
 :func:`run_search` sees an objective ``(key, candidates [B, D]) -> fitness [B]``
@@ -9,33 +11,20 @@ env, the evaluator or brax.
 
 from mjx_attack.search.base import BestSoFar, SearchMethod, sanitize_fitness
 from mjx_attack.search.de import PAPER_POPULATION_SIZE, DEConfig, DEState, make_de
+from mjx_attack.search.de_race import DERaceConfig, make_de_race
 from mjx_attack.search.driver import (Budget, Objective, ObjectiveChoice, SearchResult, make_chunk, objective_sizes,
                                      run_search)
+from mjx_attack.search.evosax_method import EvosaxConfig, make_evosax
 from mjx_attack.search.fd import FDConfig, FDState, make_fd
+from mjx_attack.search.methods import (METHODS, build_method, config_from_json, config_name, config_to_json,
+                                      make_method, method_config, method_options)
 from mjx_attack.search.random_search import RandomSearchConfig, RandomSearchState, make_random_search
 from mjx_attack.search.sweep import SweepState, make_sweep
 
-METHODS = ("random", "de", "fd")
-
-
-def make_method(name: str, dimension: int, epsilon: float, *, population_size: int = 120,
-                batch_size: int | None = None, fd_step: float = 0.05, fd_learning_rate: float = 0.05) -> SearchMethod:
-  """Builds a method by name with the paper's defaults.
-
-  ``batch_size`` for random search defaults to 2·NP, the candidates one DE
-  generation scores, so the methods advance at the same cost per generation.
-  """
-  if name == "de":
-    return make_de(dimension, DEConfig(epsilon, population_size))
-  if name == "random":
-    return make_random_search(dimension, RandomSearchConfig(epsilon, batch_size or 2 * population_size))
-  if name == "fd":
-    return make_fd(dimension, FDConfig(epsilon, fd_step, fd_learning_rate))
-  raise ValueError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
-
-
 __all__ = [
-    "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "DEConfig", "DEState", "FDConfig", "FDState",
+    "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "DEConfig", "DERaceConfig", "DEState", "EvosaxConfig",
+    "FDConfig", "FDState", "build_method", "config_from_json", "config_name", "config_to_json", "make_de_race",
+    "make_evosax", "method_config", "method_options",
     "Objective", "ObjectiveChoice", "RandomSearchConfig", "RandomSearchState", "SearchMethod", "SearchResult", "make_chunk", "make_de",
     "make_fd", "make_method", "make_random_search", "make_sweep", "objective_sizes", "run_search", "sanitize_fitness",
     "SweepState",

@@ -30,12 +30,16 @@ class SearchMethod(NamedTuple):
   """A black-box minimizer over the box [−ε, ε]^D.
 
   Attributes:
-    name: 'random', 'de' or 'fd'.
+    name: 'random', 'de', 'fd', 'de-race', 'evosax:<strategy>', ...
     init: key -> state.
     ask: (key, state) -> (candidates [batch_size, D], state).
     tell: (state, candidates, fitness [batch_size]) -> state.
     batch_size: candidates per ask (static).
     dimension: D (static).
+    evaluate: None (the driver scores the candidates: ``objective(key, candidates)``), or a method that scores
+      them itself, ``(key, state, candidates, objective) -> (scored, state)`` (``de-race``: in stages).
+    rollouts_per_generation: with ``evaluate``, ``M -> rollouts it steps per generation`` (static; without it,
+      batch_size · M), for the budget and the history's rollout and env-step counts.
   """
 
   name: str
@@ -44,6 +48,8 @@ class SearchMethod(NamedTuple):
   tell: Callable[[Any, jax.Array, jax.Array], Any]
   batch_size: int
   dimension: int
+  evaluate: Callable[[jax.Array, Any, jax.Array, Any], tuple[Any, Any]] | None = None
+  rollouts_per_generation: Callable[[int], int] | None = None
 
 
 @struct.dataclass

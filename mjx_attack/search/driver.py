@@ -203,7 +203,10 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
   def generation(state, key):
     ask_key, eval_key = jax.random.split(key)
     candidates, state = method.ask(ask_key, state)
-    scored = objective(eval_key, candidates)
+    if method.evaluate is None:
+      scored = objective(eval_key, candidates)
+    else:  # a method that scores its candidates itself (in stages, say)
+      scored, state = method.evaluate(eval_key, state, candidates, objective)
     fitness, diverged = _fitness_and_divergence(scored)
     living = _living_fraction(scored, fitness.shape[0])
     state = method.tell(state, candidates, fitness)
@@ -277,11 +280,12 @@ def run_search(
   rollouts_per_candidate, steps_per_rollout = _common_sizes(objectives)
   init_key, run_key = jax.random.split(key)
   per_generation = method.batch_size
+  rollouts_per_generation = rollouts_of(method, rollouts_per_candidate)
   limit = budget.generation_limit(per_generation)
-  for count_limit, per in ((budget.max_rollouts, rollouts_per_candidate),
-                           (budget.max_env_steps, rollouts_per_candidate * steps_per_rollout)):
+  for count_limit, per in ((budget.max_rollouts, rollouts_per_generation),
+                           (budget.max_env_steps, rollouts_per_generation * steps_per_rollout)):
     if count_limit is not None:
-      by_count = math.ceil(count_limit / (per_generation * per))
+      by_count = math.ceil(count_limit / per)
       limit = by_count if limit is None else min(limit, by_count)
 
   log_names = LOG_NAMES + (("objective",) if choice is not None else ())
@@ -297,7 +301,7 @@ def run_search(
 
   def history(count: int | None = None) -> dict:  # of the first ``count`` generations (default: all)
     return history_arrays({name: values[:count] for name, values in logs.items()}, per_generation,
-                          rollouts_per_candidate, steps_per_rollout)
+                          rollouts_per_candidate, steps_per_rollout, rollouts_per_generation)
 
   def pick(generation: int) -> str:  # the objective of the chunk holding ``generation``
     block_start = generation - generation % generations_per_chunk
@@ -397,11 +401,23 @@ class _LazyChunks:
     return self._compiled[name]
 
 
-def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int) -> dict:
-  """Per-generation logs as numpy arrays, with cumulative evaluation counts."""
+def rollouts_of(method: SearchMethod, rollouts_per_candidate: int) -> int:
+  """Rollouts ``method`` steps per generation at M = ``rollouts_per_candidate`` (its own count, else B · M)."""
+  if method.rollouts_per_generation is not None:
+    return int(method.rollouts_per_generation(rollouts_per_candidate))
+  return method.batch_size * rollouts_per_candidate
+
+
+def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int,
+                   rollouts_per_generation: int | None = None) -> dict:
+  """Per-generation logs as numpy arrays, with cumulative evaluation counts (rollouts: ``rollouts_per_generation``
+  a generation, default ``per_generation`` · ``rollouts_per_candidate``)."""
   count = len(logs["best_fitness"])
   generations = np.arange(1, count + 1)
   evaluations = generations * per_generation
+  if rollouts_per_generation is None:
+    rollouts_per_generation = per_generation * rollouts_per_candidate
+  rollouts = generations * rollouts_per_generation
   history = {
       "generation": generations,
       "best_fitness": np.asarray(logs["best_fitness"], np.float64),
@@ -410,8 +426,8 @@ def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int,
       "living_fraction": np.asarray(logs.get("living_fraction", _missing_log("living_fraction", logs["best_fitness"])),
                                     np.float64),
       "evaluations": evaluations,
-      "rollouts": evaluations * rollouts_per_candidate,
-      "env_steps": evaluations * rollouts_per_candidate * steps_per_rollout,
+      "rollouts": rollouts,
+      "env_steps": rollouts * steps_per_rollout,
       "elapsed_s": np.asarray(logs["elapsed_s"], np.float64),
   }
   if "objective" in logs:

@@ -48,6 +48,8 @@ def make_sweep(make_method: Callable[[float], SearchMethod], epsilons: Sequence[
   if not epsilons:
     raise ValueError("a sweep needs at least one epsilon")
   unit = make_method(1.0)
+  if unit.evaluate is not None:
+    raise ValueError(f"{unit.name} scores its candidates itself and cannot run as a sweep's lane")
   count, batch, dimension = len(epsilons), unit.batch_size, unit.dimension
   epsilon = jnp.asarray(epsilons, jnp.float32)
 
