@@ -169,6 +169,36 @@ RACE = [
                                _race("--contestants", "engine", out="{state}/race-warm")), 300, env=WARM_CACHE,
           target="the engine at half the unattacked return < 10 s from launch, warm", check=check_race_warm),
 ]
+# The race to a deep target (≤ 30 % of the unattacked return), after the reproduction's claims: each engine
+# contestant cold (no compilation cache), the first two warm too, scipy on every core with a longer cap, one core.
+DEEP_RACE_CAP_S = 180
+DEEP_RACE_ENGINE = ("engine", "de_race", "evosax", "evosax_CMA_ES", "evosax_SNES")
+DEEP_RACE_TARGET = ("the best engine method ≤ 35 % of the unattacked return ≥ 1.5× sooner than the best evosax "
+                    "strategy at its defaults and ≥ 50× sooner than scipy on all cores; ≤ 30 % within 120 s cold")
+
+
+def _deep_race(contestant: str, cap_s: float = DEEP_RACE_CAP_S, out: str = "{state}/race-deep") -> tuple[str, ...]:
+  return _race("--contestants", contestant, "--no-merge", "--cap-s", f"{cap_s:g}", out=out)
+
+
+def _deep_race_check(state: Path) -> str | None:
+  race = read_json(state / "race-deep" / "search_race.json")
+  from benchmarks.search_race_report import headline_line
+
+  return None if race is None else headline_line(race["headline"])
+
+
+CLAIMS = ("reproduce-claims-ant", "reproduce-claims-humanoid")
+DEEP_RACE = [
+    *[Stage(f"race-deep-{c}", (_deep_race(c),), DEEP_RACE_CAP_S + 60, needs=CLAIMS) for c in DEEP_RACE_ENGINE],
+    *[Stage(f"race-deep-{c}-warm", (_deep_race(c, 5, out="{scratch}/race-deep-prime"), _deep_race(f"{c}_warm")),
+            DEEP_RACE_CAP_S + 120, needs=CLAIMS, env=WARM_CACHE) for c in DEEP_RACE_ENGINE[:2]],
+    Stage("race-deep-scipy", (_deep_race("scipy", 420),), 480, needs=CLAIMS),
+    Stage("race-deep-one-core", (_deep_race("one_core"),), 160, needs=("race-deep-engine",)),
+]
+DEEP_RACE.append(Stage("race-deep-merge", (_race("--merge-only", out="{state}/race-deep"),), 200,
+                       needs=tuple(stage.name for stage in DEEP_RACE), target=DEEP_RACE_TARGET,
+                       check=_deep_race_check))
 # `reproduce run` selects robots and policy seeds, not tiers: a robot's claims stage also runs its F4–F5 unit
 # (attribution-p0, under a GPU-minute) before the next robot's claims start.
 CLAIMS_TIERS = ("claims", "joints")
@@ -193,8 +223,10 @@ HARDEN = [
           target="at ε = 0.3 the hardened Ant keeps ≥ 80 % of its unattacked return under a fresh attack, "
                  "nominal drop ≤ 10 %"),
 ]
-PLANS: dict[str, list[Stage]] = {"bench": BENCH, "race": RACE, "reproduce": REPRODUCE, "harden": HARDEN,
-                                 "queue": BENCH + RACE + REPRODUCE + HARDEN}
+_CLAIMS_FIRST = [stage for stage in REPRODUCE if stage.name in CLAIMS]
+PLANS: dict[str, list[Stage]] = {
+    "bench": BENCH, "race": RACE, "reproduce": REPRODUCE, "harden": HARDEN,
+    "queue": BENCH + RACE + _CLAIMS_FIRST + DEEP_RACE + [s for s in REPRODUCE if s not in _CLAIMS_FIRST] + HARDEN}
 
 
 # --- running a call --------------------------------------------------------------------------------------

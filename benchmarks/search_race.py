@@ -1,30 +1,33 @@
-"""Search race: wall-clock to a 50 % attack, this engine against the peers a user would pick.
+"""Search race: wall-clock to 50, 40, 35 and 30 % of the unattacked return, this engine's searches against
+the peers a user would pick.
 
-    python -m benchmarks.search_race [--quick] [--contestants engine,scipy] [--seconds 150] [--no-merge]
+    python -m benchmarks.search_race [--quick] [--contestants engine,de_race,scipy] [--cap-s 150] [--no-merge]
     python -m benchmarks.search_race --merge-only        # score the saved parts, write the report
 
 The same attack for every contestant: the shipped policy of ``--robot`` (Ant),
-ε = 0.5, DE best/1/bin with F ~ U(0.5, 1], CR = 0.7, NP = 120 (Humanoid 255),
-fitness = mean return over M = 100 rollouts of T = 1000 steps. Contestants:
+ε = 0.5, NP = 120 (Humanoid 255) candidates, fitness = mean return over M = 100
+rollouts of T = 1000 steps. Contestants (variants: ``VARIANTS``):
 
 * ``engine`` / ``engine_compacted``: :func:`run_search` with this project's DE
   (Alg. 2: trials and targets re-scored each generation), plain or with
   :class:`Compaction`, one generation per chunk.
-* ``evosax``: evosax's DifferentialEvolution, its own ask/tell and the
-  evaluator in one jitted generation step (its variant: see ``VARIANTS``).
+* ``de_race``: racing DE (:mod:`mjx_attack.search.de_race`) on the same driver.
+* ``evosax``: evosax's DifferentialEvolution at the paper's constants, and
+  ``evosax_<strategy>`` (``evosax_CMA_ES``, ...): an evosax strategy at its
+  defaults, both as this engine's ``evosax:<strategy>`` methods on its driver
+  and evaluator.
 * ``scipy``: ``scipy.optimize.differential_evolution`` on MuJoCo C rollouts with
   the numpy policy, over a process pool on every core (scipy's own variant).
 * ``one_core``: the paper's loop on one core (MuJoCo C, Alg. 2): a subset of
   one generation's candidates is timed and the engine's generations are
   extrapolated at that cost.
+* ``<name>_warm``: an engine contestant run in a process whose compilation cache
+  an earlier run filled (the GPU queue primes it first): the warm launch.
 
 Each contestant records (seconds since it started, compile or set-up included;
 search seconds; best δ so far) after every generation into
 ``<out>/search_race_parts/<name>.json``, so contestants can run in separate
-processes (or GPU calls) and be merged. The merge (untimed) scores every
-recorded best δ and δ = 0 in one batch on the same fresh held-out rollouts with
-the engine, and finds each contestant's first time at which its best δ's
-held-out return is ≤ ``--target`` × the unattacked return.
+processes (or GPU calls) and be merged (:mod:`benchmarks.search_race_report`).
 """
 
 from __future__ import annotations
@@ -38,38 +41,52 @@ import os
 import statistics
 import time
 import types
-from importlib import metadata
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
 from benchmarks import common
+from benchmarks import search_race_report as race_report
 from benchmarks.victims import victim_physics
 from mjx_attack import provenance, reference
 from mjx_attack.compaction import Compaction
 from mjx_attack.envs import make_env
 from mjx_attack.evaluate import make_fitness
-from mjx_attack.perturb import project, sample_uniform
 from mjx_attack.physics import DEFAULT_PHYSICS
 from mjx_attack.policies import load_policy
-from mjx_attack.search import PAPER_POPULATION_SIZE, Budget, DEConfig, make_de, run_search, sanitize_fitness
+from mjx_attack.search import PAPER_POPULATION_SIZE, Budget, DEConfig, make_de, make_method, run_search
 
-CONTESTANTS = ("engine", "engine_compacted", "evosax", "scipy", "one_core")  # run order: one_core reads engine's
+WARM = "_warm"  # a contestant run again in a process whose compilation cache an earlier run filled
+# contestant -> (method, options, compacted): the engine's methods on its evaluator
+PAPER_DE_OPTIONS = {"elitism": True, "crossover_rate": 0.7, "differential_weight_min": 0.5,
+                    "differential_weight_max": 1.0}
+ENGINE_CONTESTANTS = {
+    "engine": ("de", {}, False), "engine_compacted": ("de", {}, True), "de_race": ("de-race", {}, False),
+    "evosax": ("evosax:DifferentialEvolution", PAPER_DE_OPTIONS, False),
+}
+BEST_EVOSAX = ("evosax_CMA_ES", "evosax_SNES", "evosax_PSO")  # at evosax's defaults
+CONTESTANTS = ("engine", "engine_compacted", "de_race", "evosax", *BEST_EVOSAX, "scipy", "one_core")  # one_core
+# reads engine's part, so it runs after it
 LABELS = {
-    "engine": "this engine", "engine_compacted": "this engine + compaction",
-    "evosax": "evosax DE + this evaluator", "scipy": "scipy DE, MuJoCo C on all cores",
-    "one_core": "paper's loop, MuJoCo C on one core (extrapolated)",
+    "engine": "this engine (DE, Alg. 2)", "engine_compacted": "this engine + compaction",
+    "de_race": "this engine, racing DE (de-race)", "evosax": "evosax DE (paper's constants) + this evaluator",
+    "scipy": "scipy DE, MuJoCo C on all cores", "one_core": "paper's loop, MuJoCo C on one core (extrapolated)",
 }
 VARIANTS = {
     "engine": "Alg. 2: best-ever base, F ~ U(0.5, 1] per trial, CR 0.7, trials and targets re-scored on fresh "
               "common rollouts every generation (2·NP candidates per generation)",
-    "evosax": "evosax DifferentialEvolution: elitism=True (base = the population's best by its stored score), "
-              "crossover_rate=0.7, differential_weight_min/max = 0.5/1.0 (one F per generation, U[0.5, 1)); no "
-              "target re-scoring (NP candidates per generation, fresh common rollouts each); initial population "
-              "U([−ε, ε]) scored first; trials clipped to [−ε, ε] (evosax's DE has no bounds)",
+    "de_race": "Alg. 2's mutation, crossover and selection; each trial and its target on common rollouts in stages "
+               "of 10 %, 30 % and 100 % of M, pairs decided by a paired t-test (Bonferroni, α = 0.05) stop; "
+               "stage capacities 100 / 50 / 25 % of the pairs (mjx_attack.search.de_race)",
+    "evosax": "evosax DifferentialEvolution through this engine's driver (mjx_attack.search.evosax_method): "
+              "elitism=True (base = the population's best by its stored score), crossover_rate=0.7, "
+              "differential_weight_min/max = 0.5/1.0 (one F per generation, U[0.5, 1)); no target re-scoring (NP "
+              "candidates per generation, fresh common rollouts each); initial population uniform in the box, "
+              "scored first; δ = ε·clip(u, −1, 1)",
+    "evosax_defaults": "evosax's defaults through this engine's driver (mjx_attack.search.evosax_method): NP "
+                       "candidates per generation on fresh common rollouts, δ = ε·clip(u, −1, 1), distribution "
+                       "strategies start at δ = 0",
     "scipy": "scipy's own DE: best1bin, mutation=(0.5, 1) (one F per generation), recombination=0.7, "
              "popsize × D members, Latin-hypercube initialization, no target re-scoring, deferred updating, "
              "tol=0 (stops only at the time cap), polish=False; the objective is deterministic: every call "
@@ -78,8 +95,17 @@ VARIANTS = {
                 "generation measured on a subset of the first generation's 2·NP candidates (and of the "
                 "engine's final population when its part is present), the engine's generations extrapolated",
 }
-HELD_OUT_SEED = 1_000_003  # never a search seed
-HELD_OUT_CHUNK = 24_000  # rollouts stepped at once when scoring (bounds GPU memory)
+
+
+def label_and_variant(name: str, config) -> tuple[str, str]:
+  """A contestant's label and the variant it runs."""
+  base, warm = name.removesuffix(WARM), " (warm)" if name.endswith(WARM) else ""
+  if base.startswith("evosax_"):
+    return f"evosax {base.removeprefix('evosax_')} (defaults) + this evaluator{warm}", VARIANTS["evosax_defaults"]
+  variant = VARIANTS.get(base, VARIANTS["engine"])
+  if base == "engine_compacted":
+    variant += f"; compaction every {config.compaction.segment} steps, {config.compaction.levels} halvings"
+  return LABELS[base] + warm, variant
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,9 +133,10 @@ def race_config(args: argparse.Namespace) -> RaceConfig:
     raise ValueError(f"--robot must be one of {', '.join(reference.REFERENCE_ROBOTS)}, got {args.robot!r}")
   physics = victim_physics(args.robot, args.physics)
   if args.quick:
-    return RaceConfig(args.robot, 0.5, 4, 2, 20, 4, args.seconds or 60.0, 3, 2, 2, Compaction(segment=5, levels=0),
+    # M = 4: de_race's stages are 2 then 4 rollouts (one look)
+    return RaceConfig(args.robot, 0.5, 4, 4, 20, 4, args.cap_s or 60.0, 3, 2, 2, Compaction(segment=5, levels=0),
                       quick=True, physics=physics)
-  return RaceConfig(args.robot, 0.5, PAPER_POPULATION_SIZE[args.robot], 100, 1000, 200, args.seconds or 150.0,
+  return RaceConfig(args.robot, 0.5, PAPER_POPULATION_SIZE[args.robot], 100, 1000, 200, args.cap_s or 150.0,
                     None, len(os.sched_getaffinity(0)), 8, Compaction(), physics=physics)
 
 
@@ -144,12 +171,25 @@ def _point(generation: int, evaluations: int, seconds: float, search_seconds: fl
 # --- the GPU contestants ---------------------------------------------------------------------------------
 
 
-def run_engine(config: RaceConfig, victim: Victim, compacted: bool) -> dict:
-  """This project's DE through run_search, one generation per chunk, a point after each."""
+def engine_contestant(name: str) -> tuple[str, dict, bool]:
+  """(the method name, its options, compacted) of a contestant on this engine's driver and evaluator."""
+  base = name.removesuffix(WARM)
+  if base in ENGINE_CONTESTANTS:
+    return ENGINE_CONTESTANTS[base]
+  if base.startswith("evosax_"):
+    return f"evosax:{base.removeprefix('evosax_')}", {}, False
+  raise ValueError(f"unknown contestant {name!r}; choose from {', '.join(CONTESTANTS)}, evosax_<strategy> "
+                   f"(evosax 0.3's names), each also as <name>{WARM}")
+
+
+def run_engine(config: RaceConfig, victim: Victim, name: str) -> dict:
+  """A method through run_search on this project's evaluator, one generation per chunk, a point after each."""
+  method_name, options, compacted = engine_contestant(name)
   launch = time.perf_counter()
   fitness = make_fitness(victim.env, victim.policy, num_rollouts=config.rollouts, horizon=config.horizon,
                          compaction=config.compaction if compacted else None)
-  method = make_de(victim.env.action_size, DEConfig(config.epsilon, config.population))
+  method = make_method(method_name, victim.env.action_size, config.epsilon, population_size=config.population,
+                       options=options)
   curve = []
 
   def record(snapshot):
@@ -160,103 +200,35 @@ def run_engine(config: RaceConfig, victim: Victim, compacted: bool) -> dict:
   result = run_search(method, fitness, jax.random.PRNGKey(config.seed),
                       Budget(max_generations=config.max_generations, max_seconds=config.seconds),
                       generations_per_chunk=1, on_chunk=record)
-  return {"setup_s": result.compile_seconds, "setup_kind": "compile", "curve": curve, "stopped_by": result.stopped_by,
-          "final_population": np.asarray(result.state.population).tolist(),
-          "searcher_s_per_generation": _searcher_cost_de(config, victim.env.action_size)}
+  part = {"setup_s": result.compile_seconds, "setup_kind": "compile", "curve": curve, "stopped_by": result.stopped_by,
+          "method": method_name, "method_options": options,
+          "rollouts_per_generation": int(result.history["rollouts"][0]) if len(curve) else None,
+          "compilation_cache": jax.config.jax_compilation_cache_dir,
+          "searcher_s_per_generation": None if method.evaluate else _searcher_cost(method)}
+  if hasattr(result.state, "counters"):  # de-race: pairs stopped by the test, forced, rollouts of use
+    counters = jax.device_get(result.state.counters)
+    part["race_counters"] = {f: np.asarray(getattr(counters, f)).tolist() for f in ("stopped", "forced",
+                                                                                     "needed_rollouts")}
+  if method_name == "de":
+    part["final_population"] = np.asarray(result.state.population).tolist()
+  return part
 
 
-@struct.dataclass
-class EvosaxCarry:
-  state: object  # evosax's DE state
-  started: jax.Array  # False until the initial population has been scored
-
-
-def _evosax_strategy(config: RaceConfig, dimension: int):
-  try:
-    from evosax.algorithms import DifferentialEvolution
-  except ImportError as error:  # an optional dependency: say which install brings it
-    raise SystemExit(f"the evosax contestant needs evosax ({error}): pip install -e '.[bench]', "
-                     "or leave it out with --contestants engine,engine_compacted,scipy,one_core") from None
-
-  strategy = DifferentialEvolution(population_size=config.population, solution=jnp.zeros(dimension))
-  params = strategy.default_params.replace(elitism=True, crossover_rate=0.7, differential_weight_min=0.5,
-                                           differential_weight_max=1.0)
-  return strategy, params
-
-
-def _evosax_generation(config: RaceConfig, dimension: int, score):
-  """``(carry, key) -> carry``: one evosax generation with ``score(key, δ [NP, D]) -> [NP]`` inside.
-
-  The first call scores the initial population and seeds evosax's state with it
-  (its ``init``); later calls ask, clip, score and tell. Both paths are in one
-  function so the evaluator is compiled once.
-  """
-  strategy, params = _evosax_strategy(config, dimension)
-  initial = sample_uniform(jax.random.PRNGKey(config.seed), (config.population, dimension), config.epsilon)
-
-  def generation(carry: EvosaxCarry, key: jax.Array) -> EvosaxCarry:
-    ask_key, eval_key, tell_key = jax.random.split(key, 3)
-    asked, _ = strategy.ask(ask_key, carry.state, params)
-    candidates = jnp.where(carry.started, project(asked, config.epsilon), initial)
-    fitness = sanitize_fitness(score(eval_key, candidates))
-    told, _ = strategy.tell(tell_key, candidates, fitness, carry.state, params)
-    seeded = strategy.init(tell_key, candidates, fitness, params)
-    state = jax.tree.map(lambda a, b: jnp.where(carry.started, a, b), told, seeded)
-    return EvosaxCarry(state, jnp.bool_(True))
-
-  empty = strategy.init(jax.random.PRNGKey(0), initial, jnp.full(config.population, jnp.inf), params)
-  return generation, EvosaxCarry(empty, jnp.bool_(False))
-
-
-def run_evosax(config: RaceConfig, victim: Victim) -> dict:
-  """evosax's DE on this project's evaluator: a jitted generation step driven from the host."""
-  launch = time.perf_counter()
-  fitness = make_fitness(victim.env, victim.policy, num_rollouts=config.rollouts, horizon=config.horizon)
-  generation, carry = _evosax_generation(config, victim.env.action_size, lambda k, d: fitness(k, d).mean_return)
-  key = jax.random.PRNGKey(config.seed + 1)
-  compiled = jax.jit(generation).lower(carry, key).compile()
-  setup_s = time.perf_counter() - launch
-  curve, search_s, g = [], 0.0, 0
-  while search_s < config.seconds and (config.max_generations is None or g <= config.max_generations):
-    start = time.perf_counter()
-    carry = jax.block_until_ready(compiled(carry, jax.random.fold_in(key, g)))
-    search_s += time.perf_counter() - start
-    best_fitness, best_delta = jax.device_get((carry.state.best_fitness, carry.state.best_solution))
-    curve.append(_point(g, (g + 1) * config.population, time.perf_counter() - launch, search_s, best_fitness,
-                        best_delta))
-    g += 1
-  return {"setup_s": setup_s, "setup_kind": "compile", "curve": curve,
-          "stopped_by": "seconds" if search_s >= config.seconds else "generations",
-          "searcher_s_per_generation": _searcher_cost_evosax(config, victim.env.action_size)}
-
-
-def _time_jitted(step, carry, key, repeats: int = 20) -> float:
-  """Median seconds of a jitted ``step(carry, key) -> carry`` (compiled first, untimed)."""
-  compiled = jax.jit(step).lower(carry, key).compile()
-  carry = jax.block_until_ready(compiled(carry, key))
-  seconds = []
-  for i in range(repeats):
-    start = time.perf_counter()
-    carry = jax.block_until_ready(compiled(carry, jax.random.fold_in(key, i)))
-    seconds.append(time.perf_counter() - start)
-  return statistics.median(seconds)
-
-
-def _searcher_cost_evosax(config: RaceConfig, dimension: int) -> float:
-  """One evosax generation with a random objective: the searcher's own seconds per generation."""
-  generation, carry = _evosax_generation(config, dimension, lambda k, d: jax.random.normal(k, d.shape[:1]))
-  return _time_jitted(generation, carry, jax.random.PRNGKey(0))
-
-
-def _searcher_cost_de(config: RaceConfig, dimension: int) -> float:
-  """One ask + tell of this project's DE with a random objective, seconds."""
-  method = make_de(dimension, DEConfig(config.epsilon, config.population))
-
+def _searcher_cost(method) -> float:
+  """Median seconds of one jitted ask + tell with a random objective: the searcher's own cost per generation."""
   def step(state, key):
     candidates, state = method.ask(key, state)
     return method.tell(state, candidates, jax.random.normal(key, candidates.shape[:1]))
 
-  return _time_jitted(step, method.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+  state, key = method.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1)
+  compiled = jax.jit(step).lower(state, key).compile()
+  state = jax.block_until_ready(compiled(state, key))
+  seconds = []
+  for i in range(20):
+    start = time.perf_counter()
+    state = jax.block_until_ready(compiled(state, jax.random.fold_in(key, i)))
+    seconds.append(time.perf_counter() - start)
+  return statistics.median(seconds)
 
 
 # --- the CPU contestants (MuJoCo C + numpy policy in worker processes) ----------------------------------
@@ -384,246 +356,57 @@ def run_one_core(config: RaceConfig, victim: Victim, engine_part: dict | None) -
 def run_contestant(name: str, config: RaceConfig, victim: Victim, out: Path) -> dict:
   """Runs one contestant and writes its part (with provenance) to ``parts_dir(out)``."""
   folder = parts_dir(out, config)
-  if name == "engine":
-    part = run_engine(config, victim, compacted=False)
-  elif name == "engine_compacted":
-    part = run_engine(config, victim, compacted=True)
-  elif name == "evosax":
-    part = run_evosax(config, victim)
-  elif name == "scipy":
+  if name == "scipy":
     part = run_scipy(config, victim)
   elif name == "one_core":
     engine_file = folder / "engine.json"
     engine_part = json.loads(engine_file.read_text()) if engine_file.is_file() else None
     part = run_one_core(config, victim, engine_part)
   else:
-    raise ValueError(f"unknown contestant {name!r}; choose from {', '.join(CONTESTANTS)}")
-  variant = VARIANTS["engine"] + (f"; compaction every {config.compaction.segment} steps, {config.compaction.levels} "
-                                   "halvings" if name == "engine_compacted" else "")
-  part = {"contestant": name, "label": LABELS[name], "variant": VARIANTS.get(name, variant),
-          "config": config_json(config), "cpu_count": len(os.sched_getaffinity(0)), **part, **provenance.provenance()}
+    part = run_engine(config, victim, name)
+  label, variant = label_and_variant(name, config)
+  part = {"contestant": name, "label": label, "variant": variant, "config": config_json(config),
+          "cpu_count": len(os.sched_getaffinity(0)), **part, **provenance.provenance()}
   folder.mkdir(parents=True, exist_ok=True)
   provenance.write_json(folder / f"{name}.json", part)
   return part
 
 
-# --- merge: held-out scores, time to target, report ------------------------------------------------------
-
-
-def extrapolate_one_core(one_core: dict, engine: dict) -> list[dict]:
-  """The engine's best δ per generation at one-core seconds per generation (interpolated linearly in the
-  generation between the first and the last generation timed, when both were)."""
-  timings = one_core["timings"]
-  first = timings["first_generation"]["generation_s"]
-  last = timings.get("last_generation")
-  curve, elapsed = [], 0.0
-  for point in engine["curve"]:
-    g = point["generation"]
-    span = (last["engine_generation"] - 1) if last else 0
-    per_generation = first + (last["generation_s"] - first) * min(g - 1, span) / span if span > 0 else first
-    elapsed += per_generation
-    curve.append({**point, "seconds": elapsed, "search_seconds": elapsed, "extrapolated": True})
-  return curve
-
-
-def load_parts(folder: Path) -> dict[str, dict]:
-  """The contestants' parts in race order; raises ValueError if none, or if their sizes differ."""
-  parts = {name: json.loads((folder / f"{name}.json").read_text()) for name in CONTESTANTS
-           if (folder / f"{name}.json").is_file()}
-  if not parts:
-    raise ValueError(f"no contestant parts in {folder}: run some contestants first (--contestants)")
-  configs = {json.dumps({k: v for k, v in p["config"].items() if k not in ("seconds", "workers")}, sort_keys=True)
-             for p in parts.values()}
-  if len(configs) > 1:
-    raise ValueError(f"the parts in {folder} were run at different sizes; rerun them with one configuration")
-  if "one_core" in parts:
-    if "engine" not in parts:
-      raise ValueError("the one_core contestant extrapolates the engine's generations: run the engine contestant too")
-    parts["one_core"]["curve"] = extrapolate_one_core(parts["one_core"], parts["engine"])
-  return parts
-
-
-def score_held_out(config: RaceConfig, victim: Victim, parts: dict[str, dict]) -> dict:
-  """δ = 0 and every distinct recorded best δ, scored in one batch on the same fresh held-out rollouts.
-
-  Adds ``held_out_index`` and ``held_out_return`` to every curve point; returns the batch.
-  """
-  index = {(0.0,) * victim.env.action_size: 0}
-  for part in parts.values():
-    for point in part["curve"]:
-      point["held_out_index"] = index.setdefault(tuple(point["best_delta"]), len(index))
-  deltas = jnp.asarray(list(index), jnp.float32)  # [K, D], δ = 0 first
-  batch = len(index) * config.held_out
-  fitness = make_fitness(victim.env, victim.policy, num_rollouts=config.held_out, horizon=config.horizon,
-                         chunk_size=HELD_OUT_CHUNK if batch > HELD_OUT_CHUNK else None)
-  start = time.perf_counter()
-  evaluation = jax.block_until_ready(jax.jit(fitness)(jax.random.PRNGKey(HELD_OUT_SEED), deltas))
-  returns = np.asarray(evaluation.mean_return, np.float64)
-  for part in parts.values():
-    for point in part["curve"]:
-      point["held_out_return"] = float(returns[point["held_out_index"]])
-  return {"seed": HELD_OUT_SEED, "rollouts": config.held_out, "horizon": config.horizon,
-          "common_random_numbers": True, "candidates": len(index), "seconds": time.perf_counter() - start,
-          "unattacked_return": float(returns[0]), "deltas": np.asarray(deltas).tolist(), "returns": returns.tolist(),
-          "fall_rate": np.asarray(evaluation.fell, np.float64).mean(axis=1).tolist()}
-
-
-def time_to_target(curve: list[dict], target_return: float) -> dict | None:
-  """The first point whose best δ's held-out return is ≤ ``target_return`` (None if none)."""
-  for point in curve:
-    if point["held_out_return"] <= target_return:
-      return {key: point[key] for key in ("seconds", "search_seconds", "generation", "evaluations", "held_out_return")}
-  return None
-
-
-DEEPER_FRACTIONS = (0.45, 0.4, 0.35, 0.3)
-
-
-def deeper_targets(contestants: dict[str, dict], unattacked: float,
-                   fractions: tuple[float, ...] = DEEPER_FRACTIONS) -> list[str]:
-  """One line per fraction: each contestant's time to a held-out return ≤ fraction × ``unattacked``.
-
-  A contestant that never gets there is given as "> its last point's seconds", and its ratio to the engine as a
-  lower bound; where the engine itself never gets there, no ratio is given.
-  """
-  lines = []
-  for fraction in fractions:
-    engine = time_to_target((contestants.get("engine") or {}).get("curve", []), fraction * unattacked)
-    cells = []
-    for c in contestants.values():
-      if not c["curve"]:
-        continue
-      hit = time_to_target(c["curve"], fraction * unattacked)
-      seconds = hit["seconds"] if hit else c["curve"][-1]["seconds"]
-      cell = f"{c['label']} {seconds:.4g} s" if hit else f"{c['label']} > {seconds:.4g} s"
-      if engine and c is not contestants.get("engine"):
-        cell += f" ({'' if hit else '≥ '}{seconds / engine['seconds']:.3g}×)"
-      cells.append(cell)
-    lines.append(f"To ≤ {100 * fraction:.0f} % of unattacked ({fraction * unattacked:.4g}), incl. compile / "
-                 f"set-up: {'; '.join(cells)}.")
-  return lines
-
-
-def _ratio(value: float | None, reference_value: float | None) -> str:
-  return f"{value / reference_value:.3g}×" if value is not None and reference_value else "—"
-
-
-def report_rows(contestants: dict[str, dict]) -> list[list[str]]:
-  engine = (contestants.get("engine") or {}).get("time_to_target")
-  rows = []
-  for name, c in contestants.items():
-    hit = c["time_to_target"]
-    if hit is None:
-      last = c["curve"][-1] if c["curve"] else None
-      missed = (f"not reached within {last['seconds']:.4g} s (last held-out {last['held_out_return']:.4g})"
-                if last else "no generation finished")
-      rows.append([c["label"], missed, "—", "—", "—"])
-      continue
-    ratio = (f"{_ratio(hit['seconds'], engine and engine['seconds'])} / "
-             f"{_ratio(hit['search_seconds'], engine and engine['search_seconds'])}")
-    rows.append([c["label"], f"{hit['seconds']:.4g}", f"{hit['search_seconds']:.4g}",
-                 f"{hit['generation']} ({hit['evaluations']})", ratio])
-  return rows
-
-
-def plot(path: Path, contestants: dict[str, dict], held_out: dict, target_return: float, target: float) -> None:
-  """Best-so-far held-out return vs seconds since each contestant started (log x), the target line."""
-  import matplotlib
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-
-  fig, ax = plt.subplots(figsize=(8, 4.5))
-  for name, c in contestants.items():
-    if c["curve"]:
-      seconds = [p["seconds"] for p in c["curve"]]
-      ax.step(seconds, [p["held_out_return"] for p in c["curve"]], where="post", marker=".", label=c["label"],
-              linestyle="--" if name == "one_core" else "-")
-  ax.axhline(held_out["unattacked_return"], color="grey", linestyle=":", label="unattacked")
-  ax.axhline(target_return, color="black", linestyle="--", linewidth=0.8, label=f"{100 * target:.0f} % of unattacked")
-  ax.set(xscale="log", xlabel="seconds since the contestant started (compile / set-up included)",
-         ylabel=f"held-out return of best δ ({held_out['rollouts']} rollouts)")
-  ax.legend(fontsize=7)
-  fig.tight_layout()
-  temp = path.with_name(f".{path.name}.tmp.png")
-  fig.savefig(temp, dpi=120)
-  plt.close(fig)
-  os.replace(temp, path)
-
-
-def merge(out: Path, config: RaceConfig, victim: Victim, target: float) -> Path:
-  """Scores the parts in ``parts_dir(out)`` and writes ``search_race[_quick].json/.md/.png`` to ``out``."""
-  parts = load_parts(parts_dir(out, config))
-  held_out = score_held_out(config, victim, parts)
-  target_return = target * held_out["unattacked_return"]
-  for part in parts.values():
-    part["time_to_target"] = time_to_target(part["curve"], target_return)
-  name = "search_race_quick" if config.quick else "search_race"
-  payload = {"benchmark": "search_race", "quick": config.quick, "config": config_json(config),
-             "target_fraction": target, "target_return": target_return, "held_out": held_out,
-             "package_versions": {p: _version(p) for p in ("evosax", "scipy")}, "contestants": parts}
-  notes = [
-      f"{config.robot}, ε = {config.epsilon}, NP = {config.population}, M = {config.rollouts}, T = {config.horizon}; "
-      f"time to target: first time the best δ's return on {config.held_out} fresh held-out rollouts (the same for "
-      f"every contestant, scored after the race by the engine in one batch) is ≤ {100 * target:.0f} % of the "
-      f"unattacked {held_out['unattacked_return']:.4g} on them. Search-only excludes compile / set-up.",
-      "Ratios: contestant time / engine time, compile included / search only, within this run.",
-      *[f"{parts[n]['label']}: {parts[n]['variant']}; set-up {parts[n]['setup_s']:.3g} s "
-        f"({parts[n]['setup_kind']}); device {parts[n]['device']['kind']}, host {parts[n]['host']}, "
-        f"{parts[n]['cpu_count']} cores." for n in parts],
-  ]
-  if "scipy" in parts:
-    notes.append(f"scipy ran its own DE variant (no target re-scoring, its own initialization) with a population of "
-                 f"{parts['scipy']['population']} (popsize {parts['scipy']['popsize']} × D), over "
-                 f"{parts['scipy']['workers']} workers; its δ are scored by the same held-out evaluator.")
-  if "one_core" in parts:
-    t = parts["one_core"]["timings"]
-    notes.append("One core is extrapolated, not run: (the engine's generations) × (one-core seconds per generation: "
-                 f"{t['first_generation']['generation_s']:.4g} s at the first generation"
-                 + (f", {t['last_generation']['generation_s']:.4g} s at the engine's last" if "last_generation" in t
-                    else "") + f", each timed on {config.one_core_subset} of its {2 * config.population} candidates).")
-  notes += deeper_targets(parts, held_out["unattacked_return"])
-  for n in ("engine", "evosax"):
-    if n in parts:
-      notes.append(f"{parts[n]['label']}: the searcher's own ask + tell costs {1e3 * parts[n]['searcher_s_per_generation']:.3g} "
-                   "ms per generation.")
-  header = ["contestant", "time to target incl. compile / set-up (s)", "search only (s)",
-            "generations (candidates scored)", "vs engine (incl. / search only)"]
-  path = common.write_results(out, name, payload, report_rows(parts), header, notes)
-  plot(out / f"{name}.png", parts, held_out, target_return, target)
-  return path
-
-
-def _version(package: str) -> str:
-  try:
-    return metadata.version(package)
-  except metadata.PackageNotFoundError:
-    return "not installed"
+def contestant_names(text: str) -> list[str]:
+  """The comma-separated contestants, in race order (one_core after engine); ValueError naming an unknown one."""
+  names = [n.strip() for n in text.split(",") if n.strip()]
+  for name in names:
+    if name not in ("scipy", "one_core"):
+      engine_contestant(name)
+  order = lambda n: (CONTESTANTS.index(n) if n in CONTESTANTS else len(CONTESTANTS), n)
+  return sorted(names, key=order)
 
 
 def main(argv=None) -> None:
   p = common.add_physics_flag(common.parser(__doc__.splitlines()[0]))
-  p.add_argument("--contestants", default=",".join(CONTESTANTS), help=f"comma-separated subset of {CONTESTANTS}")
-  p.add_argument("--seconds", type=float, default=None, help="search-time cap per contestant (default 150; quick 60)")
+  p.add_argument("--contestants", default=",".join(CONTESTANTS),
+                 help=f"comma-separated: {', '.join(CONTESTANTS)}, evosax_<strategy>, any engine one as <name>{WARM}")
+  p.add_argument("--cap-s", "--seconds", dest="cap_s", type=float, default=None,
+                 help="search-time cap per contestant, compile excluded (default 150; quick 60)")
   p.add_argument("--robot", default="ant", help="ant (NP 120) or humanoid (NP 255)")
-  p.add_argument("--target", type=float, default=0.5, help="target: held-out return ≤ this × unattacked")
+  p.add_argument("--target", type=float, default=0.5, help="the table's target: held-out return ≤ this × unattacked "
+                 "(the report also gives 50, 40, 35 and 30 %)")
   p.add_argument("--no-merge", action="store_true", help="only run and save the contestants' parts")
   p.add_argument("--merge-only", action="store_true", help="only score the saved parts and write the report")
   args = p.parse_args(argv)
   config = race_config(args)
-  names = [n.strip() for n in args.contestants.split(",") if n.strip()]
-  unknown = sorted(set(names) - set(CONTESTANTS))
-  if unknown:
-    raise ValueError(f"unknown contestants {unknown}; choose from {', '.join(CONTESTANTS)}")
+  names = contestant_names(args.contestants)
   victim = load_victim(config.robot, config.physics)
   if not args.merge_only:
-    for name in sorted(names, key=CONTESTANTS.index):
+    for name in names:
       part = run_contestant(name, config, victim, args.out)
       last = part["curve"][-1] if part["curve"] else {}
       print(f"{name}: set-up {part['setup_s']:.1f} s, {len(part['curve'])} generations, "
             f"in-search best {last.get('in_search_fitness', float('nan')):.4g}", flush=True)
   if not args.no_merge:
-    path = merge(args.out, config, victim, args.target)
+    name = "search_race_quick" if config.quick else "search_race"
+    path = race_report.merge(args.out, parts_dir(args.out, config), name, config, config_json(config), victim,
+                             args.target, CONTESTANTS)
     print(path.with_suffix(".md").read_text())
 
 

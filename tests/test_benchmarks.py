@@ -121,8 +121,9 @@ def test_search_race_quick(tmp_path):
 
   # target 2 × unattacked: at T = 20 nothing falls, so only a loose target is reached (exercises the ratios).
   # engine_compacted is the engine contestant on the compacted evaluator (tests/test_compaction.py checks that
-  # evaluator); leaving it out here saves a CI compile of it.
-  raced = [name for name in search_race.CONTESTANTS if name != "engine_compacted"]
+  # evaluator) and evosax_SNES / evosax_PSO run CMA-ES's path with another strategy
+  # (tests/test_evosax_method.py checks them); leaving them out here saves CI compiles.
+  raced = [name for name in search_race.CONTESTANTS if name not in ("engine_compacted", "evosax_SNES", "evosax_PSO")]
   search_race.main(["--quick", "--target", "2", "--out", str(tmp_path), "--contestants", ",".join(raced)])
   result = _load(tmp_path / "search_race_quick.json")
   assert result["config"]["physics"] == policy_physics("ant")  # the shipped victim's training physics
@@ -147,20 +148,9 @@ def test_search_race_quick(tmp_path):
   engine, one_core = contestants["engine"]["curve"], contestants["one_core"]["curve"]
   assert [p["best_delta"] for p in one_core] == [p["best_delta"] for p in engine]  # extrapolated, not searched
   assert contestants["evosax"]["setup_s"] > 0
-
-
-def test_deeper_targets_bound_the_contestants_that_never_get_there():
-  from benchmarks import search_race
-
-  def contestant(label, points):
-    return {"label": label, "curve": [{"seconds": t, "search_seconds": t, "generation": i, "evaluations": i,
-                                       "held_out_return": r} for i, (t, r) in enumerate(points)]}
-
-  contestants = {"engine": contestant("E", [(10.0, 60.0), (20.0, 38.0)]),
-                 "scipy": contestant("S", [(50.0, 55.0), (300.0, 44.0)])}
-  forty, thirty = search_race.deeper_targets(contestants, 100.0, (0.4, 0.3))
-  assert forty == "To ≤ 40 % of unattacked (40), incl. compile / set-up: E 20 s; S > 300 s (≥ 15×)."
-  assert thirty == "To ≤ 30 % of unattacked (30), incl. compile / set-up: E > 20 s; S > 300 s."
+  assert result["target_fractions"] == [0.5, 0.4, 0.35, 0.3] and result["headline"]["fraction"] is not None
+  race = contestants["de_race"]  # M = 4: 2 rollouts for every pair, 2 more for at most half of them
+  assert race["method"] == "de-race" and race["rollouts_per_generation"] == 2 * (4 * 2 + 2 * 2)
 
 
 def test_side_by_side_compares_steady_rates_and_wall_clock(tmp_path):

@@ -49,11 +49,15 @@ def test_every_command_of_every_plan_parses(command, tmp_path, monkeypatch, caps
 
 def test_the_queue_runs_every_plan_in_order_and_the_reproduction_claims_first():
   plans = gpu_session.PLANS
-  assert plans["queue"] == plans["bench"] + plans["race"] + plans["reproduce"] + plans["harden"]
+  claims = [s for s in plans["reproduce"] if s.name in gpu_session.CLAIMS]
+  assert claims and plans["queue"] == (plans["bench"] + plans["race"] + claims + gpu_session.DEEP_RACE
+                                       + [s for s in plans["reproduce"] if s not in claims] + plans["harden"])
+  assert all(set(gpu_session.CLAIMS) <= set(s.needs) or s.needs == ("race-deep-engine",) or s.name.endswith("merge")
+             for s in gpu_session.DEEP_RACE)  # the race to a deep target comes after the claims
   assert [s.name for s in plans["bench"]] == ["physics-cost-ant", "physics-cost-humanoid", "generation", "engine",
                                               "compaction"]
   assert all(s.resumable for s in plans["reproduce"] + plans["harden"])
-  assert all(s.estimate_s <= 500 for s in plans["bench"] + plans["race"])  # a one-shot stage fits one call
+  assert all(s.estimate_s <= 500 for s in plans["bench"] + plans["race"] + gpu_session.DEEP_RACE)  # a one-shot stage fits one call
   names = [s.name for s in plans["queue"]]
   for stage in plans["queue"]:
     assert all(names.index(need) < names.index(stage.name) for need in stage.needs), stage.name

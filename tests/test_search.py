@@ -105,7 +105,7 @@ def test_every_candidate_ever_evaluated_is_inside_the_box(name):
   assert result.best_fitness < -6 * epsilon * 0.5  # it pushes toward the +ε corner
 
 
-@pytest.mark.parametrize("name", ["random", "de", "fd"])
+@pytest.mark.parametrize("name", ["random", "de", "fd", "evosax:CMA_ES", "evosax:DifferentialEvolution"])
 def test_same_key_same_result_and_chunking_does_not_matter(name):
   method = make_method(name, 4, 0.5, population_size=8)
   runs = [run_search(method, shifted_quadratic, jax.random.PRNGKey(9), Budget(max_generations=12),

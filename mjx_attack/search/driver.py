@@ -17,6 +17,10 @@ An objective carries its own sizes as attributes, ``num_rollouts`` (M) and
 (:class:`mjx_attack.evaluate.Fitness` does); without them one candidate counts
 as one rollout of one step.
 
+A method with its own ``evaluate`` (``de-race``: staged rollouts) scores its
+candidates itself, given the objective; it states the rollouts it steps per
+generation (``rollouts_per_generation``), which the budget and the history count.
+
 An :class:`ObjectiveChoice` holds interchangeable objectives (the plain and the
 compacted evaluator) and a rule that picks one before every chunk from the
 history so far; each is compiled the first time it is picked. Generation g keeps
