@@ -148,7 +148,9 @@ def test_search_race_quick(tmp_path):
   engine, one_core = contestants["engine"]["curve"], contestants["one_core"]["curve"]
   assert [p["best_delta"] for p in one_core] == [p["best_delta"] for p in engine]  # extrapolated, not searched
   assert contestants["evosax"]["setup_s"] > 0
-  assert result["target_fractions"] == [0.5, 0.4, 0.35, 0.3] and result["headline"]["fraction"] is not None
+  assert result["target_fractions"] == [0.5, 0.4, 0.35, 0.3] and "fraction" in result["headline"]  # None: at
+  # T = 20 nothing falls, so no contestant gets below half the unattacked return
+  assert "Headline: " in (tmp_path / "search_race_quick.md").read_text()
   race = contestants["de_race"]  # M = 4: 2 rollouts for every pair, 2 more for at most half of them
   assert race["method"] == "de-race" and race["rollouts_per_generation"] == 2 * (4 * 2 + 2 * 2)
 

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import struct
+from search_checks import assert_resumes_identically
 
-from mjx_attack import job
 from mjx_attack.search import Budget, DERaceConfig, make_method, run_search
 from mjx_attack.search.de_race import race_pairs, stage_plan
 
@@ -130,19 +130,8 @@ def test_de_race_in_the_driver_counts_its_env_steps_and_forced_decisions():
 
 
 def test_a_checkpointed_de_race_resumes_identically(tmp_path):
-  method = make_method("de-race", 3, 0.5, population_size=6)
-  objective, key, identity, budget = NoisyLinear(10), jax.random.PRNGKey(2), {"m": "de-race"}, Budget(max_generations=6)
-  whole = job.checkpointed_search(method, objective, key, budget, chunk=2, folder=tmp_path / "whole",
-                                  identity=identity)
-  calls = []
-  job.checkpointed_search(method, objective, key, budget, chunk=2, folder=tmp_path / "cut", identity=identity,
-                          should_stop=lambda: bool(calls), on_chunk=lambda snapshot: calls.append(1))
-  resumed = job.checkpointed_search(method, objective, key, budget, chunk=2, folder=tmp_path / "cut",
-                                    identity=identity, resume=True)
-  np.testing.assert_array_equal(resumed.best_params, whole.best_params)
-  np.testing.assert_array_equal(resumed.history["best_fitness"], whole.history["best_fitness"])
-  for a, b in zip(jax.tree.leaves(resumed.state), jax.tree.leaves(whole.state)):
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert_resumes_identically(make_method("de-race", 3, 0.5, population_size=6), NoisyLinear(10),
+                             jax.random.PRNGKey(2), tmp_path, generations=6, chunk=2)
 
 
 @pytest.mark.slow

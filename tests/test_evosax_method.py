@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from search_checks import assert_resumes_identically
 
-from mjx_attack import job
 from mjx_attack.search import Budget, build_method, make_method, method_config, run_search
 from mjx_attack.search.evosax_method import EXCLUDED, _surrogate, build_strategy, strategy_names
 
@@ -101,19 +101,5 @@ def test_options_reach_the_strategy_and_bad_ones_are_one_line_errors():
 
 @pytest.mark.parametrize("name", ["CMA_ES", "Open_ES", "DifferentialEvolution"])
 def test_a_checkpointed_evosax_search_resumes_identically(name, tmp_path):
-  method = make_method(f"evosax:{name}", 4, 0.5, population_size=8)
-  key, identity, budget = jax.random.PRNGKey(4), {"method": name}, Budget(max_generations=9)
-  whole = job.checkpointed_search(method, shifted_quadratic, key, budget, chunk=3, folder=tmp_path / "whole",
-                                  identity=identity)
-  calls = []
-  stop_after_one_chunk = lambda: bool(calls)
-  first = job.checkpointed_search(method, shifted_quadratic, key, budget, chunk=3, folder=tmp_path / "cut",
-                                  identity=identity, should_stop=stop_after_one_chunk,
-                                  on_chunk=lambda snapshot: calls.append(snapshot["generation"]))
-  assert first.stopped_by == "interrupted" and len(first.history["generation"]) == 3
-  resumed = job.checkpointed_search(method, shifted_quadratic, key, budget, chunk=3, folder=tmp_path / "cut",
-                                    identity=identity, resume=True)
-  np.testing.assert_array_equal(resumed.best_params, whole.best_params)
-  np.testing.assert_array_equal(resumed.history["best_fitness"], whole.history["best_fitness"])
-  for a, b in zip(jax.tree.leaves(resumed.state), jax.tree.leaves(whole.state)):
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert_resumes_identically(make_method(f"evosax:{name}", 4, 0.5, population_size=8), shifted_quadratic,
+                             jax.random.PRNGKey(4), tmp_path, generations=9, chunk=3)

@@ -232,7 +232,7 @@ def test_the_state_round_trips_under_the_archive_limits(tmp_path):
 def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
   empty = gpu_status.status_lines("queue", gpu_session.PLANS["queue"], None)
   text = "\n".join(empty)
-  assert "0 of 16 stages done" in text and "committed" in text
+  assert f"0 of {len(gpu_session.PLANS['queue'])} stages done" in text and "committed" in text
   rows = [line for line in empty if line[:3].strip().isdigit()]
   assert rows[0].split()[1:3] == ["physics-cost-ant", "next"] and all(" to run " in row for row in rows[1:])
   assert "≥ 30× MuJoCo C on all cores" in text and "≤ 2 %" in text and "< 10 s" in text and "≥ 80 %" in text
@@ -254,7 +254,8 @@ def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
   (state / "reproduction" / "ant" / "sweep-p0-s0.json").write_text("{}")
   lines = gpu_status.status_lines("queue", gpu_session.PLANS["queue"], state)
   text = "\n".join(lines)
-  assert "3 of 16 stages done" in text and "ant newton4 4.00M env-steps/s (jax; generation.json, this queue)" in text
+  stages = len(gpu_session.PLANS["queue"])
+  assert f"3 of {stages} stages done" in text and "ant newton4 4.00M env-steps/s (jax; generation.json, this queue)" in text
   assert "all 16 cores 20× (target ≥ 30×: missed by 1.5×); one core 330× (target ≥ 300×: met)" in text
   assert next(line for line in lines if " engine " in line).split()[2] == "next"
   claims = next(line for line in lines if "reproduce-claims-ant" in line)
@@ -267,7 +268,7 @@ def test_status_of_an_empty_and_of_a_partly_done_state(tmp_path, capsys):
   gpu_session.pack_state(state, tmp_path / "archives")
   assert gpu_session.main(["--status", "--resume-from", str(tmp_path / "archives")]) == 0
   printed = capsys.readouterr().out
-  assert f"3 of 16 stages done; state: {tmp_path / 'archives'}" in printed and claims in printed
+  assert f"3 of {len(gpu_session.PLANS['queue'])} stages done; state: {tmp_path / 'archives'}" in printed and claims in printed
   # The archive itself (benchmarks/results/gpu_queue/state.tgz) reads the same as its folder.
   assert gpu_session.main(["--status", "--resume-from", str(tmp_path / "archives" / "state.tgz")]) == 0
   assert claims in capsys.readouterr().out

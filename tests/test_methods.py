@@ -67,3 +67,20 @@ def test_bad_method_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys
   assert error.count("\n") == 1 and error.startswith("error: ")
   assert __import__("re").search(message, error), error
   assert not out.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method,options", [("de-race", '{"error_rate": 0.1}'), ("evosax:SNES", '{"std_init": 0.5}')])
+def test_the_cli_attacks_with_a_new_method_and_resumes_it(method, options, tmp_path, capsys):
+  import json
+
+  out = tmp_path / "run"
+  sizes = ["--preset", "cpu", "--population", "4", "--rollouts", "4", "--horizon", "20", "--rescore-rollouts", "4",
+           "--chunk", "1", "--cache-dir", "off", "--out", str(out), "--method", method, "--method-options", options]
+  assert run.main([*sizes, "--generations", "1"]) == 0
+  assert run.main([*sizes, "--generations", "2", "--resume"]) == 0  # extends the checkpointed search
+  result = json.loads((out / "result.json").read_text())
+  assert result["spec"]["search"]["method"] == method and len(result["history"]["generation"]) == 2
+  key = "error_rate" if method == "de-race" else "options"
+  assert result["spec"]["search"][key] == json.loads(options).get(key, json.loads(options))
+  assert np.isfinite(result["fitness"]["search_best"])

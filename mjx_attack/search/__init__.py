@@ -22,10 +22,10 @@ from mjx_attack.search.random_search import RandomSearchConfig, RandomSearchStat
 from mjx_attack.search.sweep import SweepState, make_sweep
 
 __all__ = [
-    "METHODS", "PAPER_POPULATION_SIZE", "BestSoFar", "Budget", "DEConfig", "DERaceConfig", "DEState", "EvosaxConfig",
-    "FDConfig", "FDState", "build_method", "config_from_json", "config_name", "config_to_json", "make_de_race",
-    "make_evosax", "method_config", "method_options",
-    "Objective", "ObjectiveChoice", "RandomSearchConfig", "RandomSearchState", "SearchMethod", "SearchResult", "make_chunk", "make_de",
-    "make_fd", "make_method", "make_random_search", "make_sweep", "objective_sizes", "run_search", "sanitize_fitness",
-    "SweepState",
+    "BestSoFar", "Budget", "DEConfig", "DERaceConfig", "DEState", "EvosaxConfig", "FDConfig", "FDState",
+    "METHODS", "Objective", "ObjectiveChoice", "PAPER_POPULATION_SIZE", "RandomSearchConfig", "RandomSearchState",
+    "SearchMethod", "SearchResult", "SweepState", "build_method", "config_from_json", "config_name",
+    "config_to_json", "make_chunk", "make_de", "make_de_race", "make_evosax", "make_fd", "make_method",
+    "make_random_search", "make_sweep", "method_config", "method_options", "objective_sizes", "run_search",
+    "sanitize_fitness",
 ]

@@ -131,6 +131,10 @@ class DERaceState:
   def best(self):
     return self.de.best
 
+  @property
+  def population(self) -> jax.Array:
+    return self.de.population
+
 
 @struct.dataclass
 class RaceScore:
