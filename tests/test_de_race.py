@@ -1,46 +1,15 @@
 """Racing DE (de-race): its stage plan, its sequential test's error rate on a synthetic objective with a known
 noise (against full-M DE on the same rollouts), its best-so-far rule, resume, and its env steps on the Ant."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import struct
 from search_checks import assert_resumes_identically
 
+from benchmarks.de_race_error_rate import NoisyLinear, measure
 from mjx_attack.search import Budget, DERaceConfig, make_method, run_search
-from mjx_attack.search.de_race import race_pairs, stage_plan
-
-
-@struct.dataclass
-class Scored:
-  mean_return: jax.Array  # [B]
-  returns: jax.Array  # [B, M]
-
-
-@dataclasses.dataclass(frozen=True)
-class NoisyLinear:
-  """Return of δ on rollout j: δ₀ + noise · (c_j + w(δ, j)), c_j shared by every candidate (the start state's
-  part: common random numbers), w(δ, j) ~ N(0, 1) a function of the key, j and δ's bits, so the same δ on the
-  same rollout gets the same return wherever it sits in a batch. A pair's per-rollout difference is thus
-  N(δ₀ − δ₀', 2 · noise²)."""
-
-  num_rollouts: int
-  noise: float = 1.0
-  horizon: int = 1
-
-  def __call__(self, key, deltas):
-    common = jax.random.normal(key, (self.num_rollouts,))
-
-    def own(bits):  # [D] uint32 -> [M]
-      return jax.random.normal(jax.lax.fori_loop(0, bits.shape[0], lambda i, k: jax.random.fold_in(k, bits[i]), key),
-                               (self.num_rollouts,))
-
-    idiosyncratic = jax.vmap(own)(jax.lax.bitcast_convert_type(deltas, jnp.uint32))
-    returns = deltas[:, :1] + self.noise * (common[None, :] + idiosyncratic)
-    return Scored(returns.mean(axis=1), returns)
+from mjx_attack.search.de_race import stage_plan
 
 
 def test_stage_plan_counts_and_env_steps():
@@ -61,41 +30,21 @@ def test_stage_plan_counts_and_env_steps():
       DERaceConfig(0.5, 8, **bad)
 
 
-def _decisions(config, key, trials, targets, num_rollouts):
-  plan = stage_plan(config, num_rollouts)
-  race = jax.jit(lambda k: race_pairs(NoisyLinear(num_rollouts), k, trials, targets, plan, jnp.float32(-jnp.inf)))
-  score, full, stopped, forced, needed = race(key)
-  size = trials.shape[0]
-  return np.asarray(score.mean_return[:size] <= score.mean_return[size:]), np.asarray(full[:size]), int(needed)
-
-
-@pytest.mark.parametrize("effects", ["zero", "spread"])
-def test_race_decisions_agree_with_full_M_DE_at_the_stated_error_rate(effects):
+@pytest.mark.parametrize("spread", [False, True], ids=["zero", "spread"])
+def test_race_decisions_agree_with_full_M_DE_at_the_stated_error_rate(spread):
   """Pairs of true mean difference 0 (the worst case) or spread over ±0.5 noise units, every capacity 1.0 (no
   forced decision): the share of pairs whose race decision differs from full-M DE's on the same rollouts is at
   most α, and at difference 0 so is the share stopped early at all."""
-  pairs, num_rollouts, alpha, repeats = 2000, 100, 0.05, 3
-  race = DERaceConfig(0.5, pairs, capacities=(1.0, 1.0, 1.0), error_rate=alpha)
-  full_m = DERaceConfig(0.5, pairs, capacities=(1.0, 1.0, 1.0), error_rate=1e-12)  # never decides early
-  key = jax.random.PRNGKey(0)
-  difference = jnp.zeros(pairs) if effects == "zero" else jnp.linspace(-0.5, 0.5, pairs)
-  other = jax.random.uniform(key, (2, pairs))  # the second coordinate makes every δ distinct
-  trials, targets = jnp.stack([difference, other[0]], 1), jnp.stack([jnp.zeros(pairs), other[1]], 1)
-  disagree, early, needed = [], [], []
-  for repeat in range(repeats):
-    rollouts = jax.random.fold_in(key, repeat)
-    decided, full, used = _decisions(race, rollouts, trials, targets, num_rollouts)
-    reference, reference_full, reference_used = _decisions(full_m, rollouts, trials, targets, num_rollouts)
-    assert reference_full.all() and reference_used == 2 * pairs * num_rollouts
-    disagree.append(np.mean(decided != reference))
-    early.append(np.mean(~full))
-    needed.append(used / reference_used)
-  # 6000 pairs: a rate at α would exceed 0.8 α here with probability < 1e-3; the test's own slack is that.
-  assert np.mean(disagree) <= alpha
-  if effects == "zero":
-    assert np.mean(early) <= alpha
-  else:  # the race saves rollouts: about a fifth of the pairs stop early
-    assert np.mean(early) > 0.1 and np.mean(needed) < 0.95
+  alpha = 0.05
+  rates = measure(alpha, (1.0, 1.0, 1.0), spread, pairs=2000, rollouts=100, repeats=3)
+  assert rates["pairs"] == 6000 and rates["forced_rate"] == 0
+  # 6000 pairs measure a rate near α to ±0.003 (one standard deviation): a race whose rate were α + 0.01 would
+  # fail this check with probability > 0.999.
+  assert rates["disagreement_rate"] <= alpha and rates["wrong_sign_early_rate"] <= alpha / 2
+  if not spread:
+    assert rates["early_stop_rate"] <= alpha
+  else:  # the race saves rollouts: a good share of the pairs stop early
+    assert rates["early_stop_rate"] > 0.1 and rates["rollouts_of_use_vs_full_m"] < 0.95
 
 
 def test_best_so_far_counts_only_candidates_rolled_out_M_times():

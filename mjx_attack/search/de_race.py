@@ -12,14 +12,15 @@ their means over the same rollouts), unchanged.
 
 The sequential test and its error rate. Pair i stops after stage k < K when
 |t_k| > t_{n_k − 1}(1 − α / (2(K − 1))): a two-sided test at level α / (K − 1) at
-each of the K − 1 interim looks (Bonferroni). Whatever the true mean difference
-μ of a pair, the probability that it stops early with the sign opposite to μ is
-at most α / 2, and at μ = 0 the probability that it stops early at all is at most
-α; so the race's decision differs from the one full-M DE makes on the same
-rollouts with probability at most α (``error_rate``, default 0.05), per pair
-and generation (normal paired differences; the test's check measures it on a
-synthetic objective). A pair one of whose members diverged is decided at once
-(that member loses, as in DE).
+each of the K − 1 interim looks (Bonferroni; α = ``error_rate``, default 0.05).
+For normal paired differences, whatever a pair's true mean difference μ, the
+probability that it stops early with the sign opposite to μ is at most α / 2, and
+at μ = 0 (the case where a comparison is hardest) the probability that it stops
+early at all is at most α. A race's decision can differ from the one full-M DE
+makes on the same rollouts only for a pair stopped early; tests/test_de_race.py
+measures that disagreement on a synthetic objective of known noise, at μ = 0
+and over a spread of μ, and checks that it stays within α. A pair one of whose
+members diverged is decided at once (that member loses, as in DE).
 
 Fixed shapes. Stage k rolls out a fixed number of pairs, its capacity
 c_k = ceil(``capacities``[k] · NP) (the first stage all NP), so the generation is
