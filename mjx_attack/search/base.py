@@ -30,7 +30,7 @@ class SearchMethod(NamedTuple):
   """A black-box minimizer over the box [−ε, ε]^D.
 
   Attributes:
-    name: 'random', 'de' or 'fd'.
+    name: 'random', 'de', 'fd', 'de-race', 'evosax:<strategy>', ...
     init: key -> state.
     ask: (key, state) -> (candidates [batch_size, D], state).
     tell: (state, candidates, fitness [batch_size]) -> state.
@@ -38,6 +38,10 @@ class SearchMethod(NamedTuple):
     dimension: D (static).
     lanes: 0 for one search; L for :func:`~mjx_attack.search.make_lanes`' L independent searches, whose
       init and ask take one key per lane ([L]) and whose objective scores each lane's rows with its own key.
+    evaluate: None (the driver scores the candidates: ``objective(key, candidates)``), or a method that scores
+      them itself, ``(key, state, candidates, objective) -> (scored, state)`` (``de-race``: in stages).
+    rollouts_per_generation: with ``evaluate``, ``M -> rollouts it steps per generation`` (static; without it,
+      batch_size · M), for the budget and the history's rollout and env-step counts.
   """
 
   name: str
@@ -47,6 +51,8 @@ class SearchMethod(NamedTuple):
   batch_size: int
   dimension: int
   lanes: int = 0
+  evaluate: Callable[[jax.Array, Any, jax.Array, Any], tuple[Any, Any]] | None = None
+  rollouts_per_generation: Callable[[int], int] | None = None
 
 
 @struct.dataclass

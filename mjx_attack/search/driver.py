@@ -17,6 +17,10 @@ An objective carries its own sizes as attributes, ``num_rollouts`` (M) and
 (:class:`mjx_attack.evaluate.Fitness` does); without them one candidate counts
 as one rollout of one step.
 
+A method with its own ``evaluate`` (``de-race``: staged rollouts) scores its
+candidates itself, given the objective; it states the rollouts it steps per
+generation (``rollouts_per_generation``), which the budget and the history count.
+
 An :class:`ObjectiveChoice` holds interchangeable objectives (the plain and the
 compacted evaluator) and a rule that picks one before every chunk from the
 history so far; each is compiled the first time it is picked. Generation g keeps
@@ -246,7 +250,10 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
   def generation(state, key, active):
     ask_key, eval_key = _split_keys(key, lanes)
     candidates, asked = method.ask(ask_key, state)
-    scored = _score(objective, eval_key, candidates, lanes)
+    if method.evaluate is None:
+      scored = _score(objective, eval_key, candidates, lanes)
+    else:  # a method that scores its candidates itself (in stages, say)
+      scored, asked = method.evaluate(eval_key, asked, candidates, objective)
     fitness, diverged = _fitness_and_divergence(scored)
     living = _living_fraction(scored, fitness.shape[0])
     told = method.tell(asked, candidates, fitness)
@@ -325,7 +332,8 @@ def run_search(
   budgets = _lane_budgets(budget, method.lanes)
   init_key, run_key = _split_keys(key, method.lanes)
   per_generation = method.batch_size // max(method.lanes, 1)  # one lane's candidates a generation
-  lane_limits = [_generation_limit(b, per_generation, rollouts_per_candidate, steps_per_rollout) for b in budgets]
+  rollouts_per_generation = rollouts_of(method, rollouts_per_candidate) // max(method.lanes, 1)  # one lane's
+  lane_limits = [_generation_limit(b, per_generation, rollouts_per_generation, steps_per_rollout) for b in budgets]
   limit = None if None in lane_limits else max(lane_limits)
   budget = dataclasses.replace(budgets[0], max_seconds=min(
       (b.max_seconds for b in budgets if b.max_seconds is not None), default=None))
@@ -343,7 +351,7 @@ def run_search(
 
   def history(count: int | None = None) -> dict:  # of the first ``count`` generations (default: all)
     return history_arrays({name: values[:count] for name, values in logs.items()}, per_generation,
-                          rollouts_per_candidate, steps_per_rollout)
+                          rollouts_per_candidate, steps_per_rollout, rollouts_per_generation)
 
   def pick(generation: int) -> str:  # the objective of the chunk holding ``generation``
     block_start = generation - generation % generations_per_chunk
@@ -417,14 +425,15 @@ def _lane_budgets(budget: Budget | list[Budget], lanes: int) -> list[Budget]:
   return budgets
 
 
-def _generation_limit(budget: Budget, per_generation: int, rollouts_per_candidate: int,
+def _generation_limit(budget: Budget, per_generation: int, rollouts_per_generation: int,
                       steps_per_rollout: int) -> int | None:
-  """The generations ``budget``'s count limits allow a search of ``per_generation`` candidates (None: seconds only)."""
+  """The generations ``budget``'s count limits allow a search of ``per_generation`` candidates stepping
+  ``rollouts_per_generation`` rollouts a generation (None: seconds only)."""
   limit = budget.generation_limit(per_generation)
-  for count_limit, per in ((budget.max_rollouts, rollouts_per_candidate),
-                           (budget.max_env_steps, rollouts_per_candidate * steps_per_rollout)):
+  for count_limit, per in ((budget.max_rollouts, rollouts_per_generation),
+                           (budget.max_env_steps, rollouts_per_generation * steps_per_rollout)):
     if count_limit is not None:
-      by_count = math.ceil(count_limit / (per_generation * per))
+      by_count = math.ceil(count_limit / per)
       limit = by_count if limit is None else min(limit, by_count)
   return limit
 
@@ -483,11 +492,23 @@ class _LazyChunks:
     return self._compiled[name]
 
 
-def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int) -> dict:
-  """Per-generation logs as numpy arrays, with cumulative evaluation counts."""
+def rollouts_of(method: SearchMethod, rollouts_per_candidate: int) -> int:
+  """Rollouts ``method`` steps per generation at M = ``rollouts_per_candidate`` (its own count, else B · M)."""
+  if method.rollouts_per_generation is not None:
+    return int(method.rollouts_per_generation(rollouts_per_candidate))
+  return method.batch_size * rollouts_per_candidate
+
+
+def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int,
+                   rollouts_per_generation: int | None = None) -> dict:
+  """Per-generation logs as numpy arrays, with cumulative evaluation counts (rollouts: ``rollouts_per_generation``
+  a generation, default ``per_generation`` · ``rollouts_per_candidate``)."""
   count = len(logs["best_fitness"])
   generations = np.arange(1, count + 1)
   evaluations = generations * per_generation
+  if rollouts_per_generation is None:
+    rollouts_per_generation = per_generation * rollouts_per_candidate
+  rollouts = generations * rollouts_per_generation
   history = {
       "generation": generations,
       "best_fitness": np.asarray(logs["best_fitness"], np.float64),
@@ -496,8 +517,8 @@ def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int,
       "living_fraction": np.asarray(logs.get("living_fraction", _missing_log("living_fraction", logs["best_fitness"])),
                                     np.float64),
       "evaluations": evaluations,
-      "rollouts": evaluations * rollouts_per_candidate,
-      "env_steps": evaluations * rollouts_per_candidate * steps_per_rollout,
+      "rollouts": rollouts,
+      "env_steps": rollouts * steps_per_rollout,
       "elapsed_s": np.asarray(logs["elapsed_s"], np.float64),
   }
   if "objective" in logs:

@@ -41,6 +41,8 @@ def make_lanes(method: SearchMethod, count: int) -> SearchMethod:
     raise ValueError(f"lanes need a count >= 1, got {count!r}")
   if method.lanes:
     raise ValueError("lanes of lanes: give make_lanes the method itself")
+  if method.evaluate is not None:
+    raise ValueError(f"{method.name} scores its candidates itself (in stages); it runs alone, not as lanes")
   batch = method.batch_size
 
   def init(keys: jax.Array) -> LanesState:  # keys [L]
