@@ -280,6 +280,12 @@ def evaluate_perturbations(
   num_candidates = deltas.shape[0]
   flat_deltas, reset_keys = episodes(key, deltas, num_rollouts, common_random_numbers)
 
+  return _evaluate_episodes(env, policy, flat_deltas, reset_keys, num_candidates, num_rollouts, horizon, chunk_size,
+                            compaction, mesh)
+
+
+def _evaluate_episodes(env, policy, flat_deltas, reset_keys, num_candidates, num_rollouts, horizon, chunk_size,
+                       compaction, mesh) -> Evaluation:
   tracing = isinstance(flat_deltas, jax.core.Tracer) or isinstance(reset_keys, jax.core.Tracer)
   run = _jitted_rollouts(env, policy, horizon, chunk_size, compaction, sharding.resolve_mesh(mesh), tracing=tracing)
   flat = run(flat_deltas, reset_keys)
@@ -289,6 +295,31 @@ def evaluate_perturbations(
   mean = jnp.where(jnp.any(diverged, axis=1), jnp.nan, jnp.mean(returns, axis=1))
   mean_speed = speed_sum / jnp.maximum(lengths, 1)
   return Evaluation(mean, returns, lengths, diverged, mean_speed, fell, terms, horizon=horizon)
+
+
+def evaluate_from_starts(env: Env, policy: Policy, deltas: jax.Array, reset_keys: jax.Array, *, horizon: int,
+                         chunk_size: int | None = None, compaction: Compaction | None = None,
+                         mesh: Mesh | None = None) -> Evaluation:
+  """:func:`evaluate_perturbations` with common random numbers on the episodes of ``reset_keys`` [R]: every
+  candidate of ``deltas`` [P, N_a] starts its R rollouts from them. With ``reset_keys`` a slice of
+  ``split(key, M)`` it scores those of the M rollouts that ``evaluate_perturbations(key, …)`` steps, so a
+  long re-score can run in pieces (:func:`join_evaluations` puts them together)."""
+  num_rollouts = int(reset_keys.shape[0])
+  _validate_sizes(num_rollouts, horizon, chunk_size)
+  deltas = validate_perturbations(deltas, env.action_size)
+  flat_keys = reset_keys[jnp.arange(deltas.shape[0] * num_rollouts) % num_rollouts]
+  return _evaluate_episodes(env, policy, jnp.repeat(deltas, num_rollouts, axis=0), flat_keys, deltas.shape[0],
+                            num_rollouts, horizon, chunk_size, compaction, mesh)
+
+
+def join_evaluations(parts: list[Evaluation]) -> Evaluation:
+  """Evaluations of the same candidates on disjoint rollouts, as one over all of them (rollouts in order)."""
+  if not parts:
+    raise ValueError("join_evaluations needs at least one evaluation, got none")
+  per_rollout = [part.replace(mean_return=None) for part in parts]  # the [P] means are recomputed below
+  joined = jax.tree.map(lambda *arrays: np.concatenate([np.asarray(a) for a in arrays], axis=1), *per_rollout)
+  mean = np.where(np.any(joined.diverged, axis=1), np.nan, np.mean(joined.returns, axis=1)).astype(np.float32)
+  return joined.replace(mean_return=mean)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

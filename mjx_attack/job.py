@@ -5,7 +5,8 @@
   folder and, resumed, continues from it (generation g's randomness is ``fold_in(key, g)``, so a resumed
   or extended search is the one an uninterrupted run would have made).
 * :func:`rescore`: δ's on the same fresh rollouts (common random numbers), summarized;
-  :func:`paired_rescore`: the best δ against δ = 0 on them, with the paired test.
+  :func:`rescore_in_chunks`: the same in pieces that a stop may end and a second call continues;
+  :func:`paired_summary`: the best δ against δ = 0 on them, with the paired test.
 * :func:`make_video`: the video of δ = 0 beside an attack, or why there is none.
 * :func:`run_attack`: the attack job of an :class:`~mjx_attack.spec.AttackSpec`, end to end, into
   ``result.json`` (:mod:`mjx_attack.results`).
@@ -29,7 +30,7 @@ import numpy as np
 from mjx_attack import checkpoint, provenance, results, sharding
 from mjx_attack.compaction import COMPACTED, PLAIN, Compaction, CompactionPolicy
 from mjx_attack.envs import actuator_names, make_env
-from mjx_attack.evaluate import Fitness, make_fitness, summarize
+from mjx_attack.evaluate import Evaluation, Fitness, make_fitness, summarize
 from mjx_attack.policies import LoadedPolicy, load_policy
 from mjx_attack.search import (Budget, DEConfig, FDConfig, SearchMethod, SearchResult, make_de, make_fd,
                                make_random_search, run_search)
@@ -149,30 +150,108 @@ def rescore(env, policy, deltas: np.ndarray, *, num_rollouts: int, horizon: int,
   return [summarize(evaluation, i) for i in range(np.shape(deltas)[0])]
 
 
-def paired_rescore(victim: Victim, delta: np.ndarray, *, num_rollouts: int, horizon: int, key: jax.Array,
-                   chunk_size: int | None = None, compaction: Compaction | None = None) -> dict:
-  """``delta`` and δ = 0 on the same fresh rollouts: ``attacked``, ``baseline`` (summaries) and
-  ``paired_test`` (:func:`mjx_attack.stats.paired_t_test`, the drop R0 − Rδ and its sign)."""
-  delta = np.asarray(delta, np.float64)
-  attacked, baseline = rescore(victim.env, victim.loaded.policy, np.stack([delta, np.zeros_like(delta)]),
-                               num_rollouts=num_rollouts, horizon=horizon, key=key, chunk_size=chunk_size,
-                               compaction=compaction)
-  return {"num_rollouts": num_rollouts, "attacked": attacked, "baseline": baseline,
-          "paired_test": paired_t_test(baseline["returns"], attacked["returns"])}
-
-
-def make_video(path: Path, victim: Victim, delta: np.ndarray, video: VideoSpec) -> dict:
+def make_video(path: Path, victim: Victim, delta: np.ndarray, video: VideoSpec,
+               should_stop: Callable[[], bool] | None = None) -> dict:
   """Writes ``path`` (MP4, else GIF) of δ = 0 beside ``delta`` from one start; its description, or
-  {'skipped' | 'error': why} (no MuJoCo model, no OpenGL, no disk space: the job's result stands)."""
-  from mjx_attack.video import render_model, write_attack_video
+  {'skipped' | 'error': why} (no MuJoCo model, no OpenGL, no disk space, or :data:`VIDEO_INTERRUPTED` when
+  ``should_stop`` turned True before its last frame: the job's result stands, and no video file is left)."""
+  from mjx_attack.video import VideoStopped, render_model, write_attack_video
 
   if render_model(victim.env) is None:
     return {"skipped": f"{victim.spec.env} has no MuJoCo model (sys.mj_model) to render"}
   try:
     return write_attack_video(path, victim.env, victim.loaded, np.asarray(delta), env_name=victim.spec.env,
-                              seed=video.seed, horizon=video.horizon)
+                              seed=video.seed, horizon=video.horizon, should_stop=should_stop)
+  except VideoStopped:
+    return {"skipped": VIDEO_INTERRUPTED}
   except Exception as error:  # noqa: BLE001 (any failure of rendering or writing is reported, not raised)
     return {"error": f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"}
+
+
+VIDEO_INTERRUPTED = "the run was interrupted; resume it to make the video"
+RESCORE_FILE = "rescore.npz"  # in a run's checkpoint folder: the re-score's rollouts done so far
+
+
+def rescore_rollouts_per_chunk(method: SearchMethod, evaluator: EvaluatorSpec, candidates: int = 2) -> int:
+  """Fresh rollouts per candidate in one piece of a re-score: as many env rollouts as one search generation
+  steps, so that a stop acts about as soon in the re-score as in the search."""
+  return max(1, method.batch_size * evaluator.rollouts // candidates)
+
+
+def _save_rescore(path: Path, identity: dict, evaluation: Evaluation) -> None:
+  arrays = {name: np.asarray(getattr(evaluation, name))
+            for name in ("returns", "lengths", "diverged", "mean_speed", "fell")}
+  arrays.update({f"terms/{name}": np.asarray(value) for name, value in evaluation.terms.items()})
+  temp = path.with_name(f".{path.name}.tmp.npz")
+  np.savez(temp, identity=np.asarray(json.dumps(provenance.to_jsonable(identity), sort_keys=True)), **arrays)
+  temp.replace(path)
+
+
+def _load_rescore(path: Path, identity: dict, horizon: int) -> Evaluation | None:
+  """The rollouts a stopped re-score of the same ``identity`` saved, or None (none, another's, unreadable)."""
+  try:
+    with np.load(path, allow_pickle=False) as saved:
+      if str(saved["identity"]) != json.dumps(provenance.to_jsonable(identity), sort_keys=True):
+        return None
+      fields = {name: saved[name] for name in ("returns", "lengths", "diverged", "mean_speed", "fell")}
+      terms = {name.removeprefix("terms/"): saved[name] for name in saved.files if name.startswith("terms/")}
+  except (OSError, KeyError, ValueError):
+    return None
+  return Evaluation(mean_return=None, terms=terms, horizon=horizon, **fields)
+
+
+def rescore_in_chunks(victim: Victim, deltas: np.ndarray, *, num_rollouts: int, horizon: int, key: jax.Array,
+                      rollouts_per_chunk: int, chunk_size: int | None = None, compaction: Compaction | None = None,
+                      folder: Path | None = None, identity: dict | None = None,
+                      should_stop: Callable[[], bool] | None = None,
+                      on_chunk: Callable[[int], None] | None = None) -> Evaluation | None:
+  """Every row of ``deltas`` [C, N_a] on the same ``num_rollouts`` fresh rollouts of ``key`` (the rollouts of
+  ``split(key, num_rollouts)``), ``rollouts_per_chunk`` at a time through one compiled function.
+
+  After every piece the rollouts done so far are saved in ``folder/rescore.npz`` with ``identity``, and
+  ``should_stop`` is polled: True returns None, and a call with the same arguments continues where it
+  stopped (the result is the same as that of a call never stopped). ``on_chunk`` gets the rollouts done.
+  """
+  from mjx_attack.evaluate import evaluate_from_starts, join_evaluations
+
+  keys = jax.random.split(key, num_rollouts)
+  per_chunk = min(rollouts_per_chunk, num_rollouts)
+  path = folder / RESCORE_FILE if folder is not None else None
+  identity = {**(identity or {}), "deltas": np.asarray(deltas, np.float64).tolist(), "num_rollouts": num_rollouts,
+              "horizon": horizon, "rollouts_per_chunk": per_chunk, "key": _key_digits(key)}
+  done_so_far = _load_rescore(path, identity, horizon) if path is not None else None
+  parts = [done_so_far] if done_so_far is not None else []
+  done = 0 if done_so_far is None else int(done_so_far.returns.shape[1])
+  score = jax.jit(lambda d, k: evaluate_from_starts(victim.env, victim.loaded.policy, d, k, horizon=horizon,
+                                                   chunk_size=chunk_size, compaction=compaction))
+  deltas = jnp.asarray(deltas, jnp.float32)
+  while done < num_rollouts:
+    if should_stop is not None and should_stop():
+      return None
+    count = min(per_chunk, num_rollouts - done)
+    chunk_keys = keys[done:done + count]
+    if count < per_chunk:  # the last piece, padded to the compiled size with keys whose results are dropped
+      chunk_keys = jnp.concatenate([chunk_keys, keys[:per_chunk - count]])
+    part = jax.device_get(score(deltas, chunk_keys))
+    parts.append(jax.tree.map(lambda x: x[:, :count] if np.ndim(x) == 2 else x, part))
+    done += count
+    if path is not None and sharding.is_main_process():
+      _save_rescore(path, identity, join_evaluations(parts))
+    if on_chunk is not None:
+      on_chunk(done)
+  return join_evaluations(parts)
+
+
+def _key_digits(key: jax.Array) -> list:
+  typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+  return np.asarray(jax.random.key_data(key) if typed else key).tolist()
+
+
+def paired_summary(attacked_and_baseline: Evaluation) -> dict:
+  """``attacked``, ``baseline`` (summaries of candidates 0 and 1) and ``paired_test`` (the drop R0 − Rδ)."""
+  attacked, baseline = (summarize(attacked_and_baseline, i) for i in range(2))
+  return {"num_rollouts": int(np.shape(attacked["returns"])[0]), "attacked": attacked, "baseline": baseline,
+          "paired_test": paired_t_test(baseline["returns"], attacked["returns"])}
 
 
 def compacted_generations(evaluator: EvaluatorSpec, search: SearchResult) -> list[bool]:
@@ -192,58 +271,103 @@ def attack_identity(spec: AttackSpec, victim: Victim) -> dict:
 
 
 def run_attack(spec: AttackSpec, out: Path, *, resume: bool = False, should_stop: Callable[[], bool] | None = None,
-               on_progress: Callable[[dict], None] | None = None, victim: Victim | None = None) -> dict:
+               on_progress: Callable[[dict], None] | None = None, victim: Victim | None = None,
+               log: Callable[[str], None] | None = None) -> dict:
   """The attack job of ``spec`` into ``out``: search (checkpointed in ``out/checkpoint``), re-score against
-  δ = 0 on fresh rollouts, ``result.json``, ``history.png`` and, with ``spec.video``, the video.
+  δ = 0 on fresh rollouts (in pieces, kept in ``out/checkpoint/rescore.npz``), ``result.json``,
+  ``history.png`` and, with ``spec.video``, the video.
 
-  After an interruption (``should_stop``) a partial ``result.json`` (status 'interrupted') is written and no
-  video. A resumed run never writes less than the folder had: an existing video stays recorded unless the
-  resumed run makes a new one.
+  ``should_stop`` is polled after every piece of every phase: the search's chunks, the re-score's pieces and
+  the video's frames. Once it is True the job stops there, keeps what it did and writes a partial
+  ``result.json`` (status 'interrupted'; the re-score null if it did not finish); ``resume`` finishes it. A
+  resumed run never writes less than the folder had: an existing video stays recorded unless the resumed
+  run makes a new one.
 
   Args:
     spec: the job.
     out: its folder (must exist).
     resume: continue from ``out/checkpoint`` (also a finished run, with a larger budget).
-    should_stop: polled after every chunk.
-    on_progress: called with each chunk's snapshot.
+    should_stop: polled after every piece of work.
+    on_progress: called with each search chunk's snapshot.
     victim: the victim already loaded (:func:`load_victim` of ``spec.victim``), if the caller checked it.
+    log: called with a short line as each phase starts (progress for a person; library code never prints).
 
   Returns:
     The ``result.json`` dict.
   """
+  log = log or (lambda line: None)
+  stop = should_stop or (lambda: False)
+  started = time.perf_counter()
   victim = victim if victim is not None else load_victim(spec.victim)
   method = build_method(spec.search, victim.env.action_size)
-  objective = build_objective(victim, spec.evaluator)
   key = jax.random.PRNGKey(spec.seed)
-  started = time.perf_counter()
-  result = checkpointed_search(method, objective, key, Budget(max_generations=spec.generations,
-                                                               max_seconds=spec.seconds),
-                               chunk=spec.chunk, folder=out / "checkpoint",
-                               identity=attack_identity(spec, victim),
-                               resume=resume, should_stop=should_stop, on_chunk=on_progress)
+  earlier = _earlier_timing(out) if resume else {"total_s": 0.0, "generation": 0}
+  log(f"compiling the search ({spec.method}, {method.batch_size} candidates × M = {spec.evaluator.rollouts} "
+      f"rollouts × T = {spec.evaluator.horizon} steps a generation)…")
+  result = checkpointed_search(method, build_objective(victim, spec.evaluator), key,
+                               Budget(max_generations=spec.generations, max_seconds=spec.seconds),
+                               chunk=spec.chunk, folder=out / "checkpoint", identity=attack_identity(spec, victim),
+                               resume=resume, should_stop=stop, on_chunk=on_progress)
   history = {name: values for name, values in result.history.items() if name != "objective"}
   result = dataclasses.replace(result, history={**history, "compacted": compacted_generations(spec.evaluator, result)})
-  # The re-score's evaluator: compacted only when compaction is always on.
-  setting = spec.evaluator.compaction_setting
-  rescored = paired_rescore(victim, np.asarray(result.best_params), num_rollouts=spec.rescore_rollouts,
-                            horizon=spec.evaluator.horizon, key=jax.random.fold_in(key, RESCORE_STREAM),
-                            chunk_size=spec.evaluator.rollout_chunk,
-                            compaction=setting if isinstance(setting, Compaction) else None)
-  payload = results.attack_result(spec, victim, result, rescored, time.perf_counter() - started)
+  rescored = None if result.stopped_by == "interrupted" else _rescore_best(spec, victim, method, out, result, stop, log)
+  video = None
+  if spec.video is not None and sharding.is_main_process():
+    if rescored is None:
+      video = {"skipped": VIDEO_INTERRUPTED}
+    else:
+      log(f"rendering the video ({spec.video.horizon} steps, δ = 0 beside the best δ)…")
+      video = make_video(out / "attack.mp4", victim, result.best_params, spec.video, should_stop=stop)
+  complete = rescored is not None and (video or {}).get("skipped") != VIDEO_INTERRUPTED
+  this_run = time.perf_counter() - started
+  before = earlier["generation"] and float(result.history["elapsed_s"][earlier["generation"] - 1])
+  timing = {"compile_s": result.compile_seconds, "search_s": result.search_seconds,
+            "total_s": max(earlier["total_s"], before) + this_run, "this_run_s": this_run}
+  payload = results.attack_result(spec, victim, result, rescored, timing, complete=complete)
   if not sharding.is_main_process():  # every process holds the same result; one writes it
     return provenance.to_jsonable(payload)
-  if spec.video is not None and result.stopped_by != "interrupted":
-    payload["video"] = make_video(out / "attack.mp4", victim, result.best_params, spec.video)
-  elif spec.video is not None:
-    payload["video"] = {"skipped": "the search was interrupted; resume it to get the video"}
-  payload["video"] = _kept_video(out, payload["video"])
+  payload["video"] = _kept_video(out, video)
   provenance.write_json(out / "result.json", payload)
-  results.plot_history(out / "history.png", result.history, rescored["baseline"]["mean_return"], spec)
+  baseline = rescored["baseline"]["mean_return"] if rescored is not None else None
+  results.plot_history(out / "history.png", result.history, baseline, spec)
   return provenance.to_jsonable(payload)
 
 
+def _rescore_best(spec: AttackSpec, victim: Victim, method: SearchMethod, out: Path, search: SearchResult,
+                  stop: Callable[[], bool], log: Callable[[str], None]) -> dict | None:
+  """The best δ against δ = 0 on ``spec.rescore_rollouts`` fresh rollouts (:func:`paired_summary`), in
+  pieces kept under ``out/checkpoint``; None if ``stop`` ended it first."""
+  setting = spec.evaluator.compaction_setting  # the re-score's evaluator: compacted only when always on
+  count = spec.rescore_rollouts
+  log(f"re-scoring the best δ and δ = 0 on {count} fresh rollouts…")
+  delta = np.asarray(search.best_params, np.float64)
+  evaluation = rescore_in_chunks(
+      victim, np.stack([delta, np.zeros_like(delta)]), num_rollouts=count, horizon=spec.evaluator.horizon,
+      key=jax.random.fold_in(jax.random.PRNGKey(spec.seed), RESCORE_STREAM),
+      rollouts_per_chunk=rescore_rollouts_per_chunk(method, spec.evaluator), chunk_size=spec.evaluator.rollout_chunk,
+      compaction=setting if isinstance(setting, Compaction) else None, folder=out / "checkpoint",
+      identity=attack_identity(spec, victim), should_stop=stop,
+      on_chunk=lambda done: log(f"  re-scored {done}/{count} rollouts") if done < count else None)
+  return None if evaluation is None else paired_summary(evaluation)
+
+
+def _earlier_timing(out: Path) -> dict:
+  """What a resumed run continues: the earlier runs' wall time (``result.json``'s ``timing.total_s``) and
+  the generation its checkpoint holds."""
+  try:
+    total = float(json.loads((out / "result.json").read_text())["timing"]["total_s"])
+  except (OSError, ValueError, KeyError, TypeError):
+    total = 0.0
+  try:
+    generation = int(json.loads((out / "checkpoint" / checkpoint.INDEX).read_text())["generation"])
+  except (OSError, ValueError, KeyError, TypeError):
+    generation = 0
+  return {"total_s": total, "generation": generation}
+
+
 def _kept_video(out: Path, video: dict | None) -> dict | None:
-  """``video``, or the video the folder already holds when this run made none (a resume writes no less)."""
+  """``video``, or the video the folder already holds when this run made none (a resume writes no less),
+  marked ``from_earlier_run``."""
   if video is not None and "path" in video:
     return video
   try:
@@ -251,5 +375,5 @@ def _kept_video(out: Path, video: dict | None) -> dict | None:
   except (OSError, ValueError):
     return video
   if isinstance(previous, dict) and "path" in previous and Path(previous["path"]).is_file():
-    return previous
+    return {**previous, "from_earlier_run": True}
   return video

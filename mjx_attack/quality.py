@@ -185,7 +185,6 @@ def score_training_physics(env_name: str, policy: str, metadata: dict, *, horizo
 def main(argv: list[str] | None = None) -> int:
   """``python -m mjx_attack.quality``: a policy's unattacked quality in MuJoCo C, optionally
   recorded in its ``quality.json`` under ``mujoco_c``."""
-  import argparse
   import time
 
   from mjx_attack import provenance
@@ -193,10 +192,9 @@ def main(argv: list[str] | None = None) -> int:
   from mjx_attack.policies import resolve_policy_path
   from mjx_attack.reference import check_robot
 
-  from mjx_attack.cli import HelpFormatter
+  from mjx_attack.cli import parser
 
-  p = argparse.ArgumentParser(prog="python -m mjx_attack.quality", description=main.__doc__.splitlines()[0],
-                              formatter_class=HelpFormatter)
+  p = parser("python -m mjx_attack.quality", main.__doc__.splitlines()[0])
   p.add_argument("--policy", required=True, help="shipped name (ant, ant/seed1, …) or checkpoint folder")
   p.add_argument("--env", help="robot (default: the policy's metadata)")
   p.add_argument("--physics", nargs="+", default=["converged"], choices=ENV_PHYSICS_NAMES,

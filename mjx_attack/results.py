@@ -8,12 +8,14 @@ every candidate diverged). Files without ``schema_version`` are version 1 (no
 1 − attacked mean / baseline mean, whose sign inverts when returns are negative, and there was no
 ``direction``, ``baseline_mean`` or ``attacked_mean``.
 
-Schema, version 4 (every key; nested dicts indented). Version 3 kept the settings as a flat ``config``
+Schema, version 5 (every key; nested dicts indented). In version 4 ``timing.total_s`` counted the last run
+only, there was no ``timing.this_run_s``, and an interrupted run's ``rescore`` was never null. Version 3 kept the settings as a flat ``config``
 (:class:`RunConfig` of the CLI: env, policy, method, epsilon, population, rollouts, horizon, …) and a
 top-level ``seed``; version 4 keeps the job's :class:`~mjx_attack.spec.AttackSpec` as ``spec``.
 
-``schema_version``        4
-``status``                'complete', or 'interrupted' (Ctrl-C/SIGTERM: a partial result; ``--resume`` continues)
+``schema_version``        5
+``status``                'complete', or 'interrupted' (Ctrl-C/SIGTERM in the search, re-score or video: a partial
+                          result; ``--resume`` finishes it)
 ``stopped_by``            what ended the search: 'generations', 'count budget', 'seconds', 'interrupted'
 ``spec``                  the job (:meth:`mjx_attack.spec.AttackSpec.to_json`):
   ``victim``              env, policy (a shipped name or an absolute folder), physics (setting name), impl
@@ -43,7 +45,8 @@ top-level ``seed``; version 4 keeps the job's :class:`~mjx_attack.spec.AttackSpe
   ``search_best``         the best δ's fitness in the search (null if none was finite)
   ``rescored_attacked``   the best δ on ``rescore_rollouts`` fresh rollouts the search never saw
   ``rescored_baseline``   δ = 0 on the same fresh rollouts
-``rescore``               the re-score in full:
+``rescore``               the re-score in full (null, and the fitness's rescored_* too, when the run was
+                          interrupted before it ended):
   ``num_rollouts``        its rollouts per candidate
   ``attacked``, ``baseline``  :func:`mjx_attack.evaluate.summarize` of each: mean_return, std_return,
                           fall_rate, mean_time_to_fall_steps (null if none fell), mean_episode_length,
@@ -60,13 +63,16 @@ top-level ``seed``; version 4 keeps the job's :class:`~mjx_attack.spec.AttackSpe
                           inside a living episode; NaN if the objective does not say), compacted (with
                           automatic compaction: whether that generation ran the compacted evaluator)
 ``final_population``      [NP, N_a] DE's last population ([0, N_a] for random search and FD)
-``timing``                ``compile_s``, ``search_s`` (after compilation; a resumed run's total), ``total_s``
-                          (this process: search, re-score and writing)
+``timing``                ``compile_s`` (this run's compiles), ``search_s`` (search seconds after compilation, every
+                          run of the folder together), ``total_s`` (wall seconds of every run of the folder
+                          together: compile, search, re-score, video, writing; a run killed before it wrote a
+                          result.json counts with its search seconds), ``this_run_s`` (this run's wall seconds)
 ``video``                 null unless ``--video``; then what :func:`mjx_attack.video.write_attack_video`
                           returns (path, format, frames, fps, size, steps_per_frame, horizon, env, physics,
                           seed, delta, fall_step, fall_torso_height_m, diverged_step, gl_backend, fallback),
                           or {``error``: why it failed} or {``skipped``: why it was not made}; a resumed run
-                          that makes no video keeps the one the folder has (its ``delta`` says which δ it shows)
+                          that makes no video keeps the one the folder has, marked ``from_earlier_run``: true (its
+                          ``delta`` says which δ it shows)
 ``versions``, ``device``, ``commit``, ``host``, ``cpu``, ``created``   provenance (:func:`mjx_attack.provenance.provenance`);
                           ``cpu`` (model, cores, simd) is absent from files written before 2026-12-18
 """
@@ -79,28 +85,29 @@ import numpy as np
 
 from mjx_attack import provenance
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 TOP_LEVEL_KEYS = ("schema_version", "status", "stopped_by", "spec", "physics", "policy", "actuators", "best_delta",
                   "divergence", "fitness", "rescore", "history", "final_population", "timing", "video", "versions",
                   "device", "commit", "host", "cpu", "created")
 
 
-def attack_result(spec, victim, search, rescored: dict, total_seconds: float) -> dict:
+def attack_result(spec, victim, search, rescored: dict | None, timing: dict, *, complete: bool) -> dict:
   """The ``result.json`` payload (see the module docstring), ``video`` still null.
 
   Args:
     spec: the :class:`~mjx_attack.spec.AttackSpec`.
     victim: the :class:`~mjx_attack.job.Victim` (its env's physics setting is recorded).
     search: the :class:`~mjx_attack.search.SearchResult`.
-    rescored: :func:`mjx_attack.job.paired_rescore` of the best δ.
-    total_seconds: wall time of the job so far.
+    rescored: :func:`mjx_attack.job.paired_summary` of the best δ's re-score (None: stopped before it ended).
+    timing: ``compile_s``, ``search_s``, ``total_s``, ``this_run_s`` (see the module docstring).
+    complete: whether every phase the spec asks for ended (False: interrupted, ``--resume`` finishes it).
   """
   names = victim.actuators
   loaded, metadata = victim.loaded, victim.loaded.metadata
   trained = metadata.get("policy_physics", metadata.get("physics"))
   return {
       "schema_version": SCHEMA_VERSION,
-      "status": "interrupted" if search.stopped_by == "interrupted" else "complete",
+      "status": "complete" if complete else "interrupted",
       "stopped_by": search.stopped_by,
       "spec": spec.to_json(),
       "physics": victim.env.physics.to_json(),
@@ -115,20 +122,21 @@ def attack_result(spec, victim, search, rescored: dict, total_seconds: float) ->
       },
       "fitness": {
           "search_best": search.best_fitness,
-          "rescored_attacked": rescored["attacked"]["mean_return"],
-          "rescored_baseline": rescored["baseline"]["mean_return"],
+          "rescored_attacked": None if rescored is None else rescored["attacked"]["mean_return"],
+          "rescored_baseline": None if rescored is None else rescored["baseline"]["mean_return"],
       },
       "rescore": rescored,
       "history": search.history,
       "final_population": np.asarray(getattr(search.state, "population", np.zeros((0, len(names))))),
-      "timing": {"compile_s": search.compile_seconds, "search_s": search.search_seconds, "total_s": total_seconds},
+      "timing": timing,
       "video": None,
       **provenance.provenance(),
   }
 
 
-def plot_history(path: Path, history: dict, baseline: float, spec) -> None:
-  """``history.png``: the search's best-so-far against search time and rollouts, δ = 0's fresh return beside."""
+def plot_history(path: Path, history: dict, baseline: float | None, spec) -> None:
+  """``history.png``: the search's best-so-far against search time and rollouts, δ = 0's fresh return beside
+  (None: not re-scored yet)."""
   import matplotlib
 
   matplotlib.use("Agg")
@@ -138,7 +146,8 @@ def plot_history(path: Path, history: dict, baseline: float, spec) -> None:
   for axis, x, label in ((axes[0], history["elapsed_s"], "search time (s)"),
                          (axes[1], history["rollouts"], "rollouts")):
     axis.plot(x, history["best_fitness"], marker=".", label=f"{spec.method} best")
-    axis.axhline(baseline, color="gray", linestyle="--", label="δ = 0 (fresh rollouts)")
+    if baseline is not None:
+      axis.axhline(baseline, color="gray", linestyle="--", label="δ = 0 (fresh rollouts)")
     axis.set_xlabel(label)
     axis.set_ylabel("mean cumulative reward")
   axes[0].legend()

@@ -17,6 +17,11 @@ JAX's persistent compilation cache is on (``--cache-dir``, else ``$MJX_ATTACK_CA
 ``~/.cache/mjx_attack/jax``; ``off`` turns it off), so a second launch skips most compilation.
 ``--distributed`` calls ``jax.distributed.initialize()`` before anything else (one process per host, see
 :mod:`mjx_attack.sharding`); process 0 prints and writes.
+
+A robot you registered (:func:`mjx_attack.envs.register_env`) with a JAX policy function ``obs -> action``
+is attacked from Python with ``main(["--env", "cart", ...], policy=fn)``, or from the shell with
+``--policy my_module:fn`` (``my_module`` importable, e.g. on ``PYTHONPATH``; importing it may register the
+robot). A function policy's checkpoint is keyed by its name, not by weights.
 """
 
 from __future__ import annotations
@@ -32,7 +37,6 @@ DISTRIBUTED_FLAGS = ("--coordinator-address", "--num-processes", "--process-id")
 METHOD_FLAGS = {"--population": ("de", "random"), "--cr": ("de",), "--f-min": ("de",), "--f-max": ("de",),
                 "--de-base": ("de",), "--fd-step": ("fd",), "--fd-learning-rate": ("fd",)}
 COMPACTION_SEGMENT, COMPACTION_LEVELS = 50, 3
-OWNED = ("result.json", "history.png", "attack.mp4", "attack.gif", "checkpoint")  # what --overwrite replaces
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
   video.add_argument("--video-seed", type=int, help="with --video: the reset key of the shared start (default 0: the "
                      "shipped Ant and Humanoid stand through 300 steps from it unattacked)")
   cli.add_output_flags(p, "runs/<env>-<method>-eps<ε>-seed<seed>")
+  cli.add_quiet_flag(p)
   cli.add_cache_flag(p)
   hosts = p.add_argument_group("several hosts (--distributed)")
   hosts.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() before anything "
@@ -130,13 +135,14 @@ def _check_applicable(args: argparse.Namespace) -> None:
       raise cli.UsageError(f"{flag} applies with --distributed only")
 
 
-def spec_from_args(args: argparse.Namespace):
-  """The :class:`~mjx_attack.spec.AttackSpec` the flags describe; UsageError (one line, a flag named) if wrong."""
+def spec_from_args(args: argparse.Namespace, policy_function=None):
+  """The :class:`~mjx_attack.spec.AttackSpec` the flags describe (``policy_function``: the victim is that JAX
+  function, named in the spec); UsageError (one line, a flag named) if wrong."""
   from mjx_attack.compaction import Compaction, measured_crossover
   from mjx_attack.spec import VideoSpec, attack_spec
 
   _check_applicable(args)
-  victim = cli.victim_spec(args)
+  victim = cli.victim_spec(args, policy_function)
   evaluator = {"rollout_chunk": args.rollout_chunk}
   try:
     if args.compaction != "off":
@@ -175,79 +181,91 @@ def start_distributed(args: argparse.Namespace) -> None:
         from None
 
 
-def _progress_bar(spec):
-  """A tqdm bar over generations (or seconds) with ETA and the running best."""
-  from tqdm import tqdm
+def generation_lines(spec, log):
+  """An ``on_progress`` callback: one line per generation searched (its best so far, the search seconds)."""
+  total = f"/{spec.generations}" if spec.generations else ""
+  shown = []  # generations already reported
 
-  total = spec.generations if spec.generations else spec.seconds
-  unit = "gen" if spec.generations else "s"
-  bar = None  # created at the first report, so an early error prints one clean line
+  def report(snapshot):
+    best, elapsed = snapshot["logs"]["best_fitness"], snapshot["logs"]["elapsed_s"]
+    first = shown[-1] if shown else len(best) - ((len(best) - 1) % spec.chunk + 1)  # the first chunk's start
+    for generation in range(first, len(best)):
+      log(f"generation {generation + 1}{total}: best {_score(best[generation])} (search {elapsed[generation]:.1f} s)")
+    shown.append(len(best))
 
-  def update(snapshot):
-    nonlocal bar
-    done = snapshot["generation"] if spec.generations else min(snapshot["elapsed_s"], total)
-    if bar is None:  # its rate counts from here: the first chunk's compilation is not a generation's cost
-      bar = tqdm(total=total, initial=done, unit=unit, desc=f"{spec.method} {spec.victim.env} ε={spec.epsilon:g}",
-                 file=sys.stderr)
-    bar.n = done
-    best = snapshot["logs"]["best_fitness"][-1] if snapshot["logs"]["best_fitness"] else float("nan")
-    bar.set_postfix(best=f"{best:.1f}")
-    bar.refresh()
-    if bar.n >= total:  # the search is done: stop the clock before the re-score and the video
-      bar.close()
+  return report
 
-  return update
+
+def _score(value) -> str:
+  return "n/a (diverged)" if value is None or value != value or value in (float("inf"), float("-inf")) \
+      else f"{value:.2f}"
 
 
 def summary_line(result: dict, out: Path) -> str:
-  """One line: the status, the physics, the search's best, the fresh re-score against δ = 0 (whether the return
-  fell or rose, by how much, the paired test's p-value)."""
+  """One line: the status, the physics, the search's best, the fresh re-score against δ = 0 (whether the mean
+  return dropped or rose, by how much, the paired test's p-value; the share of episodes that fell)."""
   from mjx_attack.stats import describe_change
 
-  fitness, test = result["fitness"], result["rescore"].get("paired_test") or {}
-  score = lambda value: "n/a (diverged)" if value is None else f"{value:.2f}"  # JSON null: no finite score
-  rollouts = result["rescore"]["num_rollouts"]
-  if test.get("direction") is None:  # a non-finite score: no change to state
-    rescored = (f"on {rollouts} fresh rollouts {score(fitness['rescored_attacked'])} vs "
-                f"{score(fitness['rescored_baseline'])} at δ = 0")
-  else:
-    rescored = f"on {rollouts} fresh rollouts the mean return {describe_change(test)} against δ = 0"
+  fitness, rescore = result["fitness"], result["rescore"]
   physics = result.get("physics") or {}
   stepped = f" ({physics['name']} physics, MJX {physics.get('impl', 'jax')})" if physics else ""
-  return (f"{result['status']}{stepped}: best δ scores {score(fitness['search_best'])} in search; {rescored}; "
-          f"wrote {out}/result.json")
+  searched = f"{result['status']}{stepped}: best δ scores {_score(fitness['search_best'])} in search"
+  if rescore is None:
+    return f"{searched}; not re-scored yet; wrote {out}/result.json"
+  test, rollouts = rescore.get("paired_test") or {}, rescore["num_rollouts"]
+  if test.get("direction") is None:  # a non-finite score: no change to state
+    rescored = (f"on {rollouts} fresh rollouts {_score(fitness['rescored_attacked'])} vs "
+                f"{_score(fitness['rescored_baseline'])} at δ = 0")
+  else:
+    rescored = f"on {rollouts} fresh rollouts the mean return {describe_change(test)} against δ = 0"
+  falls = (f"episodes ending in a fall {100 * rescore['baseline']['fall_rate']:.1f} % → "
+           f"{100 * rescore['attacked']['fall_rate']:.1f} %")
+  return f"{searched}; {rescored}; {falls}; wrote {out}/result.json"
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, policy=None) -> int:
+  """The attack CLI (see the module docstring); ``policy``: a JAX ``obs -> action`` function to attack
+  instead of ``--policy`` (a robot registered in this process, say). Returns the exit code."""
   args = build_parser().parse_args(argv)
+  progress = cli.Progress(args.quiet)
   try:
+    if policy is not None and args.policy is not None:
+      raise cli.UsageError("--policy and main(..., policy=fn) exclude each other; give one")
     if args.distributed:
       start_distributed(args)  # before anything touches a JAX backend
     cli.enable_cache(args.cache_dir)
-    spec = spec_from_args(args)
+    policy = policy if policy is not None else cli.policy_function(args.policy)
+    spec = spec_from_args(args, policy)
     out = args.out or Path("runs") / f"{spec.victim.env}-{spec.method}-eps{spec.epsilon:g}-seed{spec.seed}"
-    cli.check_folder(out, holds="result.json", resume=args.resume, overwrite=args.overwrite,
+    cli.check_folder(out, command="run", resume=args.resume, overwrite=args.overwrite,
                      resumable="checkpoint/search.json")
     from mjx_attack import job
     from mjx_attack.sharding import is_main_process
 
-    victim = job.load_victim(spec.victim)  # a policy that does not fit the robot is refused before --out exists
-    cli.create_folder(out, clear=OWNED if args.overwrite else ())
+    progress.line(f"loading {spec.victim.policy} on {spec.victim.env} ({spec.victim.physics} physics)…")
+    victim = job.load_victim(spec.victim, policy)  # a policy that does not fit the robot is refused before --out
+    cli.create_folder(out, overwrite=args.overwrite)
     main_process = is_main_process()
+    log = progress.line if main_process else (lambda line: None)
     with cli.StopFlag() as stop:
       result = job.run_attack(spec, out, resume=args.resume, should_stop=lambda: stop.stopped, victim=victim,
-                              on_progress=_progress_bar(spec) if main_process else None)
+                              on_progress=generation_lines(spec, log), log=log)
   except (ValueError, FileNotFoundError) as error:
     return cli.report_error(error)
+  return _report(result, out, main_process)
+
+
+def _report(result: dict, out: Path, main_process: bool) -> int:
+  """Prints what the run wrote (the summary line, the video if this run made it) and returns the exit code."""
   video = result.get("video") or {}
   if main_process:
-    print(summary_line(result, out))
-    if "path" in video:
+    print(summary_line(result, out), flush=True)
+    if "path" in video and not video.get("from_earlier_run"):  # a kept video was not written now
       print(f"wrote {video['path']}")
   if "error" in video:
     print(f"error: video not written: {video['error']}", file=sys.stderr)
     return cli.OUTPUT_FAILED
-  return cli.INTERRUPTED if result["status"] == "interrupted" else cli.DONE
+  return cli.interrupted() if result["status"] == "interrupted" else cli.DONE
 
 
 if __name__ == "__main__":

@@ -96,14 +96,23 @@ def paired_wilcoxon(baseline_returns, attacked_returns) -> dict:
   return result
 
 
+P_FLOOR = 1e-300  # below it a double's p-value has underflowed (to 0 or a subnormal): said as 'p < 1e-300'
+
+
 def format_p(p_value: float | None) -> str:
-  """'p = 0.032', 'p = 3.2e-05', or 'p n/a' when the test could not be computed."""
-  return "p n/a" if p_value is None else f"p = {p_value:.2g}" if p_value >= 1e-3 else f"p = {p_value:.1e}"
+  """'p = 0.032', 'p = 3.2e-05', 'p < 1e-300' where the p-value underflowed, or 'p n/a' when the test could
+  not be computed."""
+  if p_value is None:
+    return "p n/a"
+  if p_value < P_FLOOR:
+    return f"p < {P_FLOOR:.0e}"
+  return f"p = {p_value:.2g}" if p_value >= 1e-3 else f"p = {p_value:.1e}"
 
 
 def change_words(change: dict) -> str:
-  """'fell by 14.5 %', 'rose by 3.0 %' or 'is unchanged' for a dict with :func:`return_change`'s keys (the
-  absolute change, 'fell by 1.52', where R0 = 0; 'n/a' where it is None)."""
+  """'dropped by 14.5 %', 'rose by 3.0 %' or 'is unchanged' for a dict with :func:`return_change`'s keys (the
+  absolute change, 'dropped by 1.52', where R0 = 0; 'n/a' where it is None). A return drops (direction
+  'fell'); robots fall, which :func:`mjx_attack.evaluate.summarize`'s fall rates say."""
   direction = change.get("direction")
   if direction not in DIRECTIONS:
     return "n/a"
@@ -111,11 +120,11 @@ def change_words(change: dict) -> str:
     return "is unchanged"
   relative = change["relative_drop"]
   size = f"{abs(change['mean_drop']):.2f}" if relative is None else f"{100 * abs(relative):.1f} %"
-  return f"{direction} by {size}"
+  return f"{'dropped' if direction == 'fell' else direction} by {size}"
 
 
 def describe_change(test: dict, spec: str = ".2f") -> str:
-  """A paired test in words: 'fell by 14.5 % (-10.46 → -11.98, paired t-test p = 1.8e-09)'.
+  """A paired test in words: 'dropped by 14.5 % (-10.46 → -11.98, paired t-test p = 1.8e-09)'.
 
   Args:
     test: :func:`paired_t_test` or :func:`paired_wilcoxon`'s dict.

@@ -303,7 +303,7 @@ def _check_settings(path: Path, seed: int, horizon: int, width: int, height: int
 def write_attack_video(path: str | Path, env: Any, policy: Any, delta: Any, *, seed: int = 0, horizon: int = 300,
                        physics: str | PhysicsSetting | None = None, env_name: str | None = None, width: int = 320,
                        height: int = 240, fps: float | None = None, steps_per_frame: int | None = None,
-                       steps_after_fall: int = 10) -> dict:
+                       steps_after_fall: int = 10, should_stop: Callable[[], bool] | None = None) -> dict:
   """Writes a video of the robot unattacked (left) and attacked by ``delta`` (right), from the same initial state.
 
   Args:
@@ -326,6 +326,8 @@ def write_attack_video(path: str | Path, env: Any, policy: Any, delta: Any, *, s
     steps_after_fall: env steps an episode goes on after its fall before its
       last frame is held: 10 (half a second for Ant) shows the tumble; 0 ends it
       at the fall, as the env's episode ends.
+    should_stop: polled before the episodes and before every frame; True raises :class:`VideoStopped`
+      and leaves no file.
 
   Returns:
     path and format written, frames, fps, size [W, H], steps_per_frame,
@@ -342,6 +344,9 @@ def write_attack_video(path: str | Path, env: Any, policy: Any, delta: Any, *, s
 
   victim = load_policy(policy, env)
   backend = select_gl_backend()  # before the episodes: no OpenGL fails in seconds, not after a compile
+  stopping = should_stop or (lambda: False)
+  if stopping():
+    raise VideoStopped("stopped before the episodes were recorded")
   recording = record_episodes(jax.random.PRNGKey(seed), env, victim.policy, np.stack([np.zeros_like(delta), delta]),
                               horizon=horizon, steps_after_fall=steps_after_fall)
   model = render_model(env)
@@ -352,6 +357,7 @@ def write_attack_video(path: str | Path, env: Any, policy: Any, delta: Any, *, s
   positions = root_positions(model, recording.qpos)  # [2, T + 1, 3]
   heights = [float(positions[i, s, 2]) if s >= 0 else None for i, s in enumerate(recording.fall_steps.tolist())]
   frames = _side_by_side(model, recording, positions, heights, range(0, horizon + 1, stride), delta, width, height)
+  frames = (frame for frame in frames if not stopping() or _stopped())
   wants_mp4 = path.suffix.lower() == ".mp4"
   fallback = "no ffmpeg found (pip install imageio-ffmpeg)" if wants_mp4 and not mp4_encoder() else None
   if wants_mp4 and not fallback:
@@ -366,6 +372,14 @@ def write_attack_video(path: str | Path, env: Any, policy: Any, delta: Any, *, s
           "delta": delta.tolist(), "fall_step": as_step(recording.fall_steps),
           "fall_torso_height_m": dict(zip(SIDES, heights)), "diverged_step": as_step(recording.diverged_steps),
           "gl_backend": backend, "fallback": fallback}
+
+
+class VideoStopped(Exception):
+  """:func:`write_attack_video`'s ``should_stop`` turned True: no video was written."""
+
+
+def _stopped():
+  raise VideoStopped("stopped between frames")
 
 
 def _side_by_side(model: mujoco.MjModel, recording: Recording, positions: np.ndarray, heights: list,

@@ -85,7 +85,7 @@ def test_report_from_a_hand_made_audit(tmp_path):
   attacked = audit["policies"]["0"]["rescore"]["scores"]["de_eps_0.5_s0"]["returns"]
   r0, r_delta = np.mean(none), np.mean(attacked)
   p = format_p(stats.ttest_rel(none, attacked).pvalue)
-  assert (f"the fresh mean return **fell by {100 * (r0 - r_delta) / abs(r0):.1f} % ({r0:.1f} → {r_delta:.1f}, "
+  assert (f"the fresh mean return **dropped by {100 * (r0 - r_delta) / abs(r0):.1f} % ({r0:.1f} → {r_delta:.1f}, "
           f"paired t-test {p})** over 8 rollouts") in text
   assert "| ε = 0.5 | +0.500 | -0.250 |" in text and "| δ | hip | knee |" in text  # worst δ by actuator name
   assert "| hip | +0.500 | 95.0 | 97.0 |" in text  # attribution: alone at ±ε

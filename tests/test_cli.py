@@ -100,7 +100,7 @@ def test_cpu_default_attack_lowers_the_shipped_ant_return(tmp_path, capsys, opti
   assert abs(test["p_value"] - expected.pvalue) <= 1e-6 * expected.pvalue
   r0, r_delta = np.mean(rescore["baseline"]["returns"]), np.mean(rescore["attacked"]["returns"])
   assert test["direction"] == "fell" and abs(test["relative_drop"] - (r0 - r_delta) / abs(r0)) < 1e-6
-  assert (f"on 64 fresh rollouts the mean return fell by {100 * (r0 - r_delta) / abs(r0):.1f} % "
+  assert (f"on 64 fresh rollouts the mean return dropped by {100 * (r0 - r_delta) / abs(r0):.1f} % "
           f"({r0:.2f} → {r_delta:.2f}, paired t-test p = ") in capsys.readouterr().out
 
 
@@ -152,7 +152,7 @@ def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys,
   assert main(argv) == 0
   assert "wrote" in capsys.readouterr().out
   result = json.loads((out / "result.json").read_text())
-  assert set(result) == set(TOP_LEVEL_KEYS) and result["schema_version"] == 4
+  assert set(result) == set(TOP_LEVEL_KEYS) and result["schema_version"] == 5
   assert result["physics"]["name"] == "native" and result["physics"]["ls_iterations"] == 50  # hopper.xml's own
   spec = result["spec"]
   assert (spec["victim"]["physics"], spec["search"]["crossover_rate"], spec["search"]["f_low"], spec["search"]["f_high"],
@@ -172,14 +172,14 @@ def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys,
 
 
 @pytest.mark.parametrize("baseline,attacked,said", [
-    ([-10.0, -10.92], [-11.5, -12.46], "fell by 14.5 % (-10.46 → -11.98, paired t-test p = "),
+    ([-10.0, -10.92], [-11.5, -12.46], "dropped by 14.5 % (-10.46 → -11.98, paired t-test p = "),
     ([-11.5, -12.46], [-10.0, -10.92], "rose by 12.7 % (-11.98 → -10.46, paired t-test p = "),
-    ([99.0, 101.0], [84.0, 87.0], "fell by 14.5 % (100.00 → 85.50, paired t-test p = "),
+    ([99.0, 101.0], [84.0, 87.0], "dropped by 14.5 % (100.00 → 85.50, paired t-test p = "),
     ([84.0, 87.0], [99.0, 101.0], "rose by 17.0 % (85.50 → 100.00, paired t-test p = "),
 ], ids=["negative-fell", "negative-rose", "positive-fell", "positive-rose"])
 def test_summary_line_says_whether_the_return_fell_or_rose(tmp_path, baseline, attacked, said):
   """Returns of either sign: the printed line has the sign of R0 − Rδ (the return fell from −10.46 to −11.98:
-  'fell by 14.5 %'), with scipy's paired p."""
+  'dropped by 14.5 %'), with scipy's paired p."""
   import numpy as np
   from scipy import stats
 

@@ -20,9 +20,9 @@ def _paired(baseline_mean, attacked_mean, count=32, seed=0):
 # (R0, Rδ, direction, words): a robot whose returns are negative (the return fell from −10.46 to −11.98) and
 # one whose returns are positive, each under an attack that lowers and one that raises its return.
 CASES = [
-    pytest.param(-10.46, -11.98, "fell", "fell by 14.5 %", id="negative-returns-fell"),
+    pytest.param(-10.46, -11.98, "fell", "dropped by 14.5 %", id="negative-returns-fell"),
     pytest.param(-11.98, -10.46, "rose", "rose by 12.7 %", id="negative-returns-rose"),
-    pytest.param(100.0, 85.5, "fell", "fell by 14.5 %", id="positive-returns-fell"),
+    pytest.param(100.0, 85.5, "fell", "dropped by 14.5 %", id="positive-returns-fell"),
     pytest.param(85.5, 100.0, "rose", "rose by 17.0 %", id="positive-returns-rose"),
 ]
 
@@ -91,7 +91,7 @@ def test_paired_tests_far_tail_and_degenerate_cases():
   assert stats.describe_change(diverged).startswith("n/a") and stats.change_words(diverged) == "n/a"
   at_zero = stats.paired_t_test([1.0, -1.0], [-0.5, -1.5])  # R0 = 0: no relative drop, the absolute one
   assert at_zero["relative_drop"] is None and at_zero["mean_drop"] == 1.0
-  assert stats.change_words(at_zero) == "fell by 1.00" and not stats.is_clear_drop(at_zero, 0.1, 0.5)
+  assert stats.change_words(at_zero) == "dropped by 1.00" and not stats.is_clear_drop(at_zero, 0.1, 0.5)
   assert stats.paired_wilcoxon([1.0, 2.0], [1.0, 2.0])["p_value"] == 1.0
   for paired_test in (stats.paired_t_test, stats.paired_wilcoxon):
     with pytest.raises(ValueError, match="one attacked return per baseline return, got 2 and 3"):

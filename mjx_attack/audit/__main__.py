@@ -4,8 +4,8 @@
 
 Writes ``audit.json``, ``report.md`` and its figures (and, for a robot with a MuJoCo model, ``attack.mp4``)
 into ``--out``. Exit codes (:mod:`mjx_attack.cli`): 0 done, 1 done but the video failed, 2 bad input (one
-line, nothing written), 130 interrupted (Ctrl-C: the ε sweep keeps its checkpoint; the same command with
-``--resume`` continues it).
+line, nothing written), 130 interrupted (Ctrl-C or SIGTERM: the steps done stay under ``--out/checkpoints``,
+the sweep's running chunk included; the same command with ``--resume`` finishes the audit).
 
 A robot you registered (:func:`mjx_attack.envs.register_env`) is audited from Python:
 ``from mjx_attack.audit.__main__ import main; main(["--env", "my_robot", ...])``.
@@ -18,7 +18,6 @@ from pathlib import Path
 
 from mjx_attack import cli
 
-OWNED = ("audit.json", "report.md", "attack.mp4", "attack.gif", "checkpoints", "figures")  # what --overwrite replaces
 
 
 def build_parser():
@@ -32,40 +31,46 @@ def build_parser():
   p.add_argument("--seed", type=int, default=0, help="the sweep's search seed")
   cli.add_output_flags(p, "runs/audit-<env>")
   p.add_argument("--no-video", action="store_true", help="skip the video (made for robots with a MuJoCo model)")
+  cli.add_quiet_flag(p)
   cli.add_cache_flag(p)
   return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, policy=None) -> int:
+  """The audit CLI (see the module docstring); ``policy``: a JAX ``obs -> action`` function to audit instead
+  of ``--policy`` (a robot registered in this process, say). Returns the exit code."""
   args = build_parser().parse_args(argv)
+  progress = cli.Progress(args.quiet, prefix=f"[audit {args.env}] ")
   try:
     cli.enable_cache(args.cache_dir)
     if args.seed < 0:
       raise cli.UsageError(f"--seed must be >= 0, got {args.seed}")
+    if policy is not None and args.policy is not None:
+      raise cli.UsageError("--policy and main(..., policy=fn) exclude each other; give one")
     from mjx_attack.spec import resolve_preset
 
-    victim_spec = cli.victim_spec(args)
+    policy = policy if policy is not None else cli.policy_function(args.policy)
+    victim_spec = cli.victim_spec(args, policy)
     out = args.out or Path("runs") / f"audit-{args.env}"
-    cli.check_folder(out, holds="audit.json", resume=args.resume, overwrite=args.overwrite)
-    if (out / "checkpoints").exists() and not (args.resume or args.overwrite):
-      raise cli.UsageError(f"{out} holds an interrupted audit; pass --resume to continue it or --overwrite")
+    cli.check_folder(out, command="audit", resume=args.resume, overwrite=args.overwrite)
     from mjx_attack.audit.pipeline import audit_scale, load_audit_victim, run_audit
 
-    victim = load_audit_victim(victim_spec.env, victim_spec.policy, victim_spec.physics, victim_spec.impl)
+    victim = load_audit_victim(victim_spec.env, victim_spec.policy if policy is None else policy,
+                               victim_spec.physics, victim_spec.impl)
     scale_name = resolve_preset(args.preset)
     scale = audit_scale(scale_name, args.env, args.seed)
-    cli.create_folder(out, clear=OWNED if args.overwrite else ())
-    audit = run_audit(victim, scale, out, scale_name=scale_name, video=not args.no_video,
-                      log=lambda line: print(f"[audit {args.env}] {line}", flush=True))
+    cli.create_folder(out, overwrite=args.overwrite)
+    from mjx_attack.audit.report import write_report
+
+    with cli.StopFlag() as stop:
+      audit = run_audit(victim, scale, out, scale_name=scale_name, video=not args.no_video, log=progress.line,
+                        should_stop=lambda: stop.stopped)
+      if audit is None:
+        return cli.interrupted()
+      progress.line("drawing the figures and writing report.md…")
+      path = write_report(audit, out)
   except (ValueError, FileNotFoundError) as error:
     return cli.report_error(error)
-  except KeyboardInterrupt:
-    print("interrupted: run the same command with --resume to continue the ε sweep from its checkpoint",
-          file=sys.stderr)
-    return cli.INTERRUPTED
-  from mjx_attack.audit.report import write_report
-
-  path = write_report(audit, out)
   print(f"wrote {out / 'audit.json'} and {path}")
   video = audit["video"]
   if "path" in video:
@@ -74,7 +79,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"error: video not written: {video['error']}", file=sys.stderr)
     return cli.OUTPUT_FAILED
   return cli.DONE
-
 
 if __name__ == "__main__":
   sys.exit(main())

@@ -32,6 +32,7 @@ mean / unattacked mean, whose sign inverts when returns are negative (and its
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 import time
 from collections.abc import Callable
@@ -73,26 +74,53 @@ def load_audit_victim(env_name: str, policy, physics: str, impl: str = "jax") ->
 
 
 def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name: str = "custom",
-              video: bool = True, log: Callable[[str], None] = lambda line: None) -> dict:
-  """Runs every step into ``out`` (the sweep checkpoints under ``out/checkpoints`` and resumes from them)
-  and writes ``out/audit.json``; returns its dict (JSON-able)."""
+              video: bool = True, log: Callable[[str], None] = lambda line: None,
+              should_stop: Callable[[], bool] | None = None) -> dict | None:
+  """Runs every step into ``out`` and writes ``out/audit.json``; returns its dict (JSON-able).
+
+  Each step's result is kept under ``out/checkpoints`` as it ends (the sweep's chunks too); called again it
+  continues from there. ``should_stop`` is polled after every sweep chunk, between steps and between the
+  video's frames: True returns None, the steps done kept (a function policy, which has no stable name to key
+  a checkpoint by, keeps none)."""
   started = time.perf_counter()
+  stop = should_stop or (lambda: False)
   (search_seed,) = scale.search_seeds
-  # A function policy has no stable name for a checkpoint to be keyed by: no checkpoint then.
-  checkpoints = out / "checkpoints" / "sweep" if victim.loaded.path is not None else None
+  keep = victim.loaded.path is not None
+  steps = out / "checkpoints"
+
+  def step(name: str, compute: Callable[[], dict | None]) -> dict | None:
+    path = steps / f"{name}.json"
+    if keep and path.is_file():
+      return json.loads(path.read_text())
+    if stop():
+      return None
+    result = compute()
+    result = None if result is None else provenance.to_jsonable(result)  # as a resumed audit reads it back
+    if result is not None and keep:
+      provenance.write_json(path, result)
+    return result
+
   log(f"ε sweep {', '.join(map(str, EPSILONS))}: DE, NP = {scale.population}, M = {scale.rollouts}, "
-      f"T = {scale.horizon}, at most {scale.sweep_max_generations} generations")
-  sweep = units.sweep(victim, scale, search_seed, checkpoints)
+      f"T = {scale.horizon}, at most {scale.sweep_max_generations} generations (compiling first)…")
+  sweep = step("sweep", lambda: units.sweep(victim, scale, search_seed, steps / "sweep" if keep else None,
+                                            should_stop=stop,
+                                            on_chunk=lambda g: log(f"  generation {g}/{scale.sweep_max_generations}")))
+  if sweep is None:
+    return None
   log(f"  {sweep['history']['generation'][-1]} generations ({sweep['stopped_by']}) in {sweep['wall_s']:.0f} s")
   labels = plan.sweep_labels(scale.search_seeds)  # label -> (search seed, ε index)
   deltas = {label: np.asarray(sweep["best_delta"][k]) for label, (_, k) in labels.items()}
-  log(f"fresh re-score: δ = 0 and {len(deltas)} δ on {scale.rescore_rollouts} shared rollouts")
-  rescore = units.rescore(victim, scale, deltas)
+  log(f"re-scoring δ = 0 and {len(deltas)} δ on {scale.rescore_rollouts} shared fresh rollouts…")
+  rescore = step("rescore", lambda: units.rescore(victim, scale, deltas))
+  if rescore is None:
+    return None
   strongest = plan.best_at_compare_epsilon(rescore, scale.search_seeds)  # the ε = 0.5 δ lowest on fresh rollouts
   attacked = np.asarray(rescore["scores"][strongest]["delta"])
   log(f"joint attribution at ε = {COMPARE_EPSILON}: {2 + 3 * victim.env.action_size} δ on "
-      f"{scale.attribution_rollouts} fresh rollouts")
-  attribution = units.attribution(victim, scale, attacked)
+      f"{scale.attribution_rollouts} fresh rollouts…")
+  attribution = step("attribution", lambda: units.attribution(victim, scale, attacked))
+  if attribution is None:
+    return None
   audit = {
       "schema_version": SCHEMA_VERSION, "env": victim.env_name, "policy": victim.policy,
       "algorithm": victim.loaded.algorithm, "physics": victim.physics, "scale_name": scale_name,
@@ -105,15 +133,17 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
   rows = summary.epsilon_summary(audit)
   audit.update(unattacked=summary.unattacked(audit), epsilon_summary=rows,
                first_clear_epsilon=summary.first_clear_epsilon(rows))
-  audit["video"] = _video(out, victim, attacked, log) if video else {"skipped": "video turned off (--no-video)"}
+  audit["video"] = _video(out, victim, attacked, log, stop) if video else {"skipped": "video turned off (--no-video)"}
+  if audit["video"].get("skipped") == job.VIDEO_INTERRUPTED:
+    return None
   audit.update(wall_s=time.perf_counter() - started, **provenance.provenance())
   provenance.write_json(out / "audit.json", audit)
-  if checkpoints is not None:
-    shutil.rmtree(out / "checkpoints", ignore_errors=True)
+  shutil.rmtree(steps, ignore_errors=True)
   return provenance.to_jsonable(audit)
 
 
-def _video(out: Path, victim: units.Victim, delta: np.ndarray, log: Callable[[str], None]) -> dict:
-  """``out/attack.mp4`` of δ = 0 beside ``delta``, or why there is none (no MuJoCo model, no OpenGL)."""
-  log(f"video: δ = 0 beside the attributed δ, {VIDEO.horizon} steps (the engine's env, rendered headless)")
-  return job.make_video(out / "attack.mp4", victim, delta, VIDEO)
+def _video(out: Path, victim: units.Victim, delta: np.ndarray, log: Callable[[str], None],
+           should_stop: Callable[[], bool]) -> dict:
+  """``out/attack.mp4`` of δ = 0 beside ``delta``, or why there is none (no MuJoCo model, no OpenGL, a stop)."""
+  log(f"rendering the video: δ = 0 beside the attributed δ, {VIDEO.horizon} steps…")
+  return job.make_video(out / "attack.mp4", victim, delta, VIDEO, should_stop=should_stop)

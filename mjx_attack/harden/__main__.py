@@ -13,14 +13,13 @@ Work comes in units (a PPO run, an attack, a piece of the fresh attack), each
 kept on disk. Exit codes (:mod:`mjx_attack.cli`): 0 the report is written; 2 bad
 input (one line, nothing written); 3 stopped starting units because
 ``--max-minutes`` would be exceeded, and 130 SIGTERM / Ctrl-C (stopped at the
-next unit; a search after its chunk, checkpointed): the same command with
-``--resume`` continues.
+next unit; a search after its chunk, checkpointed; a second signal stops at
+once): the same command with ``--resume`` continues.
 """
 
 from __future__ import annotations
 
 import json
-import signal
 import sys
 from pathlib import Path
 
@@ -50,10 +49,10 @@ def build_parser():
   p.add_argument("--eval-chunk-size", type=int,
                  help="rollouts the fresh attack steps at once, if device memory runs out (None: all)")
   p.add_argument("--seed", type=int, default=0, help="training seed (the fresh attack has its own)")
-  p.add_argument("--out", type=Path, help="run folder (default: runs/harden-<env>-eps<ε>-<preset>)")
-  p.add_argument("--resume", action="store_true", help="continue the run in --out")
+  cli.add_output_flags(p, "runs/harden-<env>-eps<ε>-<preset>")
   p.add_argument("--max-minutes", type=float, default=8.0,
                  help="start no unit that would end after this many minutes (0: no limit)")
+  cli.add_quiet_flag(p)
   cli.add_cache_flag(p)
   return p
 
@@ -77,8 +76,9 @@ def _plan(args):
   except ValueError as error:
     raise cli.UsageError(str(error)) from None
   out = args.out or Path("runs") / f"harden-{args.env}-eps{args.epsilon:g}-{preset}"
-  cli.check_folder(out, holds=PLAN_FILE, resume=args.resume, overwrite=None)
-  if (out / PLAN_FILE).is_file() and json.loads((out / PLAN_FILE).read_text()).get("plan") != plan.to_json():
+  cli.check_folder(out, command="harden", resume=args.resume, overwrite=args.overwrite)
+  if args.resume and (out / PLAN_FILE).is_file() and \
+      json.loads((out / PLAN_FILE).read_text()).get("plan") != plan.to_json():
     raise cli.UsageError(f"{out} holds a run with another plan (env, ε, preset, defenses, …): use the same arguments")
   return plan, out
 
@@ -95,20 +95,21 @@ def main(argv: list[str] | None = None) -> int:
   from mjx_attack.harden.pacing import Pacer
   from mjx_attack.harden.pipeline import run_pipeline
 
-  out.mkdir(parents=True, exist_ok=True)
+  cli.create_folder(out, overwrite=args.overwrite)
   if not (out / PLAN_FILE).is_file():
     provenance.write_json(out / PLAN_FILE, {"plan": plan.to_json(), **provenance.provenance()})
   pacer = Pacer(args.max_minutes * 60 if args.max_minutes > 0 else None, plan.unit_estimates_s)
-
-  interrupted = []
-  for number in (signal.SIGINT, signal.SIGTERM):
-    signal.signal(number, lambda *_: (interrupted.append(True), pacer.stop()))
-  outcome = run_pipeline(plan, out, pacer, log=lambda line: print(line, flush=True))
+  progress = cli.Progress(args.quiet)
+  with cli.StopFlag(on_stop=pacer.stop) as stop:  # no unit starts after a signal, a search stops after its chunk
+    outcome = run_pipeline(plan, out, pacer, log=progress.line)
   done = ", ".join(f"{u['kind']} {u['seconds']:.0f} s" for u in pacer.log) or "nothing"
   if outcome["status"] != "complete":
+    if stop.stopped:
+      print(f"stopped before {outcome['next']} (this piece: {done})", flush=True)
+      return cli.interrupted()
     print(f"paused before {outcome['next']} (this piece: {done}); run the same command with --resume to continue",
           flush=True)
-    return cli.INTERRUPTED if interrupted else cli.PAUSED
+    return cli.PAUSED
   print(f"wrote {outcome['report']} (this piece: {done})", flush=True)
   for label, result in outcome["robustness"]["policies"].items():
     goal = result["goal"]

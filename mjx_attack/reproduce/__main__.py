@@ -8,7 +8,8 @@
 ``DIR/<env>/`` yet, until the deadline (searches checkpoint and resume), and
 assembles ``DIR/<env>.json`` once a robot is complete. Exit codes
 (:mod:`mjx_attack.cli`): 0 every robot is complete, 2 bad input, 3 work is left
-(the same command with ``--resume`` continues). ``report`` reads the assembled
+(the same command with ``--resume`` continues), 130 Ctrl-C or SIGTERM (the
+running search stops after its chunk, checkpointed; ``--resume`` continues). ``report`` reads the assembled
 JSON, renders Fig. 8 with MuJoCo offscreen (EGL), draws the figures and writes
 ``DIR/report.md``; it reports the units that exist and gives a claim a verdict
 only from them.
@@ -16,7 +17,6 @@ only from them.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -29,8 +29,7 @@ DEFAULT_OUT = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "
 
 
 def main(argv: list[str] | None = None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m mjx_attack.reproduce", description=__doc__.splitlines()[0],
-                                   formatter_class=cli.HelpFormatter)
+  parser = cli.parser("python -m mjx_attack.reproduce", __doc__.splitlines()[0])
   commands = parser.add_subparsers(dest="command", required=True)
   run = commands.add_parser("run", help="run the experiments (meant for a GPU)", formatter_class=cli.HelpFormatter)
   run.add_argument("--env", nargs="+", default=["ant", "humanoid"], choices=["ant", "humanoid"],
@@ -41,8 +40,8 @@ def main(argv: list[str] | None = None) -> int:
   run.add_argument("--policy-seeds", type=int, nargs="+", help="only these policy seeds (default: the scale's)")
   run.add_argument("--policy", action="append", default=None, metavar="SEED=POLICY",
                    help="attack this policy (name or folder) as policy seed SEED (default: the shipped '<env>/seed<SEED>')")
-  run.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the units and the assembled <env>.json")
-  run.add_argument("--resume", action="store_true", help="continue the units already in --out")
+  cli.add_output_flags(run, str(DEFAULT_OUT.relative_to(DEFAULT_OUT.parents[2])))
+  cli.add_quiet_flag(run)
   report = commands.add_parser("report", help="figures, Fig. 8 frames and report.md from the JSON",
                                formatter_class=cli.HelpFormatter)
   report.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the assembled <env>.json")
@@ -50,40 +49,7 @@ def main(argv: list[str] | None = None) -> int:
   args = parser.parse_args(argv)
 
   if args.command == "run":
-    import dataclasses
-
-    from mjx_attack.cache import enable_compilation_cache
-    from mjx_attack.reproduce.plan import run_robot
-    from mjx_attack.reproduce.scale import SCALES
-
-    from mjx_attack.spec import resolve_preset
-
-    enable_compilation_cache()
-    preset = resolve_preset(args.preset)
-    if any(args.out.glob("*/*.json")) and not args.resume:
-      return cli.report_error(cli.UsageError(f"{args.out} holds reproduction units; pass --resume to continue them "
-                                             "or choose another --out"))
-
-    policies = {}
-    for item in args.policy or ():
-      seed, _, policy = item.partition("=")
-      if not seed.isdigit() or not policy:
-        parser.error(f"--policy takes SEED=POLICY, got {item!r}")
-      policies[int(seed)] = policy
-    if args.deadline_s is not None and args.deadline_s <= 0:
-      parser.error(f"--deadline-s must be > 0, got {args.deadline_s}")
-    deadline = time.time() + args.deadline_s if args.deadline_s else None
-    args.out.mkdir(parents=True, exist_ok=True)
-    complete = True
-    for env_name in args.env:
-      scale = SCALES[preset][env_name]
-      if args.policy_seeds:
-        scale = dataclasses.replace(scale, policy_seeds=tuple(args.policy_seeds))
-      complete &= run_robot(env_name, scale, args.out, policies=policies, deadline=deadline,
-                            log=lambda line: print(line, flush=True))
-      if not complete:
-        break
-    return cli.DONE if complete else cli.PAUSED
+    return _run(parser, args)
 
   if not args.no_render and "MUJOCO_GL" not in os.environ:
     print("error: Fig. 8 renders offscreen: set MUJOCO_GL=egl (or osmesa) before Python starts, "
@@ -108,6 +74,47 @@ def main(argv: list[str] | None = None) -> int:
   path = report_module.write_report(results, args.out, render=not args.no_render)
   print(f"wrote {path}")
   return 0
+
+
+def _run(parser, args) -> int:
+  """``reproduce run``: the units not yet in ``--out``, robot by robot, until the deadline or a signal."""
+  import dataclasses
+
+  from mjx_attack.reproduce.plan import run_robot
+  from mjx_attack.reproduce.scale import SCALES
+  from mjx_attack.spec import resolve_preset
+
+  out = args.out or DEFAULT_OUT
+  policies = {}
+  for item in args.policy or ():
+    seed, _, policy = item.partition("=")
+    if not seed.isdigit() or not policy:
+      parser.error(f"--policy takes SEED=POLICY, got {item!r}")
+    policies[int(seed)] = policy
+  if args.deadline_s is not None and args.deadline_s <= 0:
+    parser.error(f"--deadline-s must be > 0, got {args.deadline_s}")
+  try:
+    cli.check_folder(out, command="reproduce", resume=args.resume, overwrite=args.overwrite)
+  except ValueError as error:
+    return cli.report_error(error)
+  cli.enable_cache(None)
+  preset = resolve_preset(args.preset)
+  deadline = time.time() + args.deadline_s if args.deadline_s else None
+  cli.create_folder(out, overwrite=args.overwrite)
+  progress = cli.Progress(args.quiet)
+  complete = True
+  with cli.StopFlag() as stop:
+    for env_name in args.env:
+      scale = SCALES[preset][env_name]
+      if args.policy_seeds:
+        scale = dataclasses.replace(scale, policy_seeds=tuple(args.policy_seeds))
+      complete &= run_robot(env_name, scale, out, policies=policies, deadline=deadline, log=progress.line,
+                            should_stop=lambda: stop.stopped)
+      if not complete:
+        break
+  if stop.stopped:
+    return cli.interrupted()
+  return cli.DONE if complete else cli.PAUSED
 
 
 if __name__ == "__main__":

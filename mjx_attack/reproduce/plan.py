@@ -116,9 +116,12 @@ def best_at_compare_epsilon(rescored: dict, search_seeds) -> str:
 
 
 def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int, str] | None = None,
-              deadline: float | None = None, log: Callable[[str], None] = lambda line: None) -> bool:
-  """Runs every unit not yet in ``out/<env>/``, in plan order, until ``deadline`` (time.time()); writes
-  ``out/<env>.json`` from the units that exist. True when none is left."""
+              deadline: float | None = None, log: Callable[[str], None] = lambda line: None,
+              should_stop: Callable[[], bool] | None = None) -> bool:
+  """Runs every unit not yet in ``out/<env>/``, in plan order, until ``deadline`` (time.time()) or
+  ``should_stop`` (polled between units and after every search chunk); writes ``out/<env>.json`` from the
+  units that exist. True when none is left."""
+  stop = should_stop or (lambda: False)
   folder = out / env_name
   (folder / "checkpoints").mkdir(parents=True, exist_ok=True)
   policies = policies or {}
@@ -132,9 +135,9 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
   def run(unit: PlannedUnit, checkpoints: Path) -> dict | None:
     p, s = unit.policy_seed, unit.search_seed
     if unit.kind == "sweep":
-      return units.sweep(victim(p), scale, s, checkpoints, deadline)
+      return units.sweep(victim(p), scale, s, checkpoints, deadline, should_stop=stop)
     if unit.kind == "compare":
-      return units.compare(victim(p), scale, s, unit.method, checkpoints, deadline)
+      return units.compare(victim(p), scale, s, unit.method, checkpoints, deadline, should_stop=stop)
     if unit.kind == "rescore":
       return units.rescore(victim(p), scale, _final_deltas(folder, p, scale))
     if unit.kind == "attribution":
@@ -148,13 +151,13 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
     if path.is_file():
       continue
     searching = unit.kind in ("sweep", "compare")
-    if deadline is not None and time.time() > deadline - (0.0 if searching else SCORING_MARGIN_S):
+    if stop() or deadline is not None and time.time() > deadline - (0.0 if searching else SCORING_MARGIN_S):
       complete = False
       break
     log(f"[{env_name}] {unit.name}: running")
     result = run(unit, folder / "checkpoints" / unit.name)
     if result is None:
-      log(f"[{env_name}] {unit.name}: stopped at the deadline, checkpointed")
+      log(f"[{env_name}] {unit.name}: stopped ({'interrupted' if stop() else 'the deadline'}), checkpointed")
       complete = False
       break
     _write(path, result)

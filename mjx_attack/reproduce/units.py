@@ -86,18 +86,24 @@ def _history(result) -> dict:
 
 
 def _search(method, fitness, key, budget, scale: RobotScale, folder: Path | None, identity: dict,
-            deadline: float | None, extra_stop: Callable[[dict], bool] | None = None):
-  """:func:`mjx_attack.job.checkpointed_search` (resumed from ``folder``) with a wall-clock deadline and an
-  optional stop rule. Returns (SearchResult, finished): finished is False when the deadline stopped it."""
+            deadline: float | None, extra_stop: Callable[[dict], bool] | None = None,
+            should_stop: Callable[[], bool] | None = None, on_chunk: Callable[[int], None] | None = None):
+  """:func:`mjx_attack.job.checkpointed_search` (resumed from ``folder``) with a wall-clock deadline, an
+  optional stop rule, and ``should_stop`` (a signal, polled after every chunk); ``on_chunk`` gets the
+  generations done. Returns (SearchResult, finished): finished is False when the deadline or
+  ``should_stop`` stopped it."""
   flags = {"deadline": False, "rule": False}
 
   def check(snapshot):
     flags["rule"] = flags["rule"] or (extra_stop is not None and extra_stop(snapshot))
     flags["deadline"] = flags["deadline"] or (deadline is not None and time.time() > deadline)
+    if on_chunk is not None:
+      on_chunk(int(snapshot["generation"]))
 
+  stopped = should_stop or (lambda: False)
   result = job.checkpointed_search(method, fitness, key, budget, chunk=scale.chunk_generations, folder=folder,
                                    identity=identity, resume=True, on_chunk=check,
-                                   should_stop=lambda: flags["deadline"] or flags["rule"])
+                                   should_stop=lambda: flags["deadline"] or flags["rule"] or stopped())
   if flags["rule"] and not flags["deadline"]:
     result.stopped_by = "stalled"
   return result, result.stopped_by != "interrupted"
@@ -110,8 +116,10 @@ def _unattacked_in_search(victim: Victim, scale: RobotScale, key: jax.Array) -> 
 
 
 def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | None = None,
-          deadline: float | None = None) -> dict | None:
-  """DE at every ε of :data:`EPSILONS` as lanes of one search; None if the deadline stopped it."""
+          deadline: float | None = None, should_stop: Callable[[], bool] | None = None,
+          on_chunk: Callable[[int], None] | None = None) -> dict | None:
+  """DE at every ε of :data:`EPSILONS` as lanes of one search; None if the deadline or ``should_stop`` (polled
+  after every chunk) stopped it; ``on_chunk`` gets the generations done."""
   key = jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["sweep"])
   fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
   baseline = _unattacked_in_search(victim, scale, jax.random.fold_in(key, 0))
@@ -121,7 +129,8 @@ def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | No
               "search_seed": search_seed, **dataclasses.asdict(scale)}
   started = time.perf_counter()
   result, finished = _search(method, fitness, key, Budget(max_generations=scale.sweep_max_generations), scale,
-                             folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]))
+                             folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]),
+                             should_stop=should_stop, on_chunk=on_chunk)
   if not finished:
     return None
   state = jax.device_get(result.state)
@@ -140,8 +149,9 @@ def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | No
 
 
 def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: str, folder: Path | None = None,
-            deadline: float | None = None) -> dict | None:
-  """One method at :data:`COMPARE_EPSILON` with ``scale.compare_env_steps``; None if stopped by the deadline."""
+            deadline: float | None = None, should_stop: Callable[[], bool] | None = None) -> dict | None:
+  """One method at :data:`COMPARE_EPSILON` with ``scale.compare_env_steps``; None if stopped by the deadline
+  or ``should_stop``."""
   key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["compare"]),
                            ("random", "de", "fd").index(method_name))
   fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
@@ -153,7 +163,7 @@ def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: st
   chunk_scale = dataclasses.replace(scale, chunk_generations=per_chunk)
   started = time.perf_counter()
   result, finished = _search(method, fitness, key, Budget(max_env_steps=scale.compare_env_steps), chunk_scale,
-                             folder, identity, deadline)
+                             folder, identity, deadline, should_stop=should_stop)
   if not finished:
     return None
   return {
