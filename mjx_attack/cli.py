@@ -300,7 +300,8 @@ class StopFlag:
   second exits through ``os._exit`` after flushing: no interpreter teardown runs while XLA's threads or a
   renderer still work (checkpoints and results are written atomically, so nothing written is lost). No
   ``KeyboardInterrupt`` is ever raised. Leaving the block gives the caller's handlers back (a library call of
-  ``main()`` leaves nothing of its own behind); off the main thread it installs nothing.
+  ``main()`` leaves nothing of its own behind), unless a signal came: the process is then on its way out, and
+  a later SIGINT/SIGTERM exits 130 at once with the hint. Off the main thread it installs nothing.
   """
 
   SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -323,6 +324,11 @@ class StopFlag:
       self.on_stop()
     _say(f"{name}: stopping after this chunk, keeping what is done (a second {name} stops at once)")
 
+  def _exit_now(self, signum: int, frame) -> None:
+    del frame
+    _say(f"{signal.Signals(signum).name} again: stopping now. {self.hint}")
+    os._exit(INTERRUPTED)
+
   def _watch(self, read_fd: int) -> None:
     while True:
       try:
@@ -335,7 +341,7 @@ class StopFlag:
         if signum in self.SIGNALS:
           self._signalled(signum)
 
-  def __enter__(self) -> "StopFlag":
+  def __enter__(self) -> StopFlag:
     if threading.current_thread() is not threading.main_thread():
       return self
     read_fd, write_fd = os.pipe()
@@ -351,13 +357,27 @@ class StopFlag:
     if self._pipe is None:
       return
     signal.set_wakeup_fd(self._saved_fd)
-    for signum, handler in self._saved.items():
-      signal.signal(signum, handler)
+    for signum, handler in self._saved.items():  # after a stop, a second signal still means now
+      signal.signal(signum, self._exit_now if self.stopped else handler)
     read_fd, write_fd = self._pipe
     os.close(write_fd)  # the watcher reads the end of the pipe and returns
     self._thread.join(timeout=5)
     os.close(read_fd)
     self._pipe = None
+
+
+def exit_process(code: int) -> None:
+  """Ends a CLI process with ``code``: ``sys.exit``, except after an interruption, which flushes and leaves by
+  ``os._exit``, skipping the interpreter's teardown (XLA's thread pools and a renderer are not torn down
+  under a process being stopped, and a second signal in that window cannot meet a half-finalized one)."""
+  if code != INTERRUPTED:
+    sys.exit(code)
+  for stream in (sys.stdout, sys.stderr):
+    try:
+      stream.flush()
+    except (OSError, ValueError):
+      pass
+  os._exit(code)
 
 
 def interrupted() -> int:

@@ -32,8 +32,17 @@ from mjx_attack.compaction import COMPACTED, PLAIN, Compaction, CompactionPolicy
 from mjx_attack.envs import actuator_names, make_env
 from mjx_attack.evaluate import Evaluation, Fitness, make_fitness, summarize
 from mjx_attack.policies import LoadedPolicy, load_policy
-from mjx_attack.search import (Budget, DEConfig, FDConfig, SearchMethod, SearchResult, make_de, make_fd,
-                               make_random_search, run_search)
+from mjx_attack.search import (
+  Budget,
+  DEConfig,
+  FDConfig,
+  SearchMethod,
+  SearchResult,
+  make_de,
+  make_fd,
+  make_random_search,
+  run_search,
+)
 from mjx_attack.search.driver import ObjectiveChoice
 from mjx_attack.spec import AttackSpec, EvaluatorSpec, VictimSpec, VideoSpec
 from mjx_attack.stats import paired_t_test
@@ -233,7 +242,7 @@ def rescore_in_chunks(victim: Victim, deltas: np.ndarray, *, num_rollouts: int, 
     if count < per_chunk:  # the last piece, padded to the compiled size with keys whose results are dropped
       chunk_keys = jnp.concatenate([chunk_keys, keys[:per_chunk - count]])
     part = jax.device_get(score(deltas, chunk_keys))
-    parts.append(jax.tree.map(lambda x: x[:, :count] if np.ndim(x) == 2 else x, part))
+    parts.append(jax.tree.map(lambda x, count=count: x[:, :count] if np.ndim(x) == 2 else x, part))
     done += count
     if path is not None and sharding.is_main_process():
       _save_rescore(path, identity, join_evaluations(parts))

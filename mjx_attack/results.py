@@ -28,7 +28,8 @@ top-level ``seed``; version 4 keeps the job's :class:`~mjx_attack.spec.AttackSpe
   ``generations``, ``seconds``   the budget; ``chunk`` (generations per jitted call); ``rescore_rollouts``;
   ``seed``; ``video`` (null, or horizon and seed of the start); ``preset`` ('cpu' or 'paper': the sizes'
                           origin; null: not from a preset)
-``physics``               the solver setting the robot was stepped in (:class:`mjx_attack.physics.PhysicsSetting`):
+``physics``               the solver setting the robot was stepped in (:class:`mjx_attack.physics.PhysicsSetting`;
+                          null for a registered robot without one):
   ``name``, ``iterations``, ``ls_iterations``, ``tolerance`` (null: the MJCF's), ``euler_damping``, ``description``
 ``policy``                the victim:
   ``path``                its checkpoint folder (null for a policy function)
@@ -110,7 +111,7 @@ def attack_result(spec, victim, search, rescored: dict | None, timing: dict, *, 
       "status": "complete" if complete else "interrupted",
       "stopped_by": search.stopped_by,
       "spec": spec.to_json(),
-      "physics": victim.env.physics.to_json(),
+      "physics": physics.to_json() if (physics := getattr(victim.env, "physics", None)) is not None else None,
       "policy": {"path": loaded.path, "algorithm": loaded.algorithm, "trained_physics": trained,
                  "metadata": {k: metadata.get(k) for k in ("env", "seed", "commit")}},
       "actuators": names,

@@ -27,6 +27,7 @@ robot). A function policy's checkpoint is keyed by its name, not by weights.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -197,8 +198,7 @@ def generation_lines(spec, log):
 
 
 def _score(value) -> str:
-  return "n/a (diverged)" if value is None or value != value or value in (float("inf"), float("-inf")) \
-      else f"{value:.2f}"
+  return "n/a (diverged)" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
 
 def summary_line(result: dict, out: Path) -> str:
@@ -242,7 +242,7 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
     from mjx_attack import job
     from mjx_attack.sharding import is_main_process
 
-    progress.line(f"loading {spec.victim.policy} on {spec.victim.env} ({spec.victim.physics} physics)…")
+    progress.line(f"loading the victim: {spec.victim.policy} on {spec.victim.env}…")
     victim = job.load_victim(spec.victim, policy)  # a policy that does not fit the robot is refused before --out
     cli.create_folder(out, overwrite=args.overwrite)
     main_process = is_main_process()
@@ -269,4 +269,4 @@ def _report(result: dict, out: Path, main_process: bool) -> int:
 
 
 if __name__ == "__main__":
-  sys.exit(main())
+  cli.exit_process(main())

@@ -43,6 +43,7 @@ import pickle
 import re
 import shutil
 import signal
+import time
 from pathlib import Path
 
 import jax
@@ -690,14 +691,25 @@ def test_resume_extends_a_finished_run_to_the_longer_runs_result(tmp_path, capsy
   capsys.readouterr()
 
 
-def test_stop_flag_is_set_by_a_signal_a_second_stops_now_and_its_handlers_leave_with_it(capsys):
+def test_stop_flag_is_set_by_a_signal_and_its_handlers_leave_with_it(capfd):
   from mjx_attack import cli
 
   before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+  wakeup = signal.set_wakeup_fd(-1)
+  signal.set_wakeup_fd(wakeup)
   with cli.StopFlag() as stop:
     assert not stop.stopped
     os.kill(os.getpid(), signal.SIGTERM)
-    assert stop.stopped and "SIGTERM: finishing this chunk" in capsys.readouterr().err
-    with pytest.raises(KeyboardInterrupt):
-      os.kill(os.getpid(), signal.SIGINT)
+    deadline = time.monotonic() + 10
+    while not stop.stopped and time.monotonic() < deadline:  # the watcher thread reads the signal
+      time.sleep(0.01)
+    assert stop.stopped
+  assert "SIGTERM: stopping after this chunk" in capfd.readouterr().err
+  assert signal.set_wakeup_fd(wakeup) == wakeup  # the wakeup descriptor given back
+  # The process is stopping: until it exits, a second signal exits at once (the stop flag's own handler).
+  assert all(signal.getsignal(s).__self__ is stop for s in before)
+  for number, handler in before.items():
+    signal.signal(number, handler)
+  with cli.StopFlag():  # no signal came: the caller's handlers come back as they were
+    pass
   assert {s: signal.getsignal(s) for s in before} == before

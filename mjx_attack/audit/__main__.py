@@ -19,7 +19,6 @@ from pathlib import Path
 from mjx_attack import cli
 
 
-
 def build_parser():
   from mjx_attack.spec import AUTO, PRESETS
 
@@ -56,7 +55,7 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
     from mjx_attack.audit.pipeline import audit_scale, load_audit_victim, run_audit
 
     victim = load_audit_victim(victim_spec.env, victim_spec.policy if policy is None else policy,
-                               victim_spec.physics, victim_spec.impl)
+                               victim_spec.physics, victim_spec.impl, name=victim_spec.policy)
     scale_name = resolve_preset(args.preset)
     scale = audit_scale(scale_name, args.env, args.seed)
     cli.create_folder(out, overwrite=args.overwrite)
@@ -81,4 +80,4 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
   return cli.DONE
 
 if __name__ == "__main__":
-  sys.exit(main())
+  cli.exit_process(main())

@@ -66,9 +66,10 @@ def audit_scale(scale_name: str, env_name: str, search_seed: int = 0) -> RobotSc
   raise ValueError(f"unknown audit scale {scale_name!r}; choose one of {', '.join(SCALE_NAMES)}")
 
 
-def load_audit_victim(env_name: str, policy, physics: str, impl: str = "jax") -> units.Victim:
-  """The policy (a shipped name, a checkpoint folder or a JAX ``obs -> action`` function) on ``env_name``."""
-  label = policy if isinstance(policy, str) else "function"
+def load_audit_victim(env_name: str, policy, physics: str, impl: str = "jax", name: str | None = None) -> units.Victim:
+  """The policy (a shipped name, a checkpoint folder or a JAX ``obs -> action`` function, recorded as ``name``)
+  on ``env_name``."""
+  label = policy if isinstance(policy, str) else name or "function"
   victim = job.load_victim(VictimSpec(env_name, label, physics, impl), policy=policy)
   return units.Victim(victim.spec, victim.env, victim.loaded, int(POLICY_KEY))
 
@@ -80,12 +81,12 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
 
   Each step's result is kept under ``out/checkpoints`` as it ends (the sweep's chunks too); called again it
   continues from there. ``should_stop`` is polled after every sweep chunk, between steps and between the
-  video's frames: True returns None, the steps done kept (a function policy, which has no stable name to key
-  a checkpoint by, keeps none)."""
+  video's frames: True returns None, the steps done kept (a function policy is keyed by its name; one
+  without a name, 'function', keeps none)."""
   started = time.perf_counter()
   stop = should_stop or (lambda: False)
   (search_seed,) = scale.search_seeds
-  keep = victim.loaded.path is not None
+  keep = victim.loaded.path is not None or victim.policy != "function"  # a function is keyed by its name
   steps = out / "checkpoints"
 
   def step(name: str, compute: Callable[[], dict | None]) -> dict | None:

@@ -20,7 +20,6 @@ once): the same command with ``--resume`` continues.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from mjx_attack import cli
@@ -30,7 +29,6 @@ PLAN_FILE = "harden.json"
 
 def build_parser():
   from mjx_attack.harden.plan import DEFENSES, SCALES, STARTS
-
   from mjx_attack.spec import AUTO
 
   p = cli.parser("python -m mjx_attack.harden", __doc__.splitlines()[0])
@@ -120,4 +118,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-  sys.exit(main())
+  cli.exit_process(main())

@@ -56,7 +56,6 @@ def main(argv: list[str] | None = None) -> int:
           "or pass --no-render", file=sys.stderr)
     return 2
   from mjx_attack.reproduce import report as report_module
-
   from mjx_attack.reproduce.plan import SCHEMA_VERSION
 
   results = {}
@@ -123,4 +122,4 @@ if __name__ == "__main__":
     # has already done through the mjx_attack package: restart with EGL chosen.
     os.execvpe(sys.executable, [sys.executable, "-m", "mjx_attack.reproduce", *sys.argv[1:]],
                {**os.environ, "MUJOCO_GL": "egl"})
-  sys.exit(main())
+  cli.exit_process(main())
