@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Self
 
 DONE, OUTPUT_FAILED, BAD_INPUT, PAUSED, INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -217,10 +218,11 @@ def earlier_work(out: Path) -> tuple[str, str, str] | None:
   return None
 
 
-def check_folder(out: Path, *, command: str, resume: bool, overwrite: bool, resumable: str | None = None) -> None:
+def check_folder(out: Path, *, command: str, resume: bool, overwrite: bool,
+                 resumable: tuple[str, ...] = ()) -> None:
   """Refuses ``out`` (UsageError, one line) when it is a file, is not writable, or holds earlier work
   (:func:`earlier_work`) without ``resume`` or ``overwrite``; with ``resume``, the work there must be
-  ``command``'s and ``resumable`` (a file inside it, if given) must exist. Creates nothing."""
+  ``command``'s and one of ``resumable`` (files inside it, if given) must exist. Creates nothing."""
   if resume and overwrite:
     raise UsageError("--resume and --overwrite exclude each other")
   if out.exists() and not out.is_dir():
@@ -233,8 +235,8 @@ def check_folder(out: Path, *, command: str, resume: bool, overwrite: bool, resu
   if resume and found is not None and found[1] != command:
     raise UsageError(f"--resume: --out {out} holds {found[2]} ({found[0]}), not {COMMAND_WORDS[command]}; "
                      "choose another --out, or --overwrite to replace it")
-  if resume and resumable is not None and not (out / resumable).exists():
-    raise UsageError(f"--resume: no checkpoint in {out} to continue ({resumable} is missing)")
+  if resume and resumable and not any((out / name).exists() for name in resumable):
+    raise UsageError(f"--resume: nothing in {out} to continue (no {' or '.join(resumable)})")
   parent = next((folder for folder in (out, *out.parents) if folder.exists()), Path("."))
   if not os.access(parent, os.W_OK):
     raise UsageError(f"--out {out} is not writable: permission denied")
@@ -341,7 +343,7 @@ class StopFlag:
         if signum in self.SIGNALS:
           self._signalled(signum)
 
-  def __enter__(self) -> StopFlag:
+  def __enter__(self) -> Self:
     if threading.current_thread() is not threading.main_thread():
       return self
     read_fd, write_fd = os.pipe()

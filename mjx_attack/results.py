@@ -156,6 +156,6 @@ def plot_history(path: Path, history: dict, baseline: float | None, spec) -> Non
                   f"T = {spec.evaluator.horizon}")
   figure.tight_layout()
   temp = path.with_name(f".{path.name}.tmp.png")
-  figure.savefig(temp, dpi=110)
+  figure.savefig(temp, dpi=110, bbox_inches="tight", pad_inches=0.1)  # the title fits
   plt.close(figure)
   temp.replace(path)

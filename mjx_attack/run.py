@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
     spec = spec_from_args(args, policy)
     out = args.out or Path("runs") / f"{spec.victim.env}-{spec.method}-eps{spec.epsilon:g}-seed{spec.seed}"
     cli.check_folder(out, command="run", resume=args.resume, overwrite=args.overwrite,
-                     resumable="checkpoint/search.json")
+                     resumable=("checkpoint/search.json", "result.json"))
     from mjx_attack import job
     from mjx_attack.sharding import is_main_process
 

@@ -224,7 +224,8 @@ def test_audit_cli_on_a_registered_robot(tmp_path, cart_policy, capsys):
   # A second audit into the same folder is refused (nothing touched) unless --overwrite.
   before = (out / "audit.json").read_text()
   assert main(argv) == 2
-  assert "audit.json exists; pass --resume to continue it or --overwrite to replace it" in capsys.readouterr().err
+  assert "holds an audit (audit.json); pass --resume to continue it or --overwrite to replace it" in \
+      capsys.readouterr().err
   assert (out / "audit.json").read_text() == before
 
 

@@ -42,7 +42,7 @@ def test_cli_prints_nothing_about_mjx_optional_warp_backend():
     (["--method", "cma"], "unknown method 'cma'"),
     (["--policy", "/no/such/checkpoint"], "policy checkpoint not found"),
     (["--env", "humanoid", "--policy", "ant"], "but the env has 244 and 17"),
-    (["--resume"], "no checkpoint in"),
+    (["--resume"], "--resume: nothing in"),
 ])
 def test_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, argv, message):
   out = tmp_path / "out"
@@ -183,18 +183,23 @@ def test_summary_line_says_whether_the_return_fell_or_rose(tmp_path, baseline, a
   import numpy as np
   from scipy import stats
 
-  from mjx_attack.stats import paired_t_test
   from mjx_attack.run import summary_line
+  from mjx_attack.stats import paired_t_test
 
+  falls = {"baseline": {"fall_rate": 0.0625}, "attacked": {"fall_rate": 0.109375}}
   result = {"status": "complete", "fitness": {"search_best": -20.0, "rescored_attacked": float(np.mean(attacked)),
                                                "rescored_baseline": float(np.mean(baseline))},
-            "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, attacked)}}
+            "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, attacked), **falls}}
   line = summary_line(result, tmp_path)
   p = stats.ttest_rel(baseline, attacked).pvalue
   assert f"on 2 fresh rollouts the mean return {said}{p:.2g}) against δ = 0;" in line, line
+  assert "; episodes ending in a fall 6.2 % → 10.9 %;" in line and " fell" not in line  # falls are the robots'
   diverged = {**result, "fitness": {**result["fitness"], "rescored_attacked": None},
-              "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, [np.nan, 1.0])}}
+              "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, [np.nan, 1.0]), **falls}}
   assert "fresh rollouts n/a (diverged) vs " in summary_line(diverged, tmp_path)
+  interrupted = {**result, "status": "interrupted", "rescore": None}
+  assert summary_line(interrupted, tmp_path) == (f"interrupted: best δ scores -20.00 in search; not re-scored yet; "
+                                                 f"wrote {tmp_path}/result.json")
 
 
 # Keys written but not yet documented in mjx_attack/results.py (none: the schema test below must see them all).
@@ -345,10 +350,12 @@ def test_video_flag_writes_the_attack_video(tmp_path, capsys):
   assert (video["horizon"], video["seed"], video["env"]) == (4, 3, "ant")
   assert video["delta"] == list(result["best_delta"].values())  # the attack the search found
   assert f"wrote {video['path']}" in capsys.readouterr().out
-  # Extended without --video, the run keeps the video it has: a resume never writes less than the folder had.
+  # Extended without --video, the run keeps the video it has: a resume never writes less than the folder had,
+  # and says it wrote only what it wrote.
   assert main([*TINY, "--epsilon", "10", "--generations", "2", "--out", str(out), "--resume"]) == 0
   extended = json.loads((out / "result.json").read_text())
-  assert len(extended["history"]["generation"]) == 2 and extended["video"] == video
+  assert len(extended["history"]["generation"]) == 2 and extended["video"] == {**video, "from_earlier_run": True}
+  assert "attack.mp4" not in capsys.readouterr().out
 
 
 def test_a_second_run_into_the_same_folder_replaces_the_first_with_overwrite(tmp_path, capsys):

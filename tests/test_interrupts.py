@@ -129,8 +129,8 @@ def test_run_stopped_in_any_phase_writes_a_partial_result_and_resumes_to_the_uni
   partial = json.loads((out / "result.json").read_text())
   assert partial["status"] == "interrupted" and partial["rescore"] is None
   assert stdout.startswith("interrupted") and "not re-scored yet" in stdout
-  if phase == "search":
-    assert 1 <= len(partial["history"]["generation"]) < 20
+  if phase == "search":  # stopped once compiled: at most the first chunk ran
+    assert len(partial["history"]["generation"]) <= 1
   else:
     assert len(partial["history"]["generation"]) == 20 and (out / "checkpoint" / "rescore.npz").is_file()
   resumed = _run([*argv, "--out", str(out), "--resume"])
@@ -152,10 +152,11 @@ def test_audit_stopped_again_and_again_never_crashes_and_resumes_to_the_uninterr
   assert reference.returncode == 0, reference.stderr[-3000:]
   out = tmp_path / "stopped"
   argv = ["-m", "mjx_attack.audit", *AUDIT, "--out", str(out)]
-  for attempt, marker in enumerate(("ε sweep", "generation 1/", "generation 2/", "re-scoring")):
+  for attempt, marker in enumerate(("ε sweep", "generation ", "re-scoring", "joint attribution")):
     code, _, err, seconds = _interrupt(_start([*argv, *(["--resume"] if attempt else [])]), marker)
     _assert_one_line_exit(code, err)  # never 139 (the segfault) nor a traceback
-    assert seconds < 10 and not (out / "audit.json").exists() and (out / "checkpoints").is_dir()
+    assert seconds < 10 and not (out / "audit.json").exists()
+    assert (out / "checkpoints").is_dir() == (attempt > 0)  # stopped once compiled, the first did nothing
   refused = _run(argv)
   assert refused.returncode == 2 and "holds an interrupted audit's sweep checkpoint" in refused.stderr
   resumed = _run([*argv, "--resume"])

@@ -45,7 +45,7 @@ def _save(figure, path: Path) -> None:
   import matplotlib.pyplot as plt
 
   temp = path.with_name(f".{path.name}.tmp.png")
-  figure.savefig(temp, dpi=110)
+  figure.savefig(temp, dpi=110, bbox_inches="tight", pad_inches=0.1)  # titles fit
   plt.close(figure)
   temp.replace(path)
 

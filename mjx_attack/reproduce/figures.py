@@ -15,10 +15,11 @@ LABELS = {"random": "random search", "de": "differential evolution", "fd": "grad
 
 
 def save(fig, path: Path, dpi: int = 120) -> Path:
-  """Writes ``fig`` to ``path`` atomically (a temp file, then a rename) and closes it."""
+  """Writes ``fig`` to ``path`` atomically (a temp file, then a rename) and closes it; the image grows to hold
+  every title and label (a long title is never cut off)."""
   fig.tight_layout()
   temp = path.with_name(f".{path.name}.tmp.png")
-  fig.savefig(temp, dpi=dpi)
+  fig.savefig(temp, dpi=dpi, bbox_inches="tight", pad_inches=0.1)
   plt.close(fig)
   temp.replace(path)
   return path
