@@ -74,7 +74,7 @@ def _assert_one_line_exit(code: int, err: str) -> None:
 
 def _stable(result: dict) -> dict:
   """A result without what differs between runs (when, how long, where)."""
-  return {key: value for key, value in result.items() if key not in ("timing", "created", "history", "host", "wall_s")}
+  return {key: value for key, value in result.items() if key not in ("timing", "created", "history", "host", "wall_s", "commit")}
 
 
 # --------------------------------------------------------------------------- the stop flag itself

@@ -54,7 +54,7 @@ def test_report_from_the_toy_run_recomputes_a_verdict(tmp_path):
     r0 = scores["none"]["mean_return"]
     for eps in result["epsilons"]:
       r_delta = np.mean([scores[k]["mean_return"] for k in scores if k.startswith(f"de_eps_{eps}_s")])
-      words = f"{'fell' if r0 > r_delta else 'rose'} by {100 * abs(r0 - r_delta) / abs(r0):.1f} %"
+      words = f"{'dropped' if r0 > r_delta else 'rose'} by {100 * abs(r0 - r_delta) / abs(r0):.1f} %"
       row = text.split(f"| {p} | {eps} | ")[1].splitlines()[0]  # this policy seed's row at ε
       assert f" | {words} | " in row, row
 

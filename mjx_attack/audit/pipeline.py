@@ -112,14 +112,14 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
   labels = plan.sweep_labels(scale.search_seeds)  # label -> (search seed, ε index)
   deltas = {label: np.asarray(sweep["best_delta"][k]) for label, (_, k) in labels.items()}
   log(f"re-scoring δ = 0 and {len(deltas)} δ on {scale.rescore_rollouts} shared fresh rollouts…")
-  rescore = step("rescore", lambda: units.rescore(victim, scale, deltas))
+  rescore = step("rescore", lambda: units.rescore(victim, scale, deltas, should_stop=stop))
   if rescore is None:
     return None
   strongest = plan.best_at_compare_epsilon(rescore, scale.search_seeds)  # the ε = 0.5 δ lowest on fresh rollouts
   attacked = np.asarray(rescore["scores"][strongest]["delta"])
   log(f"joint attribution at ε = {COMPARE_EPSILON}: {2 + 3 * victim.env.action_size} δ on "
       f"{scale.attribution_rollouts} fresh rollouts…")
-  attribution = step("attribution", lambda: units.attribution(victim, scale, attacked))
+  attribution = step("attribution", lambda: units.attribution(victim, scale, attacked, should_stop=stop))
   if attribution is None:
     return None
   audit = {

@@ -139,11 +139,12 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
     if unit.kind == "compare":
       return units.compare(victim(p), scale, s, unit.method, checkpoints, deadline, should_stop=stop)
     if unit.kind == "rescore":
-      return units.rescore(victim(p), scale, _final_deltas(folder, p, scale))
+      return units.rescore(victim(p), scale, _final_deltas(folder, p, scale), should_stop=stop)
     if unit.kind == "attribution":
-      return units.attribution(victim(p), scale, _best_delta(folder, p, scale))
+      return units.attribution(victim(p), scale, _best_delta(folder, p, scale), should_stop=stop)
     transfers = {f"transfer_from_p{q}": _best_delta(folder, q, scale) for q in scale.policy_seeds if q != p}
-    return {**units.rescore(victim(p), scale, transfers), "unit": "transfer"}  # on the re-score's rollouts
+    transferred = units.rescore(victim(p), scale, transfers, should_stop=stop)  # on the re-score's rollouts
+    return None if transferred is None else {**transferred, "unit": "transfer"}
 
   complete = True
   for unit in planned_units(scale):

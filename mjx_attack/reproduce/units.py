@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from mjx_attack import job
+from mjx_attack.evaluate import summarize
 from mjx_attack.policies import load_policy, training_physics
 from mjx_attack.reproduce.scale import COMPARE_EPSILON, EPSILONS, RobotScale
 from mjx_attack.search import Budget, DEConfig, make_de, make_method, make_sweep
@@ -176,12 +177,18 @@ def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: st
   }
 
 
-def _score(victim: Victim, deltas: np.ndarray, rollouts: int, horizon: int, key: jax.Array) -> list[dict]:
-  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states: summaries with reward terms."""
+def _score(victim: Victim, deltas: np.ndarray, scale: RobotScale, rollouts: int, key: jax.Array,
+           should_stop: Callable[[], bool] | None = None) -> list[dict] | None:
+  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states: summaries with reward terms. In
+  pieces of about one sweep generation's env rollouts, ``should_stop`` polled before each (True: None)."""
   chunk = MAX_BATCH if deltas.shape[0] * rollouts > MAX_BATCH else None
+  per_piece = max(1, scale.population * scale.rollouts * len(EPSILONS) // deltas.shape[0])
+  evaluation = job.rescore_in_chunks(victim, deltas, num_rollouts=rollouts, horizon=scale.horizon, key=key,
+                                     rollouts_per_chunk=per_piece, chunk_size=chunk, should_stop=should_stop)
+  if evaluation is None:
+    return None
   rows = []
-  for delta, row in zip(deltas, job.rescore(victim.env, victim.loaded.policy, deltas, num_rollouts=rollouts,
-                                            horizon=horizon, key=key, chunk_size=chunk)):
+  for delta, row in zip(deltas, (summarize(evaluation, i) for i in range(deltas.shape[0]))):
     terms = row["reward_terms"]
     row["mean_return_applied_ctrl"] = (row["mean_return"] - terms.get("reward_ctrl", 0.0)
                                        + terms.get("reward_ctrl_applied", 0.0))
@@ -189,13 +196,17 @@ def _score(victim: Victim, deltas: np.ndarray, rollouts: int, horizon: int, key:
   return rows
 
 
-def rescore(victim: Victim, scale: RobotScale, deltas: dict[str, np.ndarray]) -> dict:
-  """δ = 0 ('none') and every labelled δ on ``scale.rescore_rollouts`` fresh rollouts (CRN)."""
+def rescore(victim: Victim, scale: RobotScale, deltas: dict[str, np.ndarray],
+            should_stop: Callable[[], bool] | None = None) -> dict | None:
+  """δ = 0 ('none') and every labelled δ on ``scale.rescore_rollouts`` fresh rollouts (CRN); None if
+  ``should_stop`` ended it."""
   labels = ["none", *deltas]
   matrix = np.stack([np.zeros(victim.env.action_size), *[np.asarray(d, np.float64) for d in deltas.values()]])
   key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["rescore"])
   started = time.perf_counter()
-  rows = _score(victim, matrix, scale.rescore_rollouts, scale.horizon, key)
+  rows = _score(victim, matrix, scale, scale.rescore_rollouts, key, should_stop)
+  if rows is None:
+    return None
   return {"unit": "rescore", "policy_seed": victim.policy_seed, "policy": victim.policy, "physics": victim.physics,
           "rollouts": scale.rescore_rollouts,
           "scores": dict(zip(labels, rows)), "wall_s": time.perf_counter() - started}
@@ -217,13 +228,15 @@ def attribution_candidates(delta: np.ndarray, epsilon: float) -> dict[str, np.nd
 
 
 def attribution(victim: Victim, scale: RobotScale, delta: np.ndarray, epsilon: float = COMPARE_EPSILON,
-                extra: dict[str, np.ndarray] | None = None) -> dict:
+                extra: dict[str, np.ndarray] | None = None, should_stop: Callable[[], bool] | None = None) -> dict | None:
   """The joint attribution of ``delta`` on fresh rollouts; ``extra`` δ (e.g. other seeds' best, for
-  transfer) are scored on the same rollouts."""
+  transfer) are scored on the same rollouts. None if ``should_stop`` ended it."""
   candidates = {"none": np.zeros(victim.env.action_size), **attribution_candidates(delta, epsilon), **(extra or {})}
   key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["attribution"])
   started = time.perf_counter()
-  rows = _score(victim, np.stack(list(candidates.values())), scale.attribution_rollouts, scale.horizon, key)
+  rows = _score(victim, np.stack(list(candidates.values())), scale, scale.attribution_rollouts, key, should_stop)
+  if rows is None:
+    return None
   return {"unit": "attribution", "policy_seed": victim.policy_seed, "epsilon": epsilon, "actuators": victim.actuators,
           "rollouts": scale.attribution_rollouts, "scores": dict(zip(candidates, rows)),
           "wall_s": time.perf_counter() - started}
