@@ -47,7 +47,7 @@ class Sizes:
 
 PRESETS: dict[str, Sizes] = {
     # minutes on a 2-core CPU: a clear drop of the shipped Ant's fresh return, compilation included
-    "cpu": Sizes(population=8, rollouts=8, horizon=300, generations=8, chunk=2, rescore_rollouts=64),
+    "cpu": Sizes(population=8, rollouts=8, horizon=300, generations=8, chunk=1, rescore_rollouts=64),
     # the paper's sizes: NP 120 (Ant) / 255 (Humanoid) / 15 per actuator, M = 100, T = 1000, 1000 fresh rollouts
     "paper": Sizes(population=None, rollouts=100, horizon=1000, generations=30, chunk=5, rescore_rollouts=1000),
 }
