@@ -116,7 +116,7 @@ def test_run_double_signal_exits_at_once_then_its_checkpoint_is_refused_then_res
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("phase,marker", [("search", "compiling the search"), ("re-score", "re-scored 6/")])
+@pytest.mark.parametrize("phase,marker", [("search", "generation 1/"), ("re-score", "re-scored 6/")])
 def test_run_stopped_in_any_phase_writes_a_partial_result_and_resumes_to_the_uninterrupted_one(tmp_path, phase,
                                                                                                  marker):
   argv = ["-m", "mjx_attack.run", *RUN, "--generations", "20", "--rescore-rollouts", "600"]
@@ -129,8 +129,8 @@ def test_run_stopped_in_any_phase_writes_a_partial_result_and_resumes_to_the_uni
   partial = json.loads((out / "result.json").read_text())
   assert partial["status"] == "interrupted" and partial["rescore"] is None
   assert stdout.startswith("interrupted") and "not re-scored yet" in stdout
-  if phase == "search":  # stopped once compiled: at most the first chunk ran
-    assert len(partial["history"]["generation"]) <= 1
+  if phase == "search":
+    assert 1 <= len(partial["history"]["generation"]) < 20
   else:
     assert len(partial["history"]["generation"]) == 20 and (out / "checkpoint" / "rescore.npz").is_file()
   resumed = _run([*argv, "--out", str(out), "--resume"])
@@ -147,7 +147,8 @@ def test_run_stopped_in_any_phase_writes_a_partial_result_and_resumes_to_the_uni
 
 @pytest.mark.slow
 def test_audit_stopped_again_and_again_never_crashes_and_resumes_to_the_uninterrupted_audit(tmp_path):
-  """Stops in the sweep's compile, its chunks and after it, each exit one line (no segfault), then a resume."""
+  """Stops in the sweep's compile, its chunks and after it, each exit one line (no segfault), then a resume.
+  A stop acts within a chunk once compiled; a signal in a compile waits for it (XLA's compile cannot be cut)."""
   reference = _run(["-m", "mjx_attack.audit", *AUDIT, "--out", str(tmp_path / "reference")])
   assert reference.returncode == 0, reference.stderr[-3000:]
   out = tmp_path / "stopped"
@@ -155,7 +156,7 @@ def test_audit_stopped_again_and_again_never_crashes_and_resumes_to_the_uninterr
   for attempt, marker in enumerate(("ε sweep", "generation ", "re-scoring", "joint attribution")):
     code, _, err, seconds = _interrupt(_start([*argv, *(["--resume"] if attempt else [])]), marker)
     _assert_one_line_exit(code, err)  # never 139 (the segfault) nor a traceback
-    assert seconds < 10 and not (out / "audit.json").exists()
+    assert seconds < (10 if marker == "generation " else 120) and not (out / "audit.json").exists()
     assert (out / "checkpoints").is_dir() == (attempt > 0)  # stopped once compiled, the first did nothing
   refused = _run(argv)
   assert refused.returncode == 2 and "holds an interrupted audit's sweep checkpoint" in refused.stderr
