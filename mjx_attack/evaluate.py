@@ -348,6 +348,32 @@ def _evaluate_episodes(env: Env, policy, flat_deltas: jax.Array, reset_keys: jax
   return Evaluation(mean, returns, lengths, diverged, mean_speed, fell, terms, horizon=horizon)
 
 
+def evaluate_from_starts(env: Env, policy: Policy, deltas: jax.Array, reset_keys: jax.Array, *, horizon: int,
+                         chunk_size: int | None = None, compaction: Compaction | None = None,
+                         mesh: Mesh | None = None) -> Evaluation:
+  """:func:`evaluate_perturbations` with common random numbers on the episodes of ``reset_keys`` [R]: every
+  candidate of ``deltas`` [P, N_a] starts its R rollouts from them. With ``reset_keys`` a slice of
+  ``split(key, M)`` it scores those of the M rollouts that ``evaluate_perturbations(key, …)`` steps, so a
+  long re-score can run in pieces (:func:`join_evaluations` puts them together)."""
+  num_rollouts = int(reset_keys.shape[0])
+  _validate_sizes(num_rollouts, horizon, chunk_size)
+  deltas = validate_perturbations(deltas, env.action_size)
+  flat_keys = reset_keys[jnp.arange(deltas.shape[0] * num_rollouts) % num_rollouts]
+  return _evaluate_episodes(env, policy, jnp.repeat(deltas, num_rollouts, axis=0), flat_keys,
+                            _candidate_policies(None, deltas.shape[0]), num_rollouts=num_rollouts, horizon=horizon,
+                            chunk_size=chunk_size, compaction=compaction, mesh=mesh)
+
+
+def join_evaluations(parts: list[Evaluation]) -> Evaluation:
+  """Evaluations of the same candidates on disjoint rollouts, as one over all of them (rollouts in order)."""
+  if not parts:
+    raise ValueError("join_evaluations needs at least one evaluation, got none")
+  per_rollout = [part.replace(mean_return=None) for part in parts]  # the [P] means are recomputed below
+  joined = jax.tree.map(lambda *arrays: np.concatenate([np.asarray(a) for a in arrays], axis=1), *per_rollout)
+  mean = np.where(np.any(joined.diverged, axis=1), np.nan, np.mean(joined.returns, axis=1)).astype(np.float32)
+  return joined.replace(mean_return=mean)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Fitness:
   """The evaluator closed over a robot, a policy and sizes: ``fitness(key, deltas) -> Evaluation``.

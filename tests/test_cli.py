@@ -42,7 +42,7 @@ def test_cli_prints_nothing_about_mjx_optional_warp_backend():
     (["--method", "cma"], "unknown method 'cma'"),
     (["--policy", "/no/such/checkpoint"], "policy checkpoint not found"),
     (["--env", "humanoid", "--policy", "ant"], "but the env has 244 and 17"),
-    (["--resume"], "no checkpoint in"),
+    (["--resume"], "--resume: nothing in"),
 ])
 def test_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, argv, message):
   out = tmp_path / "out"
@@ -100,7 +100,7 @@ def test_cpu_default_attack_lowers_the_shipped_ant_return(tmp_path, capsys, opti
   assert abs(test["p_value"] - expected.pvalue) <= 1e-6 * expected.pvalue
   r0, r_delta = np.mean(rescore["baseline"]["returns"]), np.mean(rescore["attacked"]["returns"])
   assert test["direction"] == "fell" and abs(test["relative_drop"] - (r0 - r_delta) / abs(r0)) < 1e-6
-  assert (f"on 64 fresh rollouts the mean return fell by {100 * (r0 - r_delta) / abs(r0):.1f} % "
+  assert (f"on 64 fresh rollouts the mean return dropped by {100 * (r0 - r_delta) / abs(r0):.1f} % "
           f"({r0:.2f} → {r_delta:.2f}, paired t-test p = ") in capsys.readouterr().out
 
 
@@ -152,7 +152,7 @@ def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys,
   assert main(argv) == 0
   assert "wrote" in capsys.readouterr().out
   result = json.loads((out / "result.json").read_text())
-  assert set(result) == set(TOP_LEVEL_KEYS) and result["schema_version"] == 4
+  assert set(result) == set(TOP_LEVEL_KEYS) and result["schema_version"] == 5
   assert result["physics"]["name"] == "native" and result["physics"]["ls_iterations"] == 50  # hopper.xml's own
   spec = result["spec"]
   assert (spec["victim"]["physics"], spec["search"]["crossover_rate"], spec["search"]["f_low"], spec["search"]["f_high"],
@@ -172,29 +172,34 @@ def test_hopper_attack_end_to_end_with_an_untrained_checkpoint(tmp_path, capsys,
 
 
 @pytest.mark.parametrize("baseline,attacked,said", [
-    ([-10.0, -10.92], [-11.5, -12.46], "fell by 14.5 % (-10.46 → -11.98, paired t-test p = "),
+    ([-10.0, -10.92], [-11.5, -12.46], "dropped by 14.5 % (-10.46 → -11.98, paired t-test p = "),
     ([-11.5, -12.46], [-10.0, -10.92], "rose by 12.7 % (-11.98 → -10.46, paired t-test p = "),
-    ([99.0, 101.0], [84.0, 87.0], "fell by 14.5 % (100.00 → 85.50, paired t-test p = "),
+    ([99.0, 101.0], [84.0, 87.0], "dropped by 14.5 % (100.00 → 85.50, paired t-test p = "),
     ([84.0, 87.0], [99.0, 101.0], "rose by 17.0 % (85.50 → 100.00, paired t-test p = "),
 ], ids=["negative-fell", "negative-rose", "positive-fell", "positive-rose"])
 def test_summary_line_says_whether_the_return_fell_or_rose(tmp_path, baseline, attacked, said):
   """Returns of either sign: the printed line has the sign of R0 − Rδ (the return fell from −10.46 to −11.98:
-  'fell by 14.5 %'), with scipy's paired p."""
+  'dropped by 14.5 %'), with scipy's paired p."""
   import numpy as np
   from scipy import stats
 
-  from mjx_attack.stats import paired_t_test
   from mjx_attack.run import summary_line
+  from mjx_attack.stats import paired_t_test
 
+  falls = {"baseline": {"fall_rate": 0.0625}, "attacked": {"fall_rate": 0.109375}}
   result = {"status": "complete", "fitness": {"search_best": -20.0, "rescored_attacked": float(np.mean(attacked)),
                                                "rescored_baseline": float(np.mean(baseline))},
-            "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, attacked)}}
+            "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, attacked), **falls}}
   line = summary_line(result, tmp_path)
   p = stats.ttest_rel(baseline, attacked).pvalue
   assert f"on 2 fresh rollouts the mean return {said}{p:.2g}) against δ = 0;" in line, line
+  assert "; episodes ending in a fall 6.2 % → 10.9 %;" in line and " fell" not in line  # falls are the robots'
   diverged = {**result, "fitness": {**result["fitness"], "rescored_attacked": None},
-              "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, [np.nan, 1.0])}}
+              "rescore": {"num_rollouts": 2, "paired_test": paired_t_test(baseline, [np.nan, 1.0]), **falls}}
   assert "fresh rollouts n/a (diverged) vs " in summary_line(diverged, tmp_path)
+  interrupted = {**result, "status": "interrupted", "rescore": None}
+  assert summary_line(interrupted, tmp_path) == (f"interrupted: best δ scores -20.00 in search; not re-scored yet; "
+                                                 f"wrote {tmp_path}/result.json")
 
 
 # Keys written but not yet documented in mjx_attack/results.py (none: the schema test below must see them all).
@@ -345,10 +350,12 @@ def test_video_flag_writes_the_attack_video(tmp_path, capsys):
   assert (video["horizon"], video["seed"], video["env"]) == (4, 3, "ant")
   assert video["delta"] == list(result["best_delta"].values())  # the attack the search found
   assert f"wrote {video['path']}" in capsys.readouterr().out
-  # Extended without --video, the run keeps the video it has: a resume never writes less than the folder had.
+  # Extended without --video, the run keeps the video it has: a resume never writes less than the folder had,
+  # and says it wrote only what it wrote.
   assert main([*TINY, "--epsilon", "10", "--generations", "2", "--out", str(out), "--resume"]) == 0
   extended = json.loads((out / "result.json").read_text())
-  assert len(extended["history"]["generation"]) == 2 and extended["video"] == video
+  assert len(extended["history"]["generation"]) == 2 and extended["video"] == {**video, "from_earlier_run": True}
+  assert "attack.mp4" not in capsys.readouterr().out
 
 
 def test_a_second_run_into_the_same_folder_replaces_the_first_with_overwrite(tmp_path, capsys):

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from mjx_attack import job
-from mjx_attack.evaluate import PolicyLanes, make_fitness
+from mjx_attack.evaluate import PolicyLanes, make_fitness, summarize
 from mjx_attack.policies import load_policy, training_physics
 from mjx_attack.experiments.sizes import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale
 from mjx_attack.search import Budget, DEConfig, lane_history, make_de, make_lanes, make_method, make_sweep
@@ -98,18 +98,24 @@ def _history(history: dict) -> dict:
 
 
 def _search(method, fitness, key, budget, scale: RobotScale, folder: Path | None, identity: dict,
-            deadline: float | None, extra_stop: Callable[[dict], bool] | None = None):
-  """:func:`mjx_attack.job.checkpointed_search` (resumed from ``folder``) with a wall-clock deadline and an
-  optional stop rule. Returns (SearchResult, finished): finished is False when the deadline stopped it."""
+            deadline: float | None, extra_stop: Callable[[dict], bool] | None = None,
+            should_stop: Callable[[], bool] | None = None, on_chunk: Callable[[int], None] | None = None):
+  """:func:`mjx_attack.job.checkpointed_search` (resumed from ``folder``) with a wall-clock deadline, an
+  optional stop rule, and ``should_stop`` (a signal, polled after every chunk); ``on_chunk`` gets the
+  generations done. Returns (SearchResult, finished): finished is False when the deadline or
+  ``should_stop`` stopped it."""
   flags = {"deadline": False, "rule": False}
 
   def check(snapshot):
     flags["rule"] = flags["rule"] or (extra_stop is not None and extra_stop(snapshot))
     flags["deadline"] = flags["deadline"] or (deadline is not None and time.time() > deadline)
+    if on_chunk is not None:
+      on_chunk(int(snapshot["generation"]))
 
+  stopped = should_stop or (lambda: False)
   result = job.checkpointed_search(method, fitness, key, budget, chunk=scale.chunk_generations, folder=folder,
                                    identity=identity, resume=True, on_chunk=check,
-                                   should_stop=lambda: flags["deadline"] or flags["rule"])
+                                   should_stop=lambda: flags["deadline"] or flags["rule"] or stopped())
   if flags["rule"] and not flags["deadline"]:
     result.stopped_by = "stalled"
   return result, result.stopped_by != "interrupted"
@@ -122,8 +128,10 @@ def _unattacked_in_search(victim: Victim, scale: RobotScale, key: jax.Array) -> 
 
 
 def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | None = None,
-          deadline: float | None = None) -> dict | None:
-  """DE at every ε of :data:`EPSILONS` as lanes of one search; None if the deadline stopped it."""
+          deadline: float | None = None, should_stop: Callable[[], bool] | None = None,
+          on_chunk: Callable[[int], None] | None = None) -> dict | None:
+  """DE at every ε of :data:`EPSILONS` as lanes of one search; None if the deadline or ``should_stop`` (polled
+  after every chunk) stopped it; ``on_chunk`` gets the generations done."""
   key = jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["sweep"])
   fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
   baseline = _unattacked_in_search(victim, scale, jax.random.fold_in(key, 0))
@@ -132,7 +140,8 @@ def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | No
   identity = {"unit": "sweep", **victim.identity(), "search_seed": search_seed, **dataclasses.asdict(scale)}
   started = time.perf_counter()
   result, finished = _search(method, fitness, key, Budget(max_generations=scale.sweep_max_generations), scale,
-                             folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]))
+                             folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]),
+                             should_stop=should_stop, on_chunk=on_chunk)
   if not finished:
     return None
   state = jax.device_get(result.state)
@@ -177,8 +186,9 @@ def _compare_result(victim: Victim, scale: RobotScale, search_seed: int, method_
 
 
 def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: str, folder: Path | None = None,
-            deadline: float | None = None) -> dict | None:
-  """One method at :data:`COMPARE_EPSILON` with ``scale.compare_env_steps``; None if stopped by the deadline."""
+            deadline: float | None = None, should_stop: Callable[[], bool] | None = None) -> dict | None:
+  """One method at :data:`COMPARE_EPSILON` with ``scale.compare_env_steps``; None if stopped by the deadline
+  or ``should_stop``."""
   fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
   method = _compare_method(victim, scale, method_name)
   identity = {"unit": f"compare-{method_name}", **victim.identity(), "search_seed": search_seed,
@@ -186,7 +196,7 @@ def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: st
   started = time.perf_counter()
   result, finished = _search(method, fitness, _compare_key(search_seed, method_name),
                              Budget(max_env_steps=scale.compare_env_steps), _compare_chunk(scale, method.batch_size),
-                             folder, identity, deadline)
+                             folder, identity, deadline, should_stop=should_stop)
   if not finished:
     return None
   return {**_compare_result(victim, scale, search_seed, method_name, method.batch_size, result.best_params,
@@ -196,11 +206,12 @@ def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: st
 
 
 def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_name: str, folder: Path | None = None,
-                  deadline: float | None = None) -> list[dict] | None:
+                  deadline: float | None = None, should_stop: Callable[[], bool] | None = None) -> list[dict] | None:
   """:func:`compare` of every (victim, search seed) of ``lanes`` as lanes of one search: one batch a
   generation for all (the victims: policies of one robot in one physics and implementation). Lane l is the
   search ``compare(*lanes[l])`` runs alone, on the same episodes, up to the batch layout's floating-point
-  noise. Returns each lane's unit, as :func:`compare` writes it, or None if the deadline stopped them.
+  noise. Returns each lane's unit, as :func:`compare` writes it, or None if the deadline or ``should_stop``
+  stopped them.
 
   A lane's ``search_s`` is its share of the batch's search seconds, in proportion to its env steps (so its
   env steps over its ``search_s`` is the batch's rate); ``lanes`` records the batch: its units, env steps,
@@ -227,7 +238,8 @@ def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_nam
               "lanes": [{**victim.identity(), "search_seed": seed} for victim, seed in lanes]}
   started = time.perf_counter()
   result, finished = _search(method, fitness, keys, Budget(max_env_steps=scale.compare_env_steps),
-                             _compare_chunk(scale, unit.batch_size), folder, identity, deadline)
+                             _compare_chunk(scale, unit.batch_size), folder, identity, deadline,
+                             should_stop=should_stop)
   if not finished:
     return None
   histories = [lane_history(result, lane) for lane in range(len(lanes))]
@@ -256,12 +268,18 @@ def best_at_compare_epsilon(rescored: dict, search_seeds) -> str:
   return min(labels, key=lambda label: rescored["scores"][label]["mean_return"])
 
 
-def _score(victim: Victim, deltas: np.ndarray, rollouts: int, horizon: int, key: jax.Array) -> list[dict]:
-  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states: summaries with reward terms."""
+def _score(victim: Victim, deltas: np.ndarray, scale: RobotScale, rollouts: int, key: jax.Array,
+           should_stop: Callable[[], bool] | None = None) -> list[dict] | None:
+  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states: summaries with reward terms. In
+  pieces of about one sweep generation's env rollouts, ``should_stop`` polled before each (True: None)."""
   chunk = MAX_BATCH if deltas.shape[0] * rollouts > MAX_BATCH else None
+  per_piece = max(1, scale.population * scale.rollouts * len(EPSILONS) // deltas.shape[0])
+  evaluation = job.rescore_in_chunks(victim, deltas, num_rollouts=rollouts, horizon=scale.horizon, key=key,
+                                     rollouts_per_chunk=per_piece, chunk_size=chunk, should_stop=should_stop)
+  if evaluation is None:
+    return None
   rows = []
-  for delta, row in zip(deltas, job.rescore(victim.env, victim.loaded.policy, deltas, num_rollouts=rollouts,
-                                            horizon=horizon, key=key, chunk_size=chunk)):
+  for delta, row in zip(deltas, (summarize(evaluation, i) for i in range(deltas.shape[0]))):
     terms = row["reward_terms"]
     row["mean_return_applied_ctrl"] = (row["mean_return"] - terms.get("reward_ctrl", 0.0)
                                        + terms.get("reward_ctrl_applied", 0.0))
@@ -269,13 +287,17 @@ def _score(victim: Victim, deltas: np.ndarray, rollouts: int, horizon: int, key:
   return rows
 
 
-def rescore(victim: Victim, scale: RobotScale, deltas: dict[str, np.ndarray]) -> dict:
-  """δ = 0 ('none') and every labelled δ on ``scale.rescore_rollouts`` fresh rollouts (CRN)."""
+def rescore(victim: Victim, scale: RobotScale, deltas: dict[str, np.ndarray],
+            should_stop: Callable[[], bool] | None = None) -> dict | None:
+  """δ = 0 ('none') and every labelled δ on ``scale.rescore_rollouts`` fresh rollouts (CRN); None if
+  ``should_stop`` ended it."""
   labels = ["none", *deltas]
   matrix = np.stack([np.zeros(victim.env.action_size), *[np.asarray(d, np.float64) for d in deltas.values()]])
   key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["rescore"])
   started = time.perf_counter()
-  rows = _score(victim, matrix, scale.rescore_rollouts, scale.horizon, key)
+  rows = _score(victim, matrix, scale, scale.rescore_rollouts, key, should_stop)
+  if rows is None:
+    return None
   return {"unit": "rescore", "policy_seed": victim.policy_seed, "policy": victim.policy, "physics": victim.physics,
           "rollouts": scale.rescore_rollouts,
           "scores": dict(zip(labels, rows)), "wall_s": time.perf_counter() - started}
@@ -297,13 +319,15 @@ def attribution_candidates(delta: np.ndarray, epsilon: float) -> dict[str, np.nd
 
 
 def attribution(victim: Victim, scale: RobotScale, delta: np.ndarray, epsilon: float = COMPARE_EPSILON,
-                extra: dict[str, np.ndarray] | None = None) -> dict:
+                extra: dict[str, np.ndarray] | None = None, should_stop: Callable[[], bool] | None = None) -> dict | None:
   """The joint attribution of ``delta`` on fresh rollouts; ``extra`` δ (e.g. other seeds' best, for
-  transfer) are scored on the same rollouts."""
+  transfer) are scored on the same rollouts. None if ``should_stop`` ended it."""
   candidates = {"none": np.zeros(victim.env.action_size), **attribution_candidates(delta, epsilon), **(extra or {})}
   key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["attribution"])
   started = time.perf_counter()
-  rows = _score(victim, np.stack(list(candidates.values())), scale.attribution_rollouts, scale.horizon, key)
+  rows = _score(victim, np.stack(list(candidates.values())), scale, scale.attribution_rollouts, key, should_stop)
+  if rows is None:
+    return None
   return {"unit": "attribution", "policy_seed": victim.policy_seed, "epsilon": epsilon, "actuators": victim.actuators,
           "rollouts": scale.attribution_rollouts, "scores": dict(zip(candidates, rows)),
           "wall_s": time.perf_counter() - started}

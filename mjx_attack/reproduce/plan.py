@@ -141,14 +141,16 @@ def _read(path: Path) -> dict | None:
 
 def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int, str] | None = None,
               deadline: float | None = None, impl: str | None = None,
-              log: Callable[[str], None] = lambda line: None) -> bool:
+              log: Callable[[str], None] = lambda line: None, should_stop: Callable[[], bool] | None = None) -> bool:
   """Runs every unit not yet in ``out/<env>/``, in plan order (small compare units as lanes, see
-  :func:`lane_groups`), until ``deadline`` (time.time()), the victims stepping in ``impl`` (default: the
-  platform's); writes ``out/<env>.json`` from the units that exist. True when none is left.
+  :func:`lane_groups`), until ``deadline`` (time.time()) or ``should_stop`` (polled between units and after
+  every search chunk), the victims stepping in ``impl`` (default: the platform's); writes ``out/<env>.json``
+  from the units that exist. True when none is left.
 
   Raises:
     ValueError: a checkpoint of another search (policy weights, physics, implementation, sizes) is in the way.
   """
+  stop = should_stop or (lambda: False)
   folder = out / env_name
   (folder / "checkpoints").mkdir(parents=True, exist_ok=True)
   policies = policies or {}
@@ -162,15 +164,16 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
   def run(unit: PlannedUnit, checkpoints: Path) -> dict | None:
     p, s = unit.policy_seed, unit.search_seed
     if unit.kind == "sweep":
-      return units.sweep(victim(p), scale, s, checkpoints, deadline)
+      return units.sweep(victim(p), scale, s, checkpoints, deadline, should_stop=stop)
     if unit.kind == "compare":
-      return units.compare(victim(p), scale, s, unit.method, checkpoints, deadline)
+      return units.compare(victim(p), scale, s, unit.method, checkpoints, deadline, should_stop=stop)
     if unit.kind == "rescore":
-      return units.rescore(victim(p), scale, _final_deltas(folder, p, scale))
+      return units.rescore(victim(p), scale, _final_deltas(folder, p, scale), should_stop=stop)
     if unit.kind == "attribution":
-      return units.attribution(victim(p), scale, _best_delta(folder, p, scale))
+      return units.attribution(victim(p), scale, _best_delta(folder, p, scale), should_stop=stop)
     transfers = {f"transfer_from_p{q}": _best_delta(folder, q, scale) for q in scale.policy_seeds if q != p}
-    return {**units.rescore(victim(p), scale, transfers), "unit": "transfer"}  # on the re-score's rollouts
+    transferred = units.rescore(victim(p), scale, transfers, should_stop=stop)  # on the re-score's rollouts
+    return None if transferred is None else {**transferred, "unit": "transfer"}
 
   def checkpoints(step: list[PlannedUnit]) -> Path:
     if len(step) == 1:
@@ -183,21 +186,21 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
       result = run(step[0], checkpoints(step))
       return None if result is None else [result]
     return units.compare_lanes([(victim(u.policy_seed), u.search_seed) for u in step], scale, step[0].method,
-                               checkpoints(step), deadline)
+                               checkpoints(step), deadline, should_stop=stop)
 
   pending = [unit for unit in planned_units(scale) if not (folder / f"{unit.name}.json").is_file()]
   actuators = victim(scale.policy_seeds[0]).env.action_size if pending else 0
   complete = True
   for step in lane_groups(pending, scale, actuators):
     searching = step[0].kind in ("sweep", "compare")
-    if deadline is not None and time.time() > deadline - (0.0 if searching else SCORING_MARGIN_S):
+    if stop() or deadline is not None and time.time() > deadline - (0.0 if searching else SCORING_MARGIN_S):
       complete = False
       break
     label = ", ".join(unit.name for unit in step) + (f" (as {len(step)} lanes of one batch)" if len(step) > 1 else "")
     log(f"[{env_name}] {label}: running")
     results = run_step(step)
     if results is None:
-      log(f"[{env_name}] {label}: stopped at the deadline, checkpointed")
+      log(f"[{env_name}] {label}: stopped ({'interrupted' if stop() else 'the deadline'}), checkpointed")
       complete = False
       break
     for unit, result in zip(step, results):
