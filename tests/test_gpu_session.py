@@ -340,7 +340,7 @@ def test_the_reproduction_stage_resumes_unit_by_unit_and_its_result_says_what_is
     return {"scores": {"none": {"mean_return": 100.0}, **scores}, "policy": "ant/seed0", "physics": "brax",
             "wall_s": 1.0, **extra}
 
-  def sweep(victim, scale, search_seed, checkpoints, deadline):
+  def sweep(victim, scale, search_seed, checkpoints, deadline, **stop):
     found = search(f"sweep-p{victim.seed}-s{search_seed}", [[eps, -eps] for eps in EPSILONS])
     return found and {**found, "unit": "sweep"}
 
@@ -348,11 +348,11 @@ def test_the_reproduction_stage_resumes_unit_by_unit_and_its_result_says_what_is
       seed=seed, actuators=["a", "b"], env=types.SimpleNamespace(action_size=2)))
   monkeypatch.setattr(plan, "LANE_BATCH", 0)  # one unit a step: lanes are tested in test_reproduce.py
   monkeypatch.setattr(units, "sweep", sweep)
-  monkeypatch.setattr(units, "compare", lambda v, sc, s, m, ck, dl: search(f"compare-{m}-p{v.seed}-s{s}", [0.5, 0.5]))
-  monkeypatch.setattr(units, "rescore", lambda v, sc, deltas: scored(  # the transfer scores on the re-score's rollouts
+  monkeypatch.setattr(units, "compare", lambda v, sc, s, m, ck, dl, **stop: search(f"compare-{m}-p{v.seed}-s{s}", [0.5, 0.5]))
+  monkeypatch.setattr(units, "rescore", lambda v, sc, deltas, **stop: scored(  # the transfer scores on the re-score's rollouts
       f"{'transfer' if any(k.startswith('transfer_from') for k in deltas) else 'rescore'}-p{v.seed}", deltas,
       unit="rescore"))
-  monkeypatch.setattr(units, "attribution", lambda v, sc, delta: scored(
+  monkeypatch.setattr(units, "attribution", lambda v, sc, delta, **stop: scored(
       f"attribution-p{v.seed}", {"best": delta}, unit="attribution", actuators=["a", "b"]))
 
   assert not plan.run_robot("ant", scale, tmp_path)
