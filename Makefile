@@ -47,8 +47,8 @@ victims-warp: setup    ## every shipped victim's reach-T on 1000 fresh episodes 
 
 # --- GPU targets: run where `python3` already has the dependencies ---------------
 policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)
-	$(PY) -m mjx_attack.train --env ant
-	$(PY) -m mjx_attack.train --env humanoid
+	$(PY) -m mjx_attack.train --env ant --out policies/ant/seed0
+	$(PY) -m mjx_attack.train --env humanoid --out policies/humanoid/seed0
 
 PLAN ?= queue
 STATE ?= /tmp/mjx_attack_gpu_state
@@ -88,11 +88,11 @@ bench-quick:           ## the same at toy sizes (CPU smoke test)
 	$(PY) -m benchmarks.compaction --quick
 
 reproduce:             ## the paper's experiments for both robots (GPU, ~9 min), then the report
-	$(PY) -m mjx_attack.reproduce run --resume
-	$(PY) -m mjx_attack.reproduce report
+	$(PY) -m mjx_attack.reproduce run --resume --out benchmarks/results/reproduction
+	$(PY) -m mjx_attack.reproduce report --out benchmarks/results/reproduction
 
 reproduce-report:      ## figures, Fig. 8 frames and report.md from committed JSON (CPU, EGL)
-	$(PY) -m mjx_attack.reproduce report
+	$(PY) -m mjx_attack.reproduce report --out benchmarks/results/reproduction
 
 reproduce-quick:       ## the whole pipeline at toy sizes (CPU smoke test, ~5 min)
 	$(PY) -m mjx_attack.reproduce run --preset cpu --out runs/reproduce-quick --resume

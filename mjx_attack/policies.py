@@ -7,7 +7,8 @@ which hold the network's sizes, activation and distribution, so a checkpoint of
 any network size loads. The policy is deterministic: the mode of the action
 distribution (tanh of the mean for Brax's default tanh-Gaussian).
 
-The shipped policies live in ``policies/<env>/seed<k>/``, each with a
+The shipped policies live in ``policies/<env>/seed<k>/`` at the top of the
+repository (installed, in the data package ``mjx_attack._policies``), each with a
 ``metadata.json`` (training run; ``policy_physics``, else ``physics``, names the
 physics setting it was trained in) and ``quality.json`` (δ = 0 check).
 
@@ -38,7 +39,16 @@ from mjx_attack._orbax import quiet_orbax
 from mjx_attack.evaluate import Policy, check_policy
 from mjx_attack.physics import DEFAULT_PHYSICS
 
-SHIPPED_POLICIES_DIR = Path(__file__).resolve().parents[1] / "policies"
+
+def _shipped_policies_dir() -> Path:
+  """Where the shipped policies are: the installed data package ``mjx_attack/_policies`` (a wheel or
+  ``pip install .``), else the source tree's ``policies/`` beside the package (a checkout, an editable install)."""
+  package = Path(__file__).resolve().parent
+  installed = package / "_policies"
+  return installed if installed.is_dir() else package.parent / "policies"
+
+
+SHIPPED_POLICIES_DIR = _shipped_policies_dir()
 CONFIG_FILE = "ppo_network_config.json"
 SAC_CONFIG_FILE = "sac_network_config.json"
 CONFIG_FILES = {"ppo": CONFIG_FILE, "sac": SAC_CONFIG_FILE}  # algorithm -> the network config Brax saves
@@ -46,7 +56,7 @@ DEFAULT_SEED = 0
 
 
 def shipped_policy_names() -> tuple[str, ...]:
-  """Every shipped policy by name: '<env>/seed<k>' for each folder under ``policies/``."""
+  """Every shipped policy by name: '<env>/seed<k>' for each folder under :data:`SHIPPED_POLICIES_DIR`."""
   return tuple(sorted(f"{p.parent.name}/{p.name}" for p in SHIPPED_POLICIES_DIR.glob("*/seed*")
                       if (p / "metadata.json").is_file()))
 

@@ -59,11 +59,14 @@ def git_commit() -> str:
   """The repository's HEAD commit (with '-dirty' if the tree has changes), or 'unknown'.
 
   ``MJX_ATTACK_COMMIT`` overrides it: a copy of the tree sent to another machine
-  (the GPU machine here) may carry a stale ``.git``.
+  may carry a stale ``.git``. An installed package (no ``pyproject.toml`` beside it)
+  is 'unknown', not the commit of whatever repository its environment sits in.
   """
   if os.environ.get("MJX_ATTACK_COMMIT"):
     return os.environ["MJX_ATTACK_COMMIT"]
   root = Path(__file__).resolve().parents[1]
+  if not (root / "pyproject.toml").is_file():
+    return "unknown"
   try:
     commit = subprocess.run(
         ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True

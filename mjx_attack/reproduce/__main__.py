@@ -25,7 +25,7 @@ from pathlib import Path
 
 from mjx_attack import cli
 
-DEFAULT_OUT = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "reproduction"
+DEFAULT_OUT = Path("runs/reproduction")  # the committed reproduction is benchmarks/results/reproduction (--out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,10 +110,17 @@ def main(argv: list[str] | None = None) -> int:
   return 0
 
 
-if __name__ == "__main__":
+def console_main() -> None:
+  """``python -m mjx_attack.reproduce`` and the ``mjx-attack-reproduce`` command: :func:`main` on ``sys.argv``.
+
+  MuJoCo picks its OpenGL backend when first imported, which has happened by now
+  through the mjx_attack package, so ``report`` restarts the process with EGL chosen.
+  """
   if sys.argv[1:2] == ["report"] and "--no-render" not in sys.argv and "MUJOCO_GL" not in os.environ:
-    # MuJoCo picks its OpenGL backend when first imported, which `python -m`
-    # has already done through the mjx_attack package: restart with EGL chosen.
     os.execvpe(sys.executable, [sys.executable, "-m", "mjx_attack.reproduce", *sys.argv[1:]],
                {**os.environ, "MUJOCO_GL": "egl"})
   sys.exit(main())
+
+
+if __name__ == "__main__":
+  console_main()

@@ -12,6 +12,8 @@ from mjx_attack.envs import ENV_PHYSICS_NAMES, NATIVE_PHYSICS
 from mjx_attack.train.recipe import ROBOT_DEFAULTS, TRAINABLE_ENV_NAMES, FineTune, Recipe, default_recipe
 from mjx_attack.train.selection import ScoringConfig, choose_from_candidates
 
+DEFAULT_OUT = Path("runs/policies")  # a policy to ship goes to policies/<env>/seed<k> (--out)
+
 
 def build_parser() -> argparse.ArgumentParser:
   p = cli.parser("python -m mjx_attack.train", "Trains a victim policy with Brax PPO and chooses its checkpoint "
@@ -48,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--finetune-physics", help="add a second PPO phase in this physics (one of --physics's)")
   p.add_argument("--finetune-steps", type=int, help="environment steps of the second phase")
   p.add_argument("--finetune-evals", type=int, default=FineTune.num_evals, help="candidates of the second phase")
-  p.add_argument("--out", type=Path, help="policy folder (default: policies/<env>/seed<seed>)")
+  p.add_argument("--out", type=Path,
+                 help="policy folder (default: runs/policies/<env>/seed<seed>; to ship it: policies/<env>/seed<seed>)")
   p.add_argument("--candidates-dir", type=Path, help="also save every candidate checkpoint here")
   p.add_argument("--choose-from", type=Path, metavar="CANDIDATES_DIR",
                  help="do not train: choose among the candidates a stopped run of this recipe saved, score, save")
@@ -154,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         raise cli.UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     scoring = ScoringConfig(rollouts_per_batch=args.rollouts_per_batch, selection_batches=args.selection_batches,
                             fresh_batches=args.fresh_batches, horizon=args.horizon)
-    out = args.out or Path(__file__).resolve().parents[2] / "policies" / recipe.env / f"seed{recipe.seed}"
+    out = args.out or DEFAULT_OUT / recipe.env / f"seed{recipe.seed}"
     printer = lambda line: print(line, flush=True)  # noqa: E731
     if args.choose_from is not None:
       if not args.choose_from.is_dir():
