@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo demo-results audit-quick test test-all policies gpu gpu-status gpu-call-command victims-warp bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
+.PHONY: setup demo demo-results audit-quick test test-all policies gpu gpu-status victims-warp bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -59,9 +59,6 @@ gpu:                   ## one <= 9-minute call of the GPU queue (PLAN=queue|benc
 
 gpu-status:            ## the queue: done, next, GPU minutes per stage, targets and results, the reproduction's budget (RESUME=<archives> or STATE=<folder>)
 	$(if $(wildcard $(VENV)/bin/python),$(VENV)/bin/python,$(PY)) -m benchmarks.gpu_session --plan $(PLAN) --status $(if $(RESUME),--resume-from $(RESUME),--state $(STATE))
-
-gpu-call-command:      ## the device-call recipe (carry, wheels, warp's parts, the command) with this HEAD filled in
-	@$(PY) -m benchmarks.gpu_session --print-recipe
 
 race:                  ## the search race at the paper's sizes (GPU; MuJoCo C contestants on every core)
 	$(PY) -m benchmarks.search_race

@@ -279,16 +279,6 @@ def test_a_missing_or_broken_state_is_one_line_and_exit_2(tmp_path, capsys, bad)
   assert "error: --resume-from: " in error and str(tmp_path / bad) in error
 
 
-def test_the_recipe_names_this_commit_and_the_wheels_install_line():
-  text = gpu_session.recipe("0123abc")
-  assert "MJX_ATTACK_COMMIT=0123abc" in text and "--plan queue --state /tmp/state --out $OUT" in text
-  assert "git status --short" in text and '".devwarpN", ".whl", ".gpu_state"' in text and ".gpu_src" not in text
-  wheels = Path(__file__).resolve().parents[2] / "shared" / "tools" / "device-wheels.sh"
-  if wheels.is_file():
-    install = next(line for line in wheels.read_text().splitlines() if line.startswith("python3 -m pip install"))
-    assert install in text
-
-
 def test_the_reproduction_stage_resumes_unit_by_unit_and_its_result_says_what_is_left(tmp_path, monkeypatch):
   """What a reproduce stage leaves after a call: the units that exist, assembled with those still to run (tier
   by tier, the claims first); a claim without its units gets no verdict; the next call does only the rest."""

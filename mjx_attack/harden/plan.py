@@ -23,12 +23,13 @@ STARTS = ("shipped", "scratch")
 DEFENSES = ("random", "adversarial")
 
 # PPO env steps on a GPU: (randomized gains from the shipped policy, from scratch, one adversarial round).
-# Ant's shipped recipe ran 50M steps in 186 s on an H100 (policies/ant/seed0/metadata.json).
+# Brax's Ant recipe ran 50M steps in 186 s on an H100 (policies/candidates/ant-seed0-v1-brax/metadata.json).
 GPU_STEPS = {"ant": (30_000_000, 50_000_000, 10_000_000), "humanoid": (10_000_000, 30_000_000, 5_000_000)}
 TINY_PPO = PPOConfig(num_timesteps=400, num_envs=8, batch_size=8, unroll_length=5, num_minibatches=2,
                      num_updates_per_batch=1, reward_scaling=10.0, entropy_cost=1e-2, episode_length=50, num_evals=3)
 TINY_SCORING = ScoringConfig(rollouts_per_batch=4, selection_batches=1, fresh_batches=2, horizon=20)
-# Seconds a unit is assumed to take before one has been timed (H100 guesses; see the README's GPU plan).
+# Seconds a unit is assumed to take before one has been timed (H100 guesses; harden/pacing.py's Pacer raises
+# each to the longest unit of its kind timed in the run).
 GPU_ESTIMATES_S = {"train": 330.0, "attack": 150.0, "sweep": 240.0, "rescore": 90.0, "mujoco": 120.0}
 
 
