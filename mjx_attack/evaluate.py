@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import jaxlib.version
 from brax.envs.base import Env
 import numpy as np
 from flax import struct
@@ -172,6 +173,37 @@ def _in_chunks(rollouts: Callable, deltas: jax.Array, reset_keys: jax.Array,
   return jax.tree.map(lambda x: x.reshape((chunks * chunk_size,) + x.shape[2:])[:count], out)
 
 
+# jaxlib before 0.11.1 splits a batched LAPACK call over XLA's CPU thread pool once the batch's work reaches
+# 200,000 FLOP (a Cholesky factorization of an n×n matrix counts n³/3) and blocks the calling pool thread until
+# the pieces are done. MJX factorizes nv×nv matrices per rollout (the mass matrix, Newton's Hessian, the
+# implicit integrator's), some of them concurrently, and once every pool thread waits inside such a call no
+# thread is left to run the pieces: the evaluation never returns (Hopper: 3000 rollouts in one call hang on two
+# cores, 2400 return). jaxlib 0.11.1 runs the batch in the calling thread (jax-ml/jax 859992407d). Until then the
+# evaluator steps at most :func:`lapack_safe_chunk` rollouts per call on the CPU.
+_LAPACK_SPLIT_FLOP = 200_000
+_JAXLIB_SPLITS_LAPACK = jaxlib.version.__version_info__ < (0, 11, 1)
+
+
+def lapack_safe_chunk(env: Env, mesh: Mesh) -> int | None:
+  """The most rollouts one batched call may step before jaxlib splits MJX's Cholesky factorizations over the
+  CPU thread pool (see ``_LAPACK_SPLIT_FLOP``); None where nothing splits (a GPU, MuJoCo Warp, an env
+  without an MJX model, a jaxlib that runs LAPACK batches in one thread)."""
+  if not _JAXLIB_SPLITS_LAPACK or mesh.devices.flat[0].platform != "cpu" or getattr(env, "impl", "jax") != "jax":
+    return None
+  nv = getattr(getattr(env, "sys", None), "nv", None)
+  if not isinstance(nv, int) or nv < 1:
+    return None
+  return max(1, (_LAPACK_SPLIT_FLOP - 1) // max(1, nv ** 3 // 3))
+
+
+def _bounded_chunk(chunk_size: int | None, bound: int | None, count: int) -> int | None:
+  """``chunk_size`` for ``count`` rollouts, or where a chunk would pass ``bound``, equal chunks within it."""
+  if bound is None or min(chunk_size or count, count) <= bound:
+    return chunk_size
+  chunks = -(-count // bound)
+  return -(-count // chunks)
+
+
 def _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh):
   """``(flat_deltas [N, N_a], reset_keys [N]) -> five [N] results``, jitted and split over ``mesh``.
 
@@ -186,8 +218,10 @@ def _rollouts_fn(env, policy, horizon, chunk_size, compaction, mesh):
       return _rollouts_compacted(sized, policy, horizon, deltas, reset_keys, compaction)
     return _rollouts(sized, policy, horizon, deltas, reset_keys)
 
+  bound = lapack_safe_chunk(env, mesh)
+
   def rollouts(flat_deltas, reset_keys):  # N: this device's share
-    return _in_chunks(batch, flat_deltas, reset_keys, chunk_size)
+    return _in_chunks(batch, flat_deltas, reset_keys, _bounded_chunk(chunk_size, bound, flat_deltas.shape[0]))
 
   return jax.jit(sharding.shard_rollouts(rollouts, mesh))
 
@@ -258,7 +292,9 @@ def evaluate_perturbations(
       noise; if False each of the P×M rollouts draws its own initial state.
     chunk_size: if set, at most this many rollouts are stepped at once (a
       ``lax.map`` over chunks, the last padded to size), bounding device memory
-      for very large P×M.
+      for very large P×M. On a CPU whose jaxlib splits LAPACK batches over its
+      thread pool (before 0.11.1), chunks never pass :func:`lapack_safe_chunk`
+      (equal chunks within it), which keeps such a batch from hanging.
     compaction: if set, the physics of fallen robots is skipped: every
       ``compaction.segment`` steps the living rollouts move to the front and
       only the smallest halved prefix holding them is stepped (see

@@ -132,3 +132,51 @@ def test_reward_terms_add_up_to_the_return_and_the_applied_cost_is_clamped(evalu
   # only where |a + δ⊙a| > 1, which an untrained tanh policy reaches only with δ > 0.
   assert np.all(terms["reward_ctrl_applied"] >= terms["reward_ctrl"] - 1e-5)
   np.testing.assert_allclose(terms["reward_ctrl_applied"][0], terms["reward_ctrl"][0], rtol=1e-6)
+
+
+def test_cpu_batches_stay_below_jaxlibs_lapack_split():
+  """jaxlib < 0.11.1 splits a batched n×n Cholesky over XLA's CPU pool from 200,000 FLOP (n³/3 each), which can
+  hang; the evaluator's calls stay below: Hopper (nv 6, 72 FLOP a factorization) at most 2777 rollouts a call."""
+  from mjx_attack import evaluate, sharding
+
+  hopper = make_env("hopper", physics="native", impl="jax")
+  bound = evaluate.lapack_safe_chunk(hopper, sharding.resolve_mesh(None))
+  if not evaluate._JAXLIB_SPLITS_LAPACK or jax.default_backend() != "cpu":
+    assert bound is None
+    return
+  assert hopper.sys.nv == 6 and bound == 2777 and bound * 72 < 200_000 <= (bound + 1) * 72
+  assert evaluate._bounded_chunk(None, bound, 2400) is None            # one call, as before
+  assert evaluate._bounded_chunk(None, bound, 3000) == 1500            # two equal chunks, not 2777 + a padded 223
+  assert evaluate._bounded_chunk(500, bound, 3000) == 500              # a smaller chunk asked for is kept
+  assert evaluate._bounded_chunk(2900, bound, 3000) == 1500
+  cart = type("Cart", (), {"action_size": 1})()
+  assert evaluate.lapack_safe_chunk(cart, sharding.resolve_mesh(None)) is None  # no MJX model: nothing to bound
+
+
+HOPPER_3000 = """
+import json
+import jax, jax.numpy as jnp, numpy as np
+from mjx_attack import load_policy, make_env, make_fitness, policy_physics
+env = make_env("hopper", physics=policy_physics("hopper"), impl="jax")
+fitness = make_fitness(env, load_policy("hopper", env).policy, num_rollouts=1500, horizon=20)
+evaluation = fitness(jax.random.PRNGKey(0), jnp.zeros((2, env.action_size)))
+print(json.dumps([np.asarray(evaluation.mean_return).tolist(), int(np.asarray(evaluation.lengths).min())]))
+"""
+
+
+@pytest.mark.slow
+def test_three_thousand_hopper_rollouts_return_on_the_cpu():
+  """The case that hung in one call (2 candidates × M 1500, T 20, in the Hopper's training physics): it returns, in a
+  subprocess with a timeout so that a hang fails the test instead of stopping the suite."""
+  import json
+  import os
+  import subprocess
+  import sys
+
+  # XLA's optimizations on (the suite turns them off): the program that hung, and it runs in seconds, not minutes.
+  env = {**os.environ, "JAX_PLATFORMS": "cpu", "MJX_ATTACK_CACHE": "off", "JAX_DISABLE_MOST_OPTIMIZATIONS": "false"}
+  run = subprocess.run([sys.executable, "-c", HOPPER_3000], env=env, capture_output=True, text=True, timeout=600)
+  assert run.returncode == 0, run.stderr[-2000:]
+  means, shortest = json.loads(run.stdout.strip().splitlines()[-1])
+  assert means[0] == means[1] and np.isfinite(means[0]) and means[0] > 0  # identical δ on common starts
+  assert 1 <= shortest <= 20
