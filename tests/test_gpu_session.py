@@ -69,8 +69,8 @@ def test_the_queue_runs_every_plan_in_order_and_the_reproduction_claims_first():
   assert len(units) == 3 * (3 * 4 + 2) + 3
 
 
-def test_the_reproduction_budget_is_the_documented_one_and_fits():
-  """At the committed rates: the table in scale.py is what the code computes, F1–F3 of both robots fit ~40
+def test_the_reproduction_budget_is_printed_by_the_status_and_fits(capsys):
+  """At the committed rates: ``--status`` prints the budget the code computes, F1–F3 of both robots fit ~40
   GPU-minutes and one more generation of any robot's sweep or comparison would not, the whole reproduction
   fits 3 GPU-hours, and every search gets the same budget."""
   from mjx_attack.reproduce import scale
@@ -79,8 +79,10 @@ def test_the_reproduction_budget_is_the_documented_one_and_fits():
   robots = gpu_status.reproduction_estimates(None)
   rates = {env: (physics, rate.env_steps_per_s, rate.overhead_s) for env, (physics, rate, _) in robots.items()}
   assert {physics for physics, _, _ in rates.values()} == {"newton4", "brax"}
+  assert gpu_session.main(["--plan", "reproduce", "--status"]) == 0
+  printed = capsys.readouterr().out.splitlines()
   for line in budget_lines(rates):
-    assert line in scale.__doc__, line
+    assert line in printed, line
 
   def minutes(scales, tiers):
     return sum(e.seconds for env, (_, rate, overhead) in rates.items()

@@ -40,28 +40,9 @@ that once, later units and warm processes under 2 s. Its minutes are
 therefore an upper bound, by up to 6 minutes in F1–F3 and 20 in all (a
 fourth Humanoid generation would fit F1–F3 if only the compile counted).
 
-Budget at the committed rates (``python -m benchmarks.gpu_session --status`` prints it at the
-newest measured rates; searches at their caps):
-
-| unit | ant env steps | ant GPU min | humanoid env steps | humanoid GPU min |
-|---|---|---|---|---|
-| caps: sweep generations / compare generations' steps | 5 / 5 | stall: gain < 1 % over 3 generations | 3 / 3 | stall: gain < 1 % over 3 generations |
-| sweep (5 ε lanes at the cap), each | 600M | 2.7 | 765M | 4.4 |
-| compare (one method at the cap), each | 120M | 0.6 | 153M | 1.3 |
-| rescore (25 δ × 1000), each | 25M | 0.2 | 25M | 0.6 |
-| attribution (2 + 3·D δ × 1000), each | 26M | 0.2 | 53M | 0.8 |
-| transfer (3 δ × 1000), each | 3M | 0.1 | 3M | 0.5 |
-| F1–F3: policy seed 0, 3 search seeds | 2.9B | 13.9 | 3.7B | 25.7 |
-| F4–F5: policy seed 0's attribution | 26M | 0.2 | 53M | 0.8 |
-| policy seeds 1, 2 | 5.9B | 28.3 | 7.5B | 53.0 |
-| transfer | 9M | 0.3 | 9M | 1.6 |
-| whole reproduction | 8.8B | 42.8 | 11.3B | 81.1 |
-| per search at the caps (sweep lane / compare method), of the paper's | 120M / 120M | 16.0 % / 16.0 % | 153M / 153M | 12.8 % / 12.8 % |
-| paper: per search (one ε or method) | 750M | 1250 min, one core | 1.2B | 2250 min, one core |
-| paper's budget, 8 searches × 9 seed pairs | 54.0B | 235.8 | 86.4B | 442.0 |
-
-Rates: ant 3.82M env-steps/s (newton4), humanoid 3.26M env-steps/s (brax); overhead a unit: ant 6 s, humanoid 31 s.
-F1–F3 of ant and humanoid: 39.6 GPU-min (target ≤ 40); all: 123.9 GPU-min (target ≤ 180).
+The budget per unit and per tier beside the paper's, at the committed rates or at a queue's own newest
+measurements: ``make gpu-status`` (``python -m benchmarks.gpu_session --status``) prints it
+(:func:`mjx_attack.reproduce.plan.budget_lines`).
 """
 
 from __future__ import annotations
