@@ -40,13 +40,13 @@ test: setup            ## the fast CPU test suite (what CI runs)
 test-all: setup        ## every test, slow ones included
 	MJX_ATTACK_SLOW=1 $(PYTEST)
 
-victims-warp: setup    ## every shipped victim's reach-T on 1000 fresh episodes under MuJoCo Warp (CPU, 9-17 min a policy on one core)
+victims-warp: setup    ## every shipped victim's reach-T on 1000 fresh episodes under MuJoCo Warp (CPU, 9-17 min a policy on one core: benchmarks/results/victims_in_warp/)
 	for p in $$($(VENV)/bin/python -c "from mjx_attack.policies import shipped_policy_names as n; print(*n())"); do \
 	  $(VENV)/bin/python -m benchmarks.impl_quality --episodes 1000 --impls warp --policies $$p \
 	    --out runs/victims-warp/$$(echo $$p | tr / -) || exit 1; done
 
 # --- GPU targets: run where `python3` already has the dependencies ---------------
-policies:              ## train both victim policies with Brax PPO (GPU, ~8 min)
+policies:              ## retrain the Ant and Humanoid seed-0 victims with Brax PPO into policies/ (GPU; metadata.json records the time)
 	$(PY) -m mjx_attack.train --env ant --out policies/ant/seed0
 	$(PY) -m mjx_attack.train --env humanoid --out policies/humanoid/seed0
 
@@ -54,7 +54,7 @@ PLAN ?= queue
 STATE ?= /tmp/mjx_attack_gpu_state
 OUT ?= /tmp/mjx_attack_gpu_out
 RESUME ?=
-gpu:                   ## one <= 9-minute call of the GPU queue (PLAN=queue|bench|race|reproduce|harden), RESUME=<an earlier call's archives>
+gpu:                   ## one time-boxed job of the GPU queue, stopped by --deadline-s (540 s by default) (PLAN=queue|bench|race|reproduce|harden), RESUME=<an earlier call's archives>
 	$(PY) -m benchmarks.gpu_session --plan $(PLAN) --state $(STATE) --out $(OUT) $(if $(RESUME),--resume-from $(RESUME))
 
 gpu-status:            ## the queue: done, next, GPU minutes per stage, targets and results, the reproduction's budget (RESUME=<archives> or STATE=<folder>)
@@ -72,7 +72,7 @@ harden:                ## the defenses and their fresh evaluation for Ant at ε 
 harden-quick:          ## the same at toy sizes (CPU smoke test)
 	$(PY) -m mjx_attack.harden --env ant --epsilon 0.3 --preset cpu --out runs/harden-quick --resume --max-minutes 0
 
-bench:                 ## all benchmarks at paper sizes (GPU, ~10 min; scaling at T = 250)
+bench:                 ## all benchmarks at paper sizes (GPU; scaling at T = 250)
 	$(PY) -m benchmarks.engine --repeats 2
 	$(PY) -m benchmarks.generation
 	$(PY) -m benchmarks.scaling --horizon 250
@@ -84,14 +84,14 @@ bench-quick:           ## the same at toy sizes (CPU smoke test)
 	$(PY) -m benchmarks.scaling --quick
 	$(PY) -m benchmarks.compaction --quick
 
-reproduce:             ## the paper's experiments for both robots (GPU, ~9 min), then the report
+reproduce:             ## the paper's experiments for both robots into benchmarks/results/reproduction (GPU, resumable: exit 3 = again; its GPU minutes: make gpu-status), then the report
 	$(PY) -m mjx_attack.reproduce run --resume --out benchmarks/results/reproduction
 	$(PY) -m mjx_attack.reproduce report --out benchmarks/results/reproduction
 
 reproduce-report:      ## figures, Fig. 8 frames and report.md from committed JSON (CPU, EGL)
 	$(PY) -m mjx_attack.reproduce report --out benchmarks/results/reproduction
 
-reproduce-quick:       ## the whole pipeline at toy sizes (CPU smoke test, ~5 min)
+reproduce-quick:       ## the whole pipeline at toy sizes (CPU smoke test)
 	$(PY) -m mjx_attack.reproduce run --preset cpu --out runs/reproduce-quick --resume
 	$(PY) -m mjx_attack.reproduce report --out runs/reproduce-quick
 
