@@ -49,9 +49,9 @@ def mjx_rate(env_name: str, physics: str, impl: str, sizes: tuple[int, int, int]
 
 def mujoco_rate(physics: str, episodes: int, horizon: int) -> dict:
   """One core, Ant, shipped policy: env-steps/s and episode lengths in MuJoCo C."""
-  env = make_env("ant")
+  env = make_env("ant", physics=physics)
   victim = load_policy("ant", env)
-  model = get_physics(physics).apply_mujoco(env.sys.mj_model)
+  model = env.physics.apply_mujoco(env.sys.mj_model)  # the setting as the env resolved it (damping included)
   policy = numpy_policy(victim.params)
   rng = np.random.default_rng(0)
   init_q = np.asarray(env.sys.init_q)

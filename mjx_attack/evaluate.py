@@ -175,8 +175,8 @@ def _in_chunks(rollouts: Callable, deltas: jax.Array, reset_keys: jax.Array,
 
 # jaxlib before 0.11.1 splits a batched LAPACK call over XLA's CPU thread pool once the batch's work reaches
 # 200,000 FLOP (a Cholesky factorization of an n×n matrix counts n³/3) and blocks the calling pool thread until
-# the pieces are done. MJX factorizes nv×nv matrices per rollout (the mass matrix, Newton's Hessian, the
-# implicit integrator's), some of them concurrently, and once every pool thread waits inside such a call no
+# the pieces are done. MJX factorizes nv×nv matrices per rollout (the mass matrix, Newton's Hessian, Euler's
+# implicit damping), some of them concurrently, and once every pool thread waits inside such a call no
 # thread is left to run the pieces: the evaluation never returns (Hopper: 3000 rollouts in one call hang on two
 # cores, 2400 return). jaxlib 0.11.1 runs the batch in the calling thread (jax-ml/jax 859992407d). Until then the
 # evaluator steps at most :func:`lapack_safe_chunk` rollouts per call on the CPU.

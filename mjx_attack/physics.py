@@ -6,6 +6,11 @@ to depend on that (the first shipped Ant fell in about 40 % of its episodes
 under a converged solve in MuJoCo C). Every env, policy and result therefore
 names the setting it was made in, and the same setting applies to an MJX model
 and to a MuJoCo C ``MjModel``, so the CPU reference runs the engine's physics.
+
+``converged`` changes the solve only (iterations, line search, tolerance): each
+robot keeps the integrator and joint damping its model or Brax's env gives it.
+``brax`` and ``newton4`` are Brax's Ant and Humanoid options, implicit joint
+damping off included, on any robot.
 A setting also names the MJX implementation that steps it (``impl``: JAX or
 MuJoCo Warp, :mod:`mjx_attack.envs.pipeline`): the same equations, solved to the
 same options, by different kernels.
@@ -35,7 +40,8 @@ class PhysicsSetting:
       batch; MuJoCo C stops at its line-search tolerance).
     tolerance: solver tolerance; None keeps the MJCF's (MuJoCo's default 1e-8).
     euler_damping: whether joint damping is integrated implicitly (MuJoCo's
-      default); Brax disables it for its MJX robots.
+      default; Brax's Ant and Humanoid turn it off); None keeps what the model
+      has (an env records the value it found: :meth:`for_model`).
     description: one line for reports.
     impl: the MJX implementation that steps it: 'jax' (XLA; under ``vmap`` every rollout of a batch
       runs every iteration) or 'warp' (MuJoCo Warp: each rollout stops at its own tolerance).
@@ -45,7 +51,7 @@ class PhysicsSetting:
   iterations: int
   ls_iterations: int
   tolerance: float | None = None
-  euler_damping: bool = False
+  euler_damping: bool | None = False
   description: str = ""
   impl: str = "jax"
 
@@ -60,8 +66,16 @@ class PhysicsSetting:
     """This setting stepped by ``impl`` ('jax' or 'warp')."""
     return dataclasses.replace(self, impl=impl)
 
+  def for_model(self, disableflags: int) -> "PhysicsSetting":
+    """This setting with ``euler_damping`` read from a model's ``opt.disableflags`` where it keeps the model's."""
+    if self.euler_damping is not None:
+      return self
+    return dataclasses.replace(self, euler_damping=not (int(disableflags) & int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)))
+
   def _disableflags(self, flags: int) -> int:
     bit = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+    if self.euler_damping is None:
+      return int(flags)
     return (int(flags) & ~bit) if self.euler_damping else (int(flags) | bit)
 
   def apply_mjx(self, sys):
@@ -98,8 +112,9 @@ SETTINGS: dict[str, PhysicsSetting] = {
                        "iterations, Euler damping off (fast, not converged)"),
         PhysicsSetting("newton4", 4, 8, description="Newton, 4 iterations, 8 line-search iterations, Euler "
                        "damping off (close to converged in MuJoCo C)"),
-        PhysicsSetting("converged", 100, 50, description="Newton, 100 iterations, 50 line-search iterations, "
-                       "tolerance 1e-8, Euler damping off (the reference solve)"),
+        PhysicsSetting("converged", 100, 50, euler_damping=None, description="Newton, 100 iterations, 50 "
+                       "line-search iterations, tolerance 1e-8; integrator and damping as the robot's model has "
+                       "them (the reference solve)"),
     )
 }
 PHYSICS_NAMES: tuple[str, ...] = tuple(SETTINGS)

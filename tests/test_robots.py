@@ -49,6 +49,23 @@ def test_physics_settings_apply_to_a_brax_robot_and_native_keeps_the_mjcf():
   assert int(native.sys.opt.disableflags) == int(stock.sys.opt.disableflags)
 
 
+def test_converged_changes_the_solve_only_and_keeps_each_robots_damping():
+  """``converged``: 100 / 50 iterations, and the integrator and implicit damping the model (hopper.xml: on) or
+  Brax's env (its Ant: off) gives; the MuJoCo C reference gets the same flags."""
+  from mjx_attack import reference
+
+  eulerdamp = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+  stock = brax_hopper.Hopper(backend="mjx")
+  hopper = make_env("hopper", physics="converged")
+  assert (int(hopper.sys.opt.iterations), int(hopper.sys.opt.ls_iterations)) == (100, 50)
+  assert int(hopper.sys.opt.disableflags) == int(stock.sys.opt.disableflags) and hopper.physics.euler_damping
+  assert int(hopper.sys.opt.integrator) == int(stock.sys.opt.integrator)
+  assert not int(reference.make_reference("hopper", "converged").model.opt.disableflags) & eulerdamp
+  ant = make_env("ant", physics="converged")
+  assert int(ant.sys.opt.disableflags) & eulerdamp and ant.physics.euler_damping is False
+  assert int(reference.make_reference("ant", "converged").model.opt.disableflags) & eulerdamp
+
+
 def test_brax_robot_overrides_and_sizes():
   env = make_env("hopper", ctrl_cost_weight=0.01)
   assert env._ctrl_cost_weight == 0.01 and env.action_size == 3 and env.observation_size == 11

@@ -105,6 +105,7 @@ class PhysicsMixin(PipelineMixin):
     if physics == NATIVE_PHYSICS:
       physics = native_physics(self.sys)
     else:
+      physics = physics.for_model(self.sys.opt.disableflags)  # 'converged': the damping the env was built with
       self.sys = physics.apply_mjx(self.sys)
     self.physics = physics.with_impl(impl)
     self._build_pipeline(impl, external_forces_needed)
