@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
 
-.PHONY: setup demo demo-results audit-quick test test-all policies gpu gpu-status victims-warp bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
+.PHONY: setup lint demo demo-results audit-quick test test-all policies gpu gpu-status victims-warp bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
 
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
@@ -33,6 +33,9 @@ audit-quick: setup     ## the one-command audit of the shipped Ant policy at CPU
 # single-threaded XLA compilation and tracing, so each worker keeps one core busy.
 TEST_WORKERS ?= 2
 PYTEST = $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+
+lint: setup            ## ruff, as configured in pyproject.toml (CI runs it before the tests)
+	$(VENV)/bin/ruff check .
 
 test: setup            ## the fast CPU test suite (what CI runs)
 	$(PYTEST)

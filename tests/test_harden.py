@@ -94,13 +94,13 @@ def test_delta_redrawn_at_every_episode_end_under_brax_training_wrappers():
     env = brax_training.wrap(TorqueGainWrapper(CountingEnv(3, fall_after), sample, episode_length),
                              episode_length=episode_length)
 
-    def body(state, action):
+    def body(state, action):  # traced in this iteration only, so the loop's names are current
       delta = current_delta(state)  # [B, N_a]
-      state = env.step(state, action)
+      state = env.step(state, action)  # noqa: B023
       return state, (delta, state.obs[:, :-1], state.done)
 
     reset = env.reset(jax.random.split(jax.random.PRNGKey(0), batch))
-    deltas, received, done = jax.device_get(jax.jit(lambda: jax.lax.scan(body, reset, actions)[1])())
+    deltas, received, done = jax.device_get(jax.jit(lambda: jax.lax.scan(body, reset, actions)[1])())  # noqa: B023
     np.testing.assert_array_equal(np.flatnonzero(done[:, 0]) + 1, np.arange(length, horizon + 1, length))
     for start in range(0, horizon, length):
       episode = deltas[start:start + length]

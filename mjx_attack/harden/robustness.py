@@ -212,13 +212,13 @@ def assemble(env_name: str, policies: Mapping[str, str], parts: Mapping[str, dic
   for label, part in parts.items():
     unattacked = part["rescore"]["unattacked"]
 
-    def per_epsilon(summaries, in_search=None):
+    def per_epsilon(summaries, in_search=None):  # called in this iteration only, so the loop's names are current
       out = {}
       for k, (eps, s) in enumerate(zip(epsilons, summaries)):
-        entry = {**s, "retained_fraction": retained_fraction(_num(s["mean_return"]), _num(unattacked["mean_return"]))}
+        entry = {**s, "retained_fraction": retained_fraction(_num(s["mean_return"]), _num(unattacked["mean_return"]))}  # noqa: B023
         if in_search is not None:
           entry["in_search_fitness"] = in_search[k]
-          entry["best_delta"] = part["sweep"]["best_delta"][k]
+          entry["best_delta"] = part["sweep"]["best_delta"][k]  # noqa: B023
         out[f"{eps:g}"] = entry
       return out
 

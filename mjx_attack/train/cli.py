@@ -89,7 +89,7 @@ def recipe_from_args(args: argparse.Namespace) -> Recipe:
     try:
       recipe = Recipe.from_metadata(json.loads(args.from_metadata.read_text()))
     except (json.JSONDecodeError, KeyError, TypeError) as error:
-      raise cli.UsageError(f"--from-metadata: {args.from_metadata} is not a policy metadata.json ({error})")
+      raise cli.UsageError(f"--from-metadata: {args.from_metadata} is not a policy metadata.json ({error})") from None
   elif args.env is None:
     raise cli.UsageError("give --env or --from-metadata")
   elif args.env not in TRAINABLE_ENV_NAMES:
