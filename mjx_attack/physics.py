@@ -7,13 +7,14 @@ under a converged solve in MuJoCo C). Every env, policy and result therefore
 names the setting it was made in, and the same setting applies to an MJX model
 and to a MuJoCo C ``MjModel``, so the CPU reference runs the engine's physics.
 
+A setting also names the MJX implementation that steps it (``impl``: JAX or
+MuJoCo Warp, :mod:`mjx_attack.envs.pipeline`): the same equations, solved to the
+same options, by different kernels.
+
 ``converged`` changes the solve only (iterations, line search, tolerance): each
 robot keeps the integrator and joint damping its model or Brax's env gives it.
 ``brax`` and ``newton4`` are Brax's Ant and Humanoid options, implicit joint
 damping off included, on any robot.
-A setting also names the MJX implementation that steps it (``impl``: JAX or
-MuJoCo Warp, :mod:`mjx_attack.envs.pipeline`): the same equations, solved to the
-same options, by different kernels.
 """
 
 from __future__ import annotations
