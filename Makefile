@@ -19,7 +19,7 @@ DEMO_OUT ?= runs/demo
 DEMO_VIDEO_HORIZON ?= 200
 
 demo: setup            ## attack the shipped Ant policy: its drop on fresh rollouts, p-value, video (runs/demo/)
-	$(VENV)/bin/python -m mjx_attack.run --video --video-horizon $(DEMO_VIDEO_HORIZON) --overwrite --out $(DEMO_OUT)
+	$(VENV)/bin/mjx-attack --video --video-horizon $(DEMO_VIDEO_HORIZON) --overwrite --out $(DEMO_OUT)
 
 demo-results: demo     ## copy the demo's result.json and video into benchmarks/results/demo/ (to commit)
 	mkdir -p benchmarks/results/demo
