@@ -1,7 +1,7 @@
 """Re-score shipped policies in MuJoCo C, converged, under the installed MuJoCo release.
 
 The shipped quality.json files were scored under two releases (mujoco 4.0.1 for ant/seed0, ant/seed2 and
-humanoid/seed0; 4.1.0 for ant/seed1 and humanoid/seed2, whichever the session's venv had), and a fresh
+humanoid/seed0; 4.1.0 for ant/seed1 and humanoid/seed2, as each file's versions record), and a fresh
 install now takes 4.1.0. The episodes are chaotic, so a release's last-bit differences change single
 episodes; this checks that the shipped fractions hold under the other release. Each policy is scored on
 the same initial states as its quality.json's converged entry (same seeds, same count), and the JSON
