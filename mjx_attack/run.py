@@ -295,5 +295,11 @@ def _report(result: dict, out: Path, main_process: bool) -> int:
   return cli.interrupted() if result["status"] == "interrupted" else cli.DONE
 
 
-if __name__ == "__main__":
+def console_main() -> None:
+  """The console script: :func:`main` on ``sys.argv``, the process ended as every CLI ends it
+  (:func:`mjx_attack.cli.exit_process`: at once after an interruption)."""
   cli.exit_process(main())
+
+
+if __name__ == "__main__":
+  console_main()

@@ -79,5 +79,12 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
     return cli.OUTPUT_FAILED
   return cli.DONE
 
-if __name__ == "__main__":
+
+def console_main() -> None:
+  """The console script: :func:`main` on ``sys.argv``, the process ended as every CLI ends it
+  (:func:`mjx_attack.cli.exit_process`: at once after an interruption)."""
   cli.exit_process(main())
+
+
+if __name__ == "__main__":
+  console_main()
