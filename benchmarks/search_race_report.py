@@ -108,7 +108,7 @@ def _ratio(value: float | None, reference_value: float | None) -> str:
 def report_rows(contestants: dict[str, dict]) -> list[list[str]]:
   engine = (contestants.get("engine") or {}).get("time_to_target")
   rows = []
-  for name, c in contestants.items():
+  for c in contestants.values():
     hit = c["time_to_target"]
     if hit is None:
       last = c["curve"][-1] if c["curve"] else None

@@ -188,7 +188,8 @@ def _rollouts_compacted(env: Env, policy: Policy, horizon: int, deltas: jax.Arra
 
 
 def _in_chunks(rollouts: Callable, rows: tuple[jax.Array, ...], chunk_size: int | None) -> tuple[jax.Array, ...]:
-  """``rollouts(*rows)`` (every row array [N, ...], one episode a row), at most ``chunk_size`` episodes at once, one chunk after another (the
+  """``rollouts(*rows)`` (every row array [N, ...], one episode a row), at most ``chunk_size`` episodes at
+  once, one chunk after another (the
   last chunk padded with repeats of its last episode, whose results are dropped).
 
   Not lax.map(batch_size=...): that vmaps a per-episode function over a chunk (a vmapped lax.switch of the

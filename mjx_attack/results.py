@@ -9,8 +9,8 @@ every candidate diverged). Files without ``schema_version`` are version 1 (no
 ``direction``, ``baseline_mean`` or ``attacked_mean``.
 
 Schema, version 5 (every key; nested dicts indented). In version 4 ``timing.total_s`` counted the last run
-only, there was no ``timing.this_run_s``, and an interrupted run's ``rescore`` was never null. Version 3 kept the settings as a flat ``config``
-(:class:`RunConfig` of the CLI: env, policy, method, epsilon, population, rollouts, horizon, …) and a
+only, there was no ``timing.this_run_s``, and an interrupted run's ``rescore`` was never null. Version 3
+kept the settings as a flat ``config`` (:class:`RunConfig` of the CLI: env, policy, method, epsilon, population, rollouts, horizon, …) and a
 top-level ``seed``; version 4 keeps the job's :class:`~mjx_attack.spec.AttackSpec` as ``spec``.
 
 ``schema_version``        5

@@ -22,7 +22,7 @@ def _main(name: str):
   import importlib
 
   module = importlib.import_module(CLIS[name])
-  return getattr(module, "main")
+  return module.main
 
 
 @pytest.mark.parametrize("name,argv,message", [

@@ -459,7 +459,8 @@ CLI_CASES = [
                  "--fd-learning-rate must be a finite number > 0, got -1.0", id="fd-learning-rate-negative"),
     pytest.param(lambda out: ["--fd-step", "0.1", "--overwrite"], "--fd-step applies to --method fd only, not de",
                  id="fd-step-for-de"),
-    pytest.param(lambda out: _fd(out, "--population", "5"), "--population applies to --method de or random or de-race or evosax:<strategy> only",
+    pytest.param(lambda out: _fd(out, "--population", "5"),
+                 "--population applies to --method de or random or de-race or evosax:<strategy> only",
                  id="population-for-fd"),
     # Evaluator, physics, robot and video.
     pytest.param(lambda out: ["--compaction-segment", "10", "--overwrite"],

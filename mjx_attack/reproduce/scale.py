@@ -47,7 +47,7 @@ measurements: ``make gpu-status`` (``python -m benchmarks.gpu_session --status``
 
 from __future__ import annotations
 
-from mjx_attack.experiments.sizes import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale, paper_sizes
+from mjx_attack.experiments.sizes import COMPARE_METHODS, EPSILONS, RobotScale, paper_sizes
 
 CLAIMS_MINUTES = 40.0  # F1–F3 of both robots, at the best measured rates
 TOTAL_MINUTES = 180.0  # the whole reproduction
