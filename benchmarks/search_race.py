@@ -55,7 +55,8 @@ from mjx_attack.envs import make_env
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.physics import DEFAULT_PHYSICS
 from mjx_attack.policies import load_policy
-from mjx_attack.search import PAPER_POPULATION_SIZE, Budget, DEConfig, make_de, make_method, run_search
+from mjx_attack.defaults import PAPER_POPULATION_SIZE
+from mjx_attack.search import Budget, DEConfig, make_de, make_method, run_search
 
 WARM = "_warm"  # a contestant run again in a process whose compilation cache an earlier run filled
 # contestant -> (method, options, compacted): the engine's methods on its evaluator

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+PAPER_POPULATION_SIZE = {"ant": 120, "humanoid": 255}  # the paper's DE population (NP) for its two robots
 PAPER_POPULATION_PER_ACTUATOR = 15  # the paper's NP = 120 for Ant's 8 actuators and 255 for Humanoid's 17
 
 
 def paper_population(env_name: str) -> int:
   """The paper's DE population for a robot: its own NP for Ant and Humanoid, else 15 per actuator."""
-  from mjx_attack.search import PAPER_POPULATION_SIZE
-
   if env_name in PAPER_POPULATION_SIZE:
     return PAPER_POPULATION_SIZE[env_name]
   from mjx_attack.envs import make_env

@@ -15,7 +15,7 @@ from mjx_attack.harden.attacks import AttackConfig
 from mjx_attack.harden.defenses import TrainingConfig
 from mjx_attack.harden.robustness import RobustnessConfig, robustness_preset
 from mjx_attack.perturb import validate_epsilon
-from mjx_attack.search import PAPER_POPULATION_SIZE
+from mjx_attack.defaults import PAPER_POPULATION_SIZE
 from mjx_attack.train import PPO_CONFIGS, PPOConfig, ScoringConfig
 
 SCALES = ("paper", "cpu")  # the presets of mjx_attack.spec

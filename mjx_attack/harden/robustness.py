@@ -34,7 +34,7 @@ from mjx_attack.harden.pacing import Pacer
 from mjx_attack.perturb import validate_epsilon
 from mjx_attack.physics import DEFAULT_PHYSICS, resolve_impl
 from mjx_attack.policies import load_policy, resolve_policy_path
-from mjx_attack.search import PAPER_POPULATION_SIZE
+from mjx_attack.defaults import PAPER_POPULATION_SIZE
 
 EPSILONS = (0.1, 0.2, 0.3, 0.4, 0.5)
 EVAL_STREAM = 0xE7A1  # the fresh attack's key: fold_in(PRNGKey(seed), EVAL_STREAM)

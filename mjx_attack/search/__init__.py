@@ -10,7 +10,7 @@ env, the evaluator or brax.
 """
 
 from mjx_attack.search.base import BestSoFar, SearchMethod, sanitize_fitness
-from mjx_attack.search.de import PAPER_POPULATION_SIZE, DEConfig, DEState, make_de
+from mjx_attack.search.de import DEConfig, DEState, make_de
 from mjx_attack.search.de_race import DERaceConfig, make_de_race
 from mjx_attack.search.driver import (Budget, Objective, ObjectiveChoice, SearchResult, lane_history, make_chunk,
                                      objective_sizes, run_search)
@@ -24,7 +24,7 @@ from mjx_attack.search.sweep import SweepState, make_sweep
 
 __all__ = [
     "BestSoFar", "Budget", "DEConfig", "DERaceConfig", "DEState", "EvosaxConfig", "FDConfig", "FDState",
-    "LanesState", "METHODS", "Objective", "ObjectiveChoice", "PAPER_POPULATION_SIZE", "RandomSearchConfig", "RandomSearchState",
+    "LanesState", "METHODS", "Objective", "ObjectiveChoice", "RandomSearchConfig", "RandomSearchState",
     "SearchMethod", "SearchResult", "SweepState", "build_method", "config_from_json", "config_name",
     "config_to_json", "lane_history", "make_chunk", "make_de", "make_de_race", "make_evosax", "make_fd", "make_lanes", "make_method",
     "make_random_search", "make_sweep", "method_config", "method_options", "objective_sizes", "run_search",

@@ -32,7 +32,6 @@ from flax import struct
 from mjx_attack.perturb import project, sample_uniform
 from mjx_attack.search.base import BestSoFar, SearchMethod, sanitize_fitness, validate_dimension, validate_epsilon
 
-PAPER_POPULATION_SIZE = {"ant": 120, "humanoid": 255}
 BASES = ("best_ever", "population_best")
 
 
