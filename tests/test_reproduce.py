@@ -137,7 +137,7 @@ def test_a_unit_resumed_under_the_other_implementation_is_refused(tmp_path, ant_
   with pytest.raises(ValueError, match="impl: 'jax' there, 'warp' here"):
     units.sweep(warp, scale, 0, folder)
   capsys.readouterr()
-  code = main(["run", "--preset", "cpu", "--env", "ant", "--policy-seeds", "0", "--out", str(tmp_path), "--resume",
+  code = main(["run", "--preset", "cpu", "--env", "ant", "--policy-seeds", "0", "--out", str(tmp_path), "--resume", "--quiet",
                "--impl", "warp"])
   err = capsys.readouterr().err
   assert code == 2 and len(err.strip().splitlines()) == 1 and "impl: 'jax' there, 'warp' here" in err
