@@ -144,3 +144,49 @@ def test_policy_module_function_that_cannot_be_imported_is_one_line(tmp_path):
                           "--out", str(tmp_path / "x")], capture_output=True, text=True, check=False)
   assert shown.returncode == 2 and shown.stderr.strip().count("\n") == 0, shown.stderr
   assert "--policy no_such_module:f: cannot import no_such_module" in shown.stderr
+
+
+def test_a_rescore_in_pieces_is_the_whole_rescore_and_a_stopped_one_continues_to_it(tmp_path):
+  """Pieces of 3 of 8 rollouts against one evaluate_perturbations call over all 8 (the same starts); a piece
+  stop, then a second call that continues from the saved rollouts, gives the uninterrupted pieces exactly."""
+  import jax
+
+  import cart_robot
+  from mjx_attack import job
+  from mjx_attack.evaluate import evaluate_perturbations
+  from mjx_attack.policies import load_policy
+  from mjx_attack.spec import VictimSpec
+
+  env = cart_robot.Cart()
+  victim = job.Victim(VictimSpec("cart", "cart_robot:policy", "brax", "jax"), env, load_policy(cart_robot.policy, env))
+  deltas, key = np.array([[0.4, -0.3], [0.0, 0.0]]), jax.random.PRNGKey(5)
+  sizes = {"num_rollouts": 8, "horizon": 30, "key": key, "rollouts_per_chunk": 3}
+  whole = evaluate_perturbations(key, env, victim.loaded.policy, deltas, num_rollouts=8, horizon=30)
+  pieces = job.rescore_in_chunks(victim, deltas, **sizes)
+  np.testing.assert_allclose(pieces.returns, whole.returns, rtol=1e-6)
+  np.testing.assert_array_equal(pieces.lengths, whole.lengths)
+  np.testing.assert_allclose(pieces.mean_return, whole.mean_return, rtol=1e-6)
+  polls = []
+  stopped = job.rescore_in_chunks(victim, deltas, **sizes, folder=tmp_path, identity={"run": 1},
+                                  should_stop=lambda: polls.append(1) or len(polls) > 1)
+  assert stopped is None and (tmp_path / job.RESCORE_FILE).is_file()
+  continued = job.rescore_in_chunks(victim, deltas, **sizes, folder=tmp_path, identity={"run": 1},
+                                    on_chunk=polls.append)
+  assert polls[-2:] == [6, 8]  # the first piece came from the file: two more were scored
+  for name in ("returns", "lengths", "diverged", "fell", "mean_return"):
+    np.testing.assert_array_equal(getattr(continued, name), getattr(pieces, name))
+  other = job.rescore_in_chunks(victim, deltas, **sizes, folder=tmp_path, identity={"run": 2}, on_chunk=polls.append)
+  assert polls[-3:] == [3, 6, 8]  # another job's saved rollouts are not used
+
+
+def test_a_video_stopped_before_it_starts_writes_nothing(tmp_path):
+  from mjx_attack import job, rendering
+  from mjx_attack.spec import VideoSpec, attack_spec
+
+  try:
+    rendering.select_gl_backend()
+  except RuntimeError as error:
+    pytest.skip(f"no headless OpenGL backend renders on this machine: {error}")
+  victim = job.load_victim(attack_spec("ant", preset="cpu").victim)
+  video = job.make_video(tmp_path / "attack.mp4", victim, np.zeros(8), VideoSpec(horizon=4), should_stop=lambda: True)
+  assert video == {"skipped": job.VIDEO_INTERRUPTED} and list(tmp_path.iterdir()) == []
