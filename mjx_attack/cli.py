@@ -197,12 +197,14 @@ EARLIER_WORK = (
     ("*/checkpoints", "reproduce", "an interrupted reproduction's units"),
 )
 # Everything each command writes into its --out; --overwrite removes all of it (any command's), so nothing of
-# an earlier job stays (an audit of another robot leaves none of its figures).
+# an earlier job stays (an audit of another robot leaves none of its figures), and nothing else.
+FIGURES = ("*_comparison.png", "*_sweep.png", "*_epsilon_boxplot.png", "*_population_p*.png", "*_locomotion.png")
 JOB_ENTRIES = {
     "run": ("result.json", "checkpoint", "history.png", "attack.mp4", "attack.gif"),
-    "audit": ("audit.json", "checkpoints", "report.md", "attack.mp4", "attack.gif", "figures", "*.png"),
-    "harden": ("harden.json", "random_gains", "adversarial", "evaluation", "robustness.json", "report.md", "*.png"),
-    "reproduce": ("ant", "humanoid", "ant.json", "humanoid.json", "report.md", "*.png"),
+    "audit": ("audit.json", "checkpoints", "report.md", "attack.mp4", "attack.gif", "figures", *FIGURES),
+    "harden": ("harden.json", "random_gains", "adversarial", "evaluation", "robustness.json", "report.md",
+               "robustness_curves.png", "training_curves.png"),
+    "reproduce": ("ant", "humanoid", "ant.json", "humanoid.json", "report.md", *FIGURES),
 }
 COMMAND_WORDS = {"run": "an attack", "audit": "an audit", "harden": "a hardening run", "reproduce": "a reproduction"}
 

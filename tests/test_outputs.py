@@ -73,13 +73,13 @@ def test_overwrite_leaves_nothing_of_the_old_job_and_nothing_else_is_touched(tmp
   out = tmp_path / "out"
   old = ["audit.json", "report.md", "ant_sweep.png", "ant_epsilon_boxplot.png", "checkpoints/sweep/search.json",
          "result.json", "checkpoint/rescore.npz", "history.png", "attack.mp4"]
-  for name in old + ["notes.txt", "data/mine.csv"]:
+  for name in old + ["notes.txt", "data/mine.csv", "my_plot.png"]:
     (out / name).parent.mkdir(parents=True, exist_ok=True)
     (out / name).write_text("old")
   cli.check_folder(out, command="audit", resume=False, overwrite=True)
   cli.create_folder(out, overwrite=True)
-  assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == ["data/mine.csv",
-                                                                                          "notes.txt"]
+  assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
+      "data/mine.csv", "my_plot.png", "notes.txt"]
 
 
 def test_p_values_that_underflow_are_said_as_below_the_floor():
