@@ -16,6 +16,7 @@ a stage's capacity (forced), and the rollouts of use against full M's.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -63,11 +64,14 @@ def pairs_with(differences: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.A
   return jnp.stack([differences, other[0]], 1), jnp.stack([jnp.zeros_like(differences), other[1]], 1)
 
 
+@functools.partial(jax.jit, static_argnames=("plan", "num_rollouts"))
+def _race(key, trials, targets, plan, num_rollouts):
+  return race_pairs(NoisyLinear(num_rollouts), key, trials, targets, plan, jnp.float32(-jnp.inf))
+
+
 def decisions(config: DERaceConfig, key: jax.Array, trials: jax.Array, targets: jax.Array, num_rollouts: int):
   """(accepted [P], rolled out M times [P], forced [], rollouts of use []) of one race generation."""
-  plan = stage_plan(config, num_rollouts)
-  race = jax.jit(lambda k: race_pairs(NoisyLinear(num_rollouts), k, trials, targets, plan, jnp.float32(-jnp.inf)))
-  score, full, _, forced, needed = race(key)
+  score, full, _, forced, needed = _race(key, trials, targets, stage_plan(config, num_rollouts), num_rollouts)
   size = trials.shape[0]
   return (np.asarray(score.mean_return[:size] <= score.mean_return[size:]), np.asarray(full[:size]), int(forced),
           int(needed))
