@@ -9,8 +9,8 @@ numbers), w a normal draw fixed by the key, j and δ's bits, so that the race an
 full-M DE (the same race that never stops early) see the same rollouts. For each
 α and capacity setting it measures, over all pairs and repeats: the share of
 pairs whose decision differs from full-M DE's, the share stopped early, the
-share decided against the sign of μ, the share decided on current means beyond
-a stage's capacity (forced), and the rollouts of use against full M's.
+share decided against the sign of μ, and the rollouts of use and those stepped
+against full M's.
 """
 
 from __future__ import annotations
@@ -70,39 +70,38 @@ def _race(key, trials, targets, plan, num_rollouts):
 
 
 def decisions(config: DERaceConfig, key: jax.Array, trials: jax.Array, targets: jax.Array, num_rollouts: int):
-  """(accepted [P], rolled out M times [P], forced [], rollouts of use []) of one race generation."""
-  score, full, _, forced, needed = _race(key, trials, targets, stage_plan(config, num_rollouts), num_rollouts)
+  """(accepted [P], rolled out M times [P], rollouts stepped [], rollouts of use []) of one race generation."""
+  score, full, _, needed = _race(key, trials, targets, stage_plan(config, num_rollouts), num_rollouts)
   size = trials.shape[0]
-  return (np.asarray(score.mean_return[:size] <= score.mean_return[size:]), np.asarray(full[:size]), int(forced),
-          int(needed))
+  return (np.asarray(score.mean_return[:size] <= score.mean_return[size:]), np.asarray(full[:size]),
+          int(score.rollouts), int(needed))
 
 
-def measure(alpha: float, capacities: tuple[float, ...], spread: bool, *, pairs: int, rollouts: int,
-            repeats: int) -> dict:
+def measure(alpha: float, spread: bool, *, pairs: int, rollouts: int, repeats: int) -> dict:
   """The rates of the module docstring for one setting, over ``repeats`` generations of ``pairs`` pairs."""
   key = jax.random.PRNGKey(0)
   difference = jnp.linspace(-0.5, 0.5, pairs) if spread else jnp.zeros(pairs)
   trials, targets = pairs_with(difference, key)
-  race = DERaceConfig(0.5, pairs, capacities=capacities, error_rate=alpha)
-  full_m = DERaceConfig(0.5, pairs, capacities=(1.0,) * len(capacities), error_rate=1e-12)  # never stops early
-  totals = {"disagree": 0, "early": 0, "wrong_sign_early": 0, "forced": 0, "needed": 0, "full_m": 0}
+  race = DERaceConfig(0.5, pairs, error_rate=alpha)
+  full_m = DERaceConfig(0.5, pairs, error_rate=1e-12)  # never stops early
+  totals = {"disagree": 0, "early": 0, "wrong_sign_early": 0, "stepped": 0, "needed": 0, "full_m": 0}
   for repeat in range(repeats):
     rollouts_key = jax.random.fold_in(key, repeat)
-    accepted, full, forced, needed = decisions(race, rollouts_key, trials, targets, rollouts)
-    reference, _, _, reference_needed = decisions(full_m, rollouts_key, trials, targets, rollouts)
+    accepted, full, stepped, needed = decisions(race, rollouts_key, trials, targets, rollouts)
+    reference, _, reference_stepped, _ = decisions(full_m, rollouts_key, trials, targets, rollouts)
     truth = np.asarray(difference) <= 0
     totals["disagree"] += int(np.sum(accepted != reference))
     totals["early"] += int(np.sum(~full))
     totals["wrong_sign_early"] += int(np.sum((accepted != truth) & ~full & (np.asarray(difference) != 0)))
-    totals["forced"] += forced
+    totals["stepped"] += stepped
     totals["needed"] += needed
-    totals["full_m"] += reference_needed
+    totals["full_m"] += reference_stepped
   count = pairs * repeats
-  return {"alpha": alpha, "capacities": list(capacities), "mu": "spread ±0.5 σ" if spread else "zero",
-          "pairs": count, "disagreement_rate": totals["disagree"] / count, "early_stop_rate": totals["early"] / count,
-          "wrong_sign_early_rate": totals["wrong_sign_early"] / count, "forced_rate": totals["forced"] / count,
+  return {"alpha": alpha, "tiers": list(race.tiers), "mu": "spread ±0.5 σ" if spread else "zero", "pairs": count,
+          "disagreement_rate": totals["disagree"] / count, "early_stop_rate": totals["early"] / count,
+          "wrong_sign_early_rate": totals["wrong_sign_early"] / count,
           "rollouts_of_use_vs_full_m": totals["needed"] / totals["full_m"],
-          "stepped_rollouts_vs_full_m": stage_plan(race, rollouts).rollouts_per_generation() / (2 * pairs * rollouts)}
+          "stepped_rollouts_vs_full_m": totals["stepped"] / totals["full_m"]}
 
 
 def main(argv=None) -> None:
@@ -110,20 +109,19 @@ def main(argv=None) -> None:
   pairs, repeats = (400, 1) if args.quick else (4000, 5)
   rows, results = [], []
   for alpha in (0.05, 0.01):
-    for capacities in ((1.0, 1.0, 1.0), (1.0, 0.5, 0.25)):
-      for spread in (False, True):
-        r = measure(alpha, capacities, spread, pairs=pairs, rollouts=100, repeats=repeats)
-        results.append(r)
-        rows.append([f"{alpha:g}", "/".join(f"{c:g}" for c in capacities), r["mu"], str(r["pairs"]),
-                     f"{r['disagreement_rate']:.4f}", f"{r['early_stop_rate']:.4f}",
-                     f"{r['wrong_sign_early_rate']:.4f}", f"{r['forced_rate']:.4f}",
-                     f"{r['rollouts_of_use_vs_full_m']:.3f}", f"{r['stepped_rollouts_vs_full_m']:.3f}"])
-  header = ["α", "capacities", "true μ", "pairs", "disagree with full-M DE", "stopped early",
-            "early, against the sign of μ", "forced", "rollouts of use / full M", "stepped / full M"]
-  notes = ["M = 100 in stages of 10, 30 and 100 rollouts; per-rollout paired difference N(μ, 2σ²), σ = 1.",
+    for spread in (False, True):
+      r = measure(alpha, spread, pairs=pairs, rollouts=100, repeats=repeats)
+      results.append(r)
+      rows.append([f"{alpha:g}", r["mu"], str(r["pairs"]), f"{r['disagreement_rate']:.4f}",
+                   f"{r['early_stop_rate']:.4f}", f"{r['wrong_sign_early_rate']:.4f}",
+                   f"{r['rollouts_of_use_vs_full_m']:.3f}", f"{r['stepped_rollouts_vs_full_m']:.3f}"])
+  header = ["α", "true μ", "pairs", "disagree with full-M DE", "stopped early", "early, against the sign of μ",
+            "rollouts of use / full M", "stepped / full M"]
+  notes = ["M = 100 in stages of 10, 30 and 100 rollouts; per-rollout paired difference N(μ, 2σ²), σ = 1; "
+           "later stages roll out the smaller of 25 % and 100 % of the pairs that holds every running one.",
            "Full-M DE: the same race with α = 1e-12 (it never stops early), on the same rollouts.",
-           "Forced: pairs the test left undecided beyond a stage's capacity, decided on their current means "
-           "(not covered by α)."]
+           "Stepped / full M above rollouts of use: a tier's padding (pairs no longer running, rolled out and "
+           "dropped)."]
   name = "de_race_error_rate_quick" if args.quick else "de_race_error_rate"
   common.write_results(args.out, name, {"benchmark": "de_race_error_rate", "quick": args.quick,
                                         "results": results}, rows, header, notes)

@@ -77,8 +77,9 @@ VARIANTS = {
     "engine": "Alg. 2: best-ever base, F ~ U(0.5, 1] per trial, CR 0.7, trials and targets re-scored on fresh "
               "common rollouts every generation (2·NP candidates per generation)",
     "de_race": "Alg. 2's mutation, crossover and selection; each trial and its target on common rollouts in stages "
-               "of 10 %, 30 % and 100 % of M, pairs decided by a paired t-test (Bonferroni, α = 0.05) stop; "
-               "stage capacities 100 / 50 / 25 % of the pairs (mjx_attack.search.de_race)",
+               "of 10 %, 30 % and 100 % of M, pairs decided by a paired t-test (Bonferroni, α = 0.05) stop, "
+               "undecided ones go on to M; a later stage rolls out 25 % or 100 % of the pairs, the smaller that "
+               "holds the running ones (mjx_attack.search.de_race)",
     "evosax": "evosax DifferentialEvolution through this engine's driver (mjx_attack.search.evosax_method): "
               "elitism=True (base = the population's best by its stored score), crossover_rate=0.7, "
               "differential_weight_min/max = 0.5/1.0 (one F per generation, U[0.5, 1)); no target re-scoring (NP "
@@ -202,13 +203,12 @@ def run_engine(config: RaceConfig, victim: Victim, name: str) -> dict:
                       generations_per_chunk=1, on_chunk=record)
   part = {"setup_s": result.compile_seconds, "setup_kind": "compile", "curve": curve, "stopped_by": result.stopped_by,
           "method": method_name, "method_options": options,
-          "rollouts_per_generation": int(result.history["rollouts"][0]) if len(curve) else None,
+          "rollouts": result.history["rollouts"].tolist(),
           "compilation_cache": jax.config.jax_compilation_cache_dir,
           "searcher_s_per_generation": None if method.evaluate else _searcher_cost(method)}
   if hasattr(result.state, "counters"):  # de-race: pairs stopped by the test, forced, rollouts of use
     counters = jax.device_get(result.state.counters)
-    part["race_counters"] = {f: np.asarray(getattr(counters, f)).tolist() for f in ("stopped", "forced",
-                                                                                     "needed_rollouts")}
+    part["race_counters"] = {f: np.asarray(getattr(counters, f)).tolist() for f in ("stopped", "needed_rollouts")}
   if method_name == "de":
     part["final_population"] = np.asarray(result.state.population).tolist()
   return part

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from benchmarks.victims import victim, victim_physics
@@ -151,8 +152,9 @@ def test_search_race_quick(tmp_path):
   assert result["target_fractions"] == [0.5, 0.4, 0.35, 0.3] and "fraction" in result["headline"]  # None: at
   # T = 20 nothing falls, so no contestant gets below half the unattacked return
   assert "Headline: " in (tmp_path / "search_race_quick.md").read_text()
-  race = contestants["de_race"]  # M = 4: 2 rollouts for every pair, 2 more for one (the 30 % stage drops out)
-  assert race["method"] == "de-race" and race["rollouts_per_generation"] == 2 * (4 * 2 + 1 * 2)
+  race = contestants["de_race"]  # M = 4: 2 rollouts for every pair, 2 more for a tier of 1 or 4 (or none)
+  steps = np.diff(race["rollouts"], prepend=0)
+  assert race["method"] == "de-race" and set(steps) <= {2 * 4 * 2, 2 * (4 * 2 + 1 * 2), 2 * 4 * 4}
 
 
 def test_side_by_side_compares_steady_rates_and_wall_clock(tmp_path):

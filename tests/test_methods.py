@@ -29,7 +29,7 @@ def test_a_name_builds_its_config_and_method(name, config_class, batch):
 
 def test_options_set_the_constants_and_unknown_ones_are_named():
   assert method_config("de", 0.5, 8, {"crossover_rate": 0.9}).crossover_rate == 0.9
-  race = method_config("de-race", 0.5, 8, {"error_rate": 0.01, "stages": (0.2, 1.0), "capacities": (1.0, 0.5)})
+  race = method_config("de-race", 0.5, 8, {"error_rate": 0.01, "stages": (0.2, 1.0), "tiers": (0.5, 1.0)})
   assert race.error_rate == 0.01 and race.stages == (0.2, 1.0)
   assert "error_rate" in method_options("de-race") and "std_init" in method_options("evosax:SNES")
   assert set(METHODS) == {"random", "de", "fd", "de-race"}

@@ -37,9 +37,8 @@ class SearchMethod(NamedTuple):
     batch_size: candidates per ask (static).
     dimension: D (static).
     evaluate: None (the driver scores the candidates: ``objective(key, candidates)``), or a method that scores
-      them itself, ``(key, state, candidates, objective) -> (scored, state)`` (``de-race``: in stages).
-    rollouts_per_generation: with ``evaluate``, ``M -> rollouts it steps per generation`` (static; without it,
-      batch_size · M), for the budget and the history's rollout and env-step counts.
+      them itself, ``(key, state, candidates, objective) -> (scored, state)`` (``de-race``: in stages); its
+      ``scored.rollouts`` [] says how many rollouts it stepped (the history and the budget count them).
   """
 
   name: str
@@ -49,7 +48,6 @@ class SearchMethod(NamedTuple):
   batch_size: int
   dimension: int
   evaluate: Callable[[jax.Array, Any, jax.Array, Any], tuple[Any, Any]] | None = None
-  rollouts_per_generation: Callable[[int], int] | None = None
 
 
 @struct.dataclass

@@ -22,13 +22,15 @@ measures that disagreement on a synthetic objective of known noise, at μ = 0
 and over a spread of μ, and checks that it stays within α. A pair one of whose
 members diverged is decided at once (that member loses, as in DE).
 
-Fixed shapes. Stage k rolls out a fixed number of pairs, its capacity
-c_k = ceil(``capacities``[k] · NP) (the first stage all NP), so the generation is
-one jitted program whatever the decisions; the env steps it costs are fixed,
-2 · Σ c_k (n_k − n_{k−1}) · T per generation, and the driver's history records
-them. Pairs the test leaves undecided beyond a stage's capacity (the most nearly
-decided first, by |t|) are decided on their current means and counted
-(``forced``); with every capacity 1.0 there are none.
+Fixed shapes, no pair cut short. A stage after the first rolls out the smallest
+of a few fixed pair counts, its tiers (``tiers`` × NP, default 25 % and 100 %),
+that holds every pair still running, chosen by ``lax.switch``: each tier is a
+program of fixed shape, compiled once, and only the chosen one runs. So the
+generation is one jitted program whatever the decisions, every undecided pair
+goes on to M, and a generation steps 2 · Σ_k tier_k · (n_k − n_{k−1}) rollouts,
+which the evaluation reports and the driver's history records. The price is
+compilation: one evaluator for the first stage and one per tier for each later
+stage.
 
 The best so far. It is kept only over candidates rolled out all M times, as in
 Alg. 2, so a lucky short estimate is never reported as the best. At every look,
@@ -60,37 +62,44 @@ from mjx_attack.search.driver import objective_sizes
 @dataclasses.dataclass(frozen=True)
 class DERaceConfig(DEConfig):
   """DE (Alg. 2's constants) with racing: ``stages`` (cumulative shares of M, increasing, the last 1.0),
-  ``capacities`` (each stage's share of the NP pairs, the first 1.0) and ``error_rate`` α of the test."""
+  ``tiers`` (the shares of the NP pairs a later stage may roll out; 1.0 is always one) and ``error_rate`` α of
+  the test."""
 
   stages: tuple[float, ...] = (0.1, 0.3, 1.0)
-  capacities: tuple[float, ...] = (1.0, 0.5, 0.25)
+  tiers: tuple[float, ...] = (0.25, 1.0)
   error_rate: float = 0.05
 
   def __post_init__(self):
     super().__post_init__()
     if not self.rescore_targets:
       raise ValueError("de-race compares each trial with its target on common rollouts: rescore_targets must be True")
-    stages, capacities = tuple(self.stages), tuple(self.capacities)
+    stages, tiers = tuple(self.stages), tuple(self.tiers)
     if not stages or any(not 0 < s <= 1 for s in stages) or any(b <= a for a, b in zip(stages, stages[1:])) \
         or stages[-1] != 1.0:
       raise ValueError(f"de-race stages must increase in (0, 1] and end at 1.0 (shares of M), got {list(stages)}")
-    if len(capacities) != len(stages) or capacities[0] != 1.0 or any(not 0 < c <= 1 for c in capacities):
-      raise ValueError(f"de-race capacities must be one per stage in (0, 1], the first 1.0, got {list(capacities)}")
+    if not tiers or any(not 0 < t <= 1 for t in tiers) or 1.0 not in tiers:
+      raise ValueError(f"de-race tiers must be shares of NP in (0, 1], 1.0 among them, got {list(tiers)}")
     if not (isinstance(self.error_rate, (int, float)) and 0 < self.error_rate < 1):
       raise ValueError(f"de-race error_rate α must be in (0, 1), got {self.error_rate!r}")
 
 
 class StagePlan(NamedTuple):
-  """A race's static sizes at M rollouts: per stage the cumulative rollouts n_k, the new ones, the pairs it
-  rolls out, and (all but the last) the |t| above which a pair is decided."""
+  """A race's static sizes at M rollouts: per stage the cumulative rollouts n_k and the new ones, (all but the
+  last) the |t| above which a pair is decided, and the pair counts a later stage may roll out (ascending, NP
+  last)."""
 
   counts: tuple[int, ...]
   new: tuple[int, ...]
-  capacities: tuple[int, ...]
   critical: tuple[float, ...]
+  tiers: tuple[int, ...]
 
-  def rollouts_per_generation(self) -> int:
-    return 2 * sum(c * m for c, m in zip(self.capacities, self.new))
+  def stepped_rollouts(self, running: tuple[int, ...]) -> int:
+    """Rollouts a generation steps when ``running`` [k] pairs are left for each stage (the first: NP)."""
+    return 2 * sum(self.tier_of(r) * m for r, m in zip(running, self.new))
+
+  def tier_of(self, running: int) -> int:
+    """The smallest tier holding ``running`` pairs (0 for none)."""
+    return 0 if running == 0 else min(t for t in self.tiers if t >= running)
 
 
 def stage_plan(config: DERaceConfig, num_rollouts: int) -> StagePlan:
@@ -98,19 +107,17 @@ def stage_plan(config: DERaceConfig, num_rollouts: int) -> StagePlan:
   dropped, so at small M there are fewer looks (M ≤ 2: none, plain Alg. 2)."""
   from scipy.stats import t as student_t
 
-  counts, capacities = [], []
-  for share, capacity in zip(config.stages, config.capacities):
+  counts = []
+  for share in config.stages:
     n = num_rollouts if share == 1.0 else max(2, round(share * num_rollouts))
     if n <= (counts[-1] if counts else 0) or n > num_rollouts:
       continue
     counts.append(n)
-    capacities.append(max(1, math.ceil(capacity * config.population_size)))
-  if counts[-1] != num_rollouts:  # only when every stage was dropped
-    counts, capacities = [num_rollouts], [config.population_size]
   looks = len(counts) - 1
   critical = tuple(float(student_t.ppf(1 - config.error_rate / (2 * looks), n - 1)) for n in counts[:-1])
   new = tuple(b - a for a, b in zip([0, *counts[:-1]], counts))
-  return StagePlan(tuple(counts), new, tuple(capacities), critical)
+  tiers = tuple(sorted({max(1, math.ceil(t * config.population_size)) for t in config.tiers}))
+  return StagePlan(tuple(counts), new, critical, tiers)
 
 
 @struct.dataclass
@@ -118,8 +125,7 @@ class RaceCounters:
   """Cumulative over generations."""
 
   stopped: jax.Array  # [K] pairs stopped by the test after each stage (the last: none)
-  forced: jax.Array  # [] undecided pairs decided on their current means (beyond a stage's capacity)
-  needed_rollouts: jax.Array  # [] rollouts of running pairs (what the stepped capacities hold of use)
+  needed_rollouts: jax.Array  # [] rollouts of running pairs (of the stepped ones, those of use)
 
 
 @struct.dataclass
@@ -143,6 +149,7 @@ class RaceScore:
 
   mean_return: jax.Array  # [2·NP] mean over the rollouts each got; NaN where one diverged
   diverged: jax.Array  # [2·NP] diverged rollouts
+  rollouts: jax.Array  # [] rollouts stepped (running pairs and the tiers' padding)
   living_fraction: jax.Array  # [2·NP]
 
 
@@ -212,14 +219,24 @@ def _running_means(tally: _Tally) -> jax.Array:
 
 
 def _look(tally: _Tally, running: jax.Array, critical: float, best_fitness: jax.Array):
-  """After a stage: (pairs that stay running [NP], pairs the test stopped [NP], |t| [NP])."""
-  t = _t_statistic(tally)
-  decided = (t > critical) | jnp.any(tally.diverged > 0, axis=0)
+  """After a stage: (pairs that stay running [NP], pairs the test stopped [NP])."""
+  decided = (_t_statistic(tally) > critical) | jnp.any(tally.diverged > 0, axis=0)
   means = jnp.where(running[None, :], _running_means(tally), jnp.inf)
   leader = jnp.argmin(jnp.min(means, axis=0))
   promoted = (jnp.arange(running.shape[0]) == leader) & (jnp.min(means) < best_fitness)
   stays = running & (~decided | promoted)
-  return stays, running & ~stays, jnp.where(promoted, -1.0, jnp.where(jnp.isnan(t), 0.0, t))
+  return stays, running & ~stays
+
+
+def _stage(objective, key: jax.Array, trials: jax.Array, targets: jax.Array, tally: _Tally, running: jax.Array,
+           pairs: int, new: int) -> tuple[_Tally, jax.Array]:
+  """``tally`` with ``new`` more rollouts of the running pairs, ``pairs`` ≥ their count rolled out (running ones
+  first, the rest padding); and the rollouts stepped."""
+  if pairs == 0:
+    return tally, jnp.int32(0)
+  index = jnp.argsort(~running, stable=True)[:pairs] if pairs < running.shape[0] else jnp.arange(running.shape[0])
+  deltas = jnp.concatenate([trials[index], targets[index]])
+  return _add(tally, index, running[index], *_score_stage(objective, key, deltas, new)), jnp.int32(2 * pairs * new)
 
 
 def race_pairs(objective, key: jax.Array, trials: jax.Array, targets: jax.Array, plan: StagePlan,
@@ -228,31 +245,34 @@ def race_pairs(objective, key: jax.Array, trials: jax.Array, targets: jax.Array,
 
   Returns:
     (RaceScore of the 2·NP candidates, trials first; full [2·NP]: rolled out M times; stopped [K] pairs the test
-    stopped after each stage; forced []; needed rollouts []).
+    stopped after each stage; rollouts of running pairs []).
   """
   size = trials.shape[0]
   zeros = jnp.zeros((2, size), jnp.float32)
   tally = _Tally(zeros, zeros[0], zeros[0], jnp.zeros((2, size), jnp.int32), zeros, jnp.zeros(size, jnp.int32))
-  running, priority = jnp.ones(size, bool), jnp.zeros(size, jnp.float32)
-  stopped, forced, needed = [], jnp.int32(0), jnp.int32(0)
-  for k, (new, capacity) in enumerate(zip(plan.new, plan.capacities)):
-    index = jnp.argsort(jnp.where(running, priority, jnp.inf))[:capacity] if capacity < size else jnp.arange(size)
-    selected = running[index]
-    in_stage = jnp.zeros(size, bool).at[index].set(selected)
-    forced += jnp.sum(running & ~in_stage, dtype=jnp.int32)
-    running = in_stage
+  running = jnp.ones(size, bool)
+  stopped, stepped, needed = [], jnp.int32(0), jnp.int32(0)
+  tiers = (0, *plan.tiers)
+  for k, new in enumerate(plan.new):
+    stage_key = jax.random.fold_in(key, k)
     needed += 2 * new * jnp.sum(running, dtype=jnp.int32)
-    deltas = jnp.concatenate([trials[index], targets[index]])
-    tally = _add(tally, index, selected, *_score_stage(objective, jax.random.fold_in(key, k), deltas, new))
+    if k == 0:
+      tally, rollouts = _stage(objective, stage_key, trials, targets, tally, running, size, new)
+    else:  # the smallest tier that holds every running pair
+      tier = jnp.searchsorted(jnp.asarray(tiers), jnp.sum(running, dtype=jnp.int32))
+      branches = [lambda t, r, pairs=pairs: _stage(objective, stage_key, trials, targets, t, r, pairs, new)
+                  for pairs in tiers]
+      tally, rollouts = jax.lax.switch(tier, branches, tally, running)
+    stepped += rollouts
     if k < len(plan.critical):
-      running, stopped_now, priority = _look(tally, running, plan.critical[k], best_fitness)
+      running, stopped_now = _look(tally, running, plan.critical[k], best_fitness)
       stopped.append(jnp.sum(stopped_now, dtype=jnp.int32))
   stopped.append(jnp.int32(0))
   count = jnp.maximum(tally.count, 1)
   means = jnp.where(tally.diverged > 0, jnp.nan, tally.returns / count)
-  score = RaceScore(means.reshape(-1), tally.diverged.reshape(-1), (tally.living / count).reshape(-1))
+  score = RaceScore(means.reshape(-1), tally.diverged.reshape(-1), stepped, (tally.living / count).reshape(-1))
   full = jnp.tile(tally.count == plan.counts[-1], 2)
-  return score, full, jnp.stack(stopped), forced, needed
+  return score, full, jnp.stack(stopped), needed
 
 
 def make_de_race(dimension: int, config: DERaceConfig) -> SearchMethod:
@@ -262,7 +282,7 @@ def make_de_race(dimension: int, config: DERaceConfig) -> SearchMethod:
   stages = len(config.stages)
 
   def init(key: jax.Array) -> DERaceState:
-    counters = RaceCounters(jnp.zeros(stages, jnp.int32), jnp.int32(0), jnp.int32(0))
+    counters = RaceCounters(jnp.zeros(stages, jnp.int32), jnp.int32(0))
     return DERaceState(de.init(key), jnp.zeros(2 * size, bool), counters)
 
   def ask(key: jax.Array, state: DERaceState):
@@ -271,11 +291,11 @@ def make_de_race(dimension: int, config: DERaceConfig) -> SearchMethod:
 
   def evaluate(key: jax.Array, state: DERaceState, candidates: jax.Array, objective) -> tuple[RaceScore, Any]:
     plan = stage_plan(config, objective_sizes(objective)[0])
-    score, full, stopped, forced, needed = race_pairs(objective, key, candidates[:size], candidates[size:], plan,
-                                                      state.de.best.fitness)
+    score, full, stopped, needed = race_pairs(objective, key, candidates[:size], candidates[size:], plan,
+                                              state.de.best.fitness)
     stopped = jnp.zeros(stages, jnp.int32).at[:stopped.shape[0]].set(stopped)
     c = state.counters
-    return score, state.replace(full=full, counters=RaceCounters(c.stopped + stopped, c.forced + forced,
+    return score, state.replace(full=full, counters=RaceCounters(c.stopped + stopped,
                                                                  c.needed_rollouts + needed))
 
   def tell(state: DERaceState, candidates: jax.Array, fitness: jax.Array) -> DERaceState:
@@ -284,11 +304,7 @@ def make_de_race(dimension: int, config: DERaceConfig) -> SearchMethod:
     best = state.de.best.update(candidates, jnp.where(state.full, sanitize_fitness(fitness), jnp.inf))
     return state.replace(de=inner.replace(best=best))
 
-  def rollouts_per_generation(num_rollouts: int) -> int:
-    return stage_plan(config, num_rollouts).rollouts_per_generation()
-
-  return SearchMethod("de-race", init, ask, tell, 2 * size, dimension, evaluate=evaluate,
-                      rollouts_per_generation=rollouts_per_generation)
+  return SearchMethod("de-race", init, ask, tell, 2 * size, dimension, evaluate=evaluate)
 
 
 __all__ = ["DERaceConfig", "DERaceState", "RaceCounters", "RaceScore", "StagePlan", "make_de_race", "race_pairs",

@@ -18,8 +18,9 @@ An objective carries its own sizes as attributes, ``num_rollouts`` (M) and
 as one rollout of one step.
 
 A method with its own ``evaluate`` (``de-race``: staged rollouts) scores its
-candidates itself, given the objective; it states the rollouts it steps per
-generation (``rollouts_per_generation``), which the budget and the history count.
+candidates itself, given the objective, and reports the rollouts it stepped
+(``scored.rollouts``); the history counts those, and a rollout or env-step
+budget is then checked between chunks (it may overshoot by up to one chunk).
 
 An :class:`ObjectiveChoice` holds interchangeable objectives (the plain and the
 compacted evaluator) and a rule that picks one before every chunk from the
@@ -124,6 +125,7 @@ class GenerationLog:
   generation_best: jax.Array  # lowest fitness scored in this generation
   num_diverged: jax.Array  # rollouts that diverged in this generation
   living_fraction: jax.Array  # share of this generation's stepped env steps with the robot standing (NaN: unknown)
+  rollouts: jax.Array  # [] rollouts stepped in this generation
 
 
 @dataclasses.dataclass
@@ -204,6 +206,8 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
   replicated over it; on one device it is a plain ``jax.jit``.
   """
 
+  rollouts_per_candidate = objective_sizes(objective)[0]
+
   def generation(state, key):
     ask_key, eval_key = jax.random.split(key)
     candidates, state = method.ask(ask_key, state)
@@ -213,20 +217,22 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
       scored, state = method.evaluate(eval_key, state, candidates, objective)
     fitness, diverged = _fitness_and_divergence(scored)
     living = _living_fraction(scored, fitness.shape[0])
+    rollouts = getattr(scored, "rollouts", None)
+    rollouts = jnp.int32(candidates.shape[0] * rollouts_per_candidate) if rollouts is None else rollouts
     state = method.tell(state, candidates, fitness)
     # Per lane: a plain method has one (shape ()), a sweep K (shape [K]).
     lanes = state.best.fitness.shape
     fitness = sanitize_fitness(fitness).reshape(lanes + (-1,))
     log = GenerationLog(state.best.fitness, jnp.min(fitness, axis=-1),
                         jnp.sum(diverged.reshape(lanes + (-1,)), axis=-1),
-                        jnp.mean(living.reshape(lanes + (-1,)), axis=-1))
+                        jnp.mean(living.reshape(lanes + (-1,)), axis=-1), jnp.asarray(rollouts, jnp.int32))
     return state, log
 
   def skip(state, key):
     del key
     lanes = state.best.fitness.shape
     return state, GenerationLog(state.best.fitness, jnp.full(lanes, jnp.inf, jnp.float32),
-                                jnp.zeros(lanes, jnp.int32), jnp.full(lanes, jnp.nan, jnp.float32))
+                                jnp.zeros(lanes, jnp.int32), jnp.full(lanes, jnp.nan, jnp.float32), jnp.int32(0))
 
   def chunk(state, key, first_generation, generation_limit):
     def body(state, g):
@@ -284,13 +290,14 @@ def run_search(
   rollouts_per_candidate, steps_per_rollout = _common_sizes(objectives)
   init_key, run_key = jax.random.split(key)
   per_generation = method.batch_size
-  rollouts_per_generation = rollouts_of(method, rollouts_per_candidate)
   limit = budget.generation_limit(per_generation)
-  for count_limit, per in ((budget.max_rollouts, rollouts_per_generation),
-                           (budget.max_env_steps, rollouts_per_generation * steps_per_rollout)):
-    if count_limit is not None:
-      by_count = math.ceil(count_limit / per)
-      limit = by_count if limit is None else min(limit, by_count)
+  rollout_limits = [(budget.max_rollouts, 1), (budget.max_env_steps, steps_per_rollout)]
+  if method.evaluate is None:  # a fixed count a generation: the limit in generations is exact
+    for count_limit, per in rollout_limits:
+      if count_limit is not None:
+        by_count = math.ceil(count_limit / (per_generation * rollouts_per_candidate * per))
+        limit = by_count if limit is None else min(limit, by_count)
+    rollout_limits = []
 
   log_names = LOG_NAMES + (("objective",) if choice is not None else ())
   if initial is None:
@@ -301,11 +308,11 @@ def run_search(
     logs = {name: list(values) for name, values in initial["logs"].items()}
     for name in log_names:  # a snapshot from before a log existed: unknown for its generations
       if name not in logs:
-        logs[name] = _missing_log(name, logs["best_fitness"])
+        logs[name] = _missing_log(name, logs["best_fitness"], per_generation * rollouts_per_candidate)
 
   def history(count: int | None = None) -> dict:  # of the first ``count`` generations (default: all)
     return history_arrays({name: values[:count] for name, values in logs.items()}, per_generation,
-                          rollouts_per_candidate, steps_per_rollout, rollouts_per_generation)
+                          rollouts_per_candidate, steps_per_rollout)
 
   def pick(generation: int) -> str:  # the objective of the chunk holding ``generation``
     block_start = generation - generation % generations_per_chunk
@@ -333,6 +340,10 @@ def run_search(
     if should_stop is not None and should_stop():
       stopped_by = "interrupted"
       break
+    rollouts_so_far = sum(logs["rollouts"])
+    if any(count_limit is not None and rollouts_so_far * per >= count_limit for count_limit, per in rollout_limits):
+      stopped_by = "count budget"
+      break
     name = pick(generation)
     compiled = chunks.get(name, state, run_key)
     chunk_limit = generation - generation % generations_per_chunk + generations_per_chunk
@@ -348,6 +359,7 @@ def run_search(
       logs["generation_best"].append(chunk_logs.generation_best[i].astype(float).tolist())
       logs["num_diverged"].append(chunk_logs.num_diverged[i].astype(int).tolist())
       logs["living_fraction"].append(chunk_logs.living_fraction[i].astype(float).tolist())
+      logs["rollouts"].append(int(chunk_logs.rollouts[i]))
       logs["elapsed_s"].append(elapsed + seconds * (i + 1) / done)
       if choice is not None:
         logs["objective"].append(choice.names.index(name))
@@ -365,13 +377,16 @@ def run_search(
   )
 
 
-LOG_NAMES = ("best_fitness", "generation_best", "num_diverged", "living_fraction")  # per generation, besides elapsed_s
+LOG_NAMES = ("best_fitness", "generation_best", "num_diverged", "living_fraction", "rollouts")  # besides elapsed_s
 
 
-def _missing_log(name: str, best_fitness: list) -> list:
-  """A log a resumed snapshot predates, for its generations: living_fraction NaN (per lane), objective −1."""
+def _missing_log(name: str, best_fitness: list, rollouts_per_generation: int) -> list:
+  """A log a resumed snapshot predates, for its generations: living_fraction NaN (per lane), objective −1,
+  rollouts the fixed count a generation."""
   if name == "objective":
     return [-1] * len(best_fitness)
+  if name == "rollouts":
+    return [rollouts_per_generation] * len(best_fitness)
   return np.full(np.shape(best_fitness), np.nan).tolist()
 
 
@@ -405,30 +420,23 @@ class _LazyChunks:
     return self._compiled[name]
 
 
-def rollouts_of(method: SearchMethod, rollouts_per_candidate: int) -> int:
-  """Rollouts ``method`` steps per generation at M = ``rollouts_per_candidate`` (its own count, else B · M)."""
-  if method.rollouts_per_generation is not None:
-    return int(method.rollouts_per_generation(rollouts_per_candidate))
-  return method.batch_size * rollouts_per_candidate
-
-
-def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int,
-                   rollouts_per_generation: int | None = None) -> dict:
-  """Per-generation logs as numpy arrays, with cumulative evaluation counts (rollouts: ``rollouts_per_generation``
-  a generation, default ``per_generation`` · ``rollouts_per_candidate``)."""
+def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int) -> dict:
+  """Per-generation logs as numpy arrays, with cumulative evaluation counts (rollouts: the logged ones, else
+  ``per_generation`` · ``rollouts_per_candidate`` a generation)."""
   count = len(logs["best_fitness"])
   generations = np.arange(1, count + 1)
   evaluations = generations * per_generation
-  if rollouts_per_generation is None:
-    rollouts_per_generation = per_generation * rollouts_per_candidate
-  rollouts = generations * rollouts_per_generation
+  if "rollouts" in logs:
+    rollouts = np.cumsum(np.asarray(logs["rollouts"], np.int64))
+  else:
+    rollouts = generations * per_generation * rollouts_per_candidate
   history = {
       "generation": generations,
       "best_fitness": np.asarray(logs["best_fitness"], np.float64),
       "generation_best": np.asarray(logs["generation_best"], np.float64),
       "num_diverged": np.asarray(logs["num_diverged"], np.int64),
-      "living_fraction": np.asarray(logs.get("living_fraction", _missing_log("living_fraction", logs["best_fitness"])),
-                                    np.float64),
+      "living_fraction": np.asarray(logs["living_fraction"] if "living_fraction" in logs
+                                    else _missing_log("living_fraction", logs["best_fitness"], 0), np.float64),
       "evaluations": evaluations,
       "rollouts": rollouts,
       "env_steps": rollouts * steps_per_rollout,
