@@ -175,7 +175,7 @@ def test_a_rescore_in_pieces_is_the_whole_rescore_and_a_stopped_one_continues_to
   assert polls[-2:] == [6, 8]  # the first piece came from the file: two more were scored
   for name in ("returns", "lengths", "diverged", "fell", "mean_return"):
     np.testing.assert_array_equal(getattr(continued, name), getattr(pieces, name))
-  other = job.rescore_in_chunks(victim, deltas, **sizes, folder=tmp_path, identity={"run": 2}, on_chunk=polls.append)
+  job.rescore_in_chunks(victim, deltas, **sizes, folder=tmp_path, identity={"run": 2}, on_chunk=polls.append)
   assert polls[-3:] == [3, 6, 8]  # another job's saved rollouts are not used
 
 

@@ -39,9 +39,8 @@ class SearchMethod(NamedTuple):
     lanes: 0 for one search; L for :func:`~mjx_attack.search.make_lanes`' L independent searches, whose
       init and ask take one key per lane ([L]) and whose objective scores each lane's rows with its own key.
     evaluate: None (the driver scores the candidates: ``objective(key, candidates)``), or a method that scores
-      them itself, ``(key, state, candidates, objective) -> (scored, state)`` (``de-race``: in stages).
-    rollouts_per_generation: with ``evaluate``, ``M -> rollouts it steps per generation`` (static; without it,
-      batch_size · M), for the budget and the history's rollout and env-step counts.
+      them itself, ``(key, state, candidates, objective) -> (scored, state)`` (``de-race``: in stages); its
+      ``scored.rollouts`` [] says how many rollouts it stepped (the history and the budget count them).
   """
 
   name: str
@@ -52,7 +51,6 @@ class SearchMethod(NamedTuple):
   dimension: int
   lanes: int = 0
   evaluate: Callable[[jax.Array, Any, jax.Array, Any], tuple[Any, Any]] | None = None
-  rollouts_per_generation: Callable[[int], int] | None = None
 
 
 @struct.dataclass

@@ -18,8 +18,9 @@ An objective carries its own sizes as attributes, ``num_rollouts`` (M) and
 as one rollout of one step.
 
 A method with its own ``evaluate`` (``de-race``: staged rollouts) scores its
-candidates itself, given the objective; it states the rollouts it steps per
-generation (``rollouts_per_generation``), which the budget and the history count.
+candidates itself, given the objective, and reports the rollouts it stepped
+(``scored.rollouts``); the history counts those, and a rollout or env-step
+budget is then checked between chunks (it may overshoot by up to one chunk).
 
 An :class:`ObjectiveChoice` holds interchangeable objectives (the plain and the
 compacted evaluator) and a rule that picks one before every chunk from the
@@ -124,6 +125,7 @@ class GenerationLog:
   generation_best: jax.Array  # lowest fitness scored in this generation
   num_diverged: jax.Array  # rollouts that diverged in this generation
   living_fraction: jax.Array  # share of this generation's stepped env steps with the robot standing (NaN: unknown)
+  rollouts: jax.Array  # [] rollouts stepped in this generation
 
 
 @dataclasses.dataclass
@@ -242,10 +244,12 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
   """
   lanes = method.lanes
 
-  def skipped(best_fitness):
+  rollouts_per_candidate = objective_sizes(objective)[0]
+
+  def skipped(best_fitness, lanes_shape):
     shape = best_fitness.shape
     return GenerationLog(best_fitness, jnp.full(shape, jnp.inf, jnp.float32), jnp.zeros(shape, jnp.int32),
-                         jnp.full(shape, jnp.nan, jnp.float32))
+                         jnp.full(shape, jnp.nan, jnp.float32), jnp.zeros(lanes_shape, jnp.int32))
 
   def generation(state, key, active):
     ask_key, eval_key = _split_keys(key, lanes)
@@ -256,20 +260,25 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
       scored, asked = method.evaluate(eval_key, asked, candidates, objective)
     fitness, diverged = _fitness_and_divergence(scored)
     living = _living_fraction(scored, fitness.shape[0])
+    # Rollouts stepped: a method that scores itself says how many; else the batch's (for lanes, each lane's).
+    rollouts = getattr(scored, "rollouts", None)
+    if rollouts is None:
+      per_lane = candidates.shape[0] // max(lanes, 1) * rollouts_per_candidate
+      rollouts = jnp.full((lanes,), per_lane, jnp.int32) if lanes else jnp.int32(per_lane)
     told = method.tell(asked, candidates, fitness)
     # Per lane: a plain method has one (shape ()), a sweep K ([K]), lanes L ([L] or, of sweeps, [L, K]).
     shape = told.best.fitness.shape
     fitness = sanitize_fitness(fitness).reshape(shape + (-1,))
     log = GenerationLog(told.best.fitness, jnp.min(fitness, axis=-1), jnp.sum(diverged.reshape(shape + (-1,)), axis=-1),
-                        jnp.mean(living.reshape(shape + (-1,)), axis=-1))
+                        jnp.mean(living.reshape(shape + (-1,)), axis=-1), jnp.asarray(rollouts, jnp.int32))
     if not lanes:
       return told, log
     told = _keep_where(active, told, state)
-    return told, _keep_where(active, log, skipped(told.best.fitness))
+    return told, _keep_where(active, log, skipped(told.best.fitness, (lanes,)))
 
   def skip(state, key, active):
     del key, active
-    return state, skipped(state.best.fitness)
+    return state, skipped(state.best.fitness, (lanes,) if lanes else ())
 
   def chunk(state, key, first_generation, generation_limit):
     def body(state, g):
@@ -332,11 +341,16 @@ def run_search(
   budgets = _lane_budgets(budget, method.lanes)
   init_key, run_key = _split_keys(key, method.lanes)
   per_generation = method.batch_size // max(method.lanes, 1)  # one lane's candidates a generation
-  rollouts_per_generation = rollouts_of(method, rollouts_per_candidate) // max(method.lanes, 1)  # one lane's
-  lane_limits = [_generation_limit(b, per_generation, rollouts_per_generation, steps_per_rollout) for b in budgets]
+  # A fixed count of rollouts a generation makes the count limits exact generation limits; a method that scores
+  # itself (de-race) steps a varying count, checked between chunks (it may overshoot by up to one chunk).
+  exact = method.evaluate is None
+  rollouts_per_generation = per_generation * rollouts_per_candidate
+  lane_limits = [_generation_limit(b, per_generation, rollouts_per_generation if exact else None, steps_per_rollout)
+                 for b in budgets]
   limit = None if None in lane_limits else max(lane_limits)
   budget = dataclasses.replace(budgets[0], max_seconds=min(
       (b.max_seconds for b in budgets if b.max_seconds is not None), default=None))
+  rollout_limits = [] if exact else [(budget.max_rollouts, 1), (budget.max_env_steps, steps_per_rollout)]
 
   log_names = LOG_NAMES + (("objective",) if choice is not None else ())
   if initial is None:
@@ -347,11 +361,11 @@ def run_search(
     logs = {name: list(values) for name, values in initial["logs"].items()}
     for name in log_names:  # a snapshot from before a log existed: unknown for its generations
       if name not in logs:
-        logs[name] = _missing_log(name, logs["best_fitness"])
+        logs[name] = _missing_log(name, logs["best_fitness"], rollouts_per_generation, method.lanes)
 
   def history(count: int | None = None) -> dict:  # of the first ``count`` generations (default: all)
     return history_arrays({name: values[:count] for name, values in logs.items()}, per_generation,
-                          rollouts_per_candidate, steps_per_rollout, rollouts_per_generation)
+                          rollouts_per_candidate, steps_per_rollout)
 
   def pick(generation: int) -> str:  # the objective of the chunk holding ``generation``
     block_start = generation - generation % generations_per_chunk
@@ -381,6 +395,10 @@ def run_search(
     if should_stop is not None and should_stop():
       stopped_by = "interrupted"
       break
+    rollouts_so_far = sum(logs["rollouts"]) if rollout_limits else 0  # only a method that scores itself: no lanes
+    if any(count_limit is not None and rollouts_so_far * per >= count_limit for count_limit, per in rollout_limits):
+      stopped_by = "count budget"
+      break
     name = pick(generation)
     compiled = chunks.get(name, state, run_key, bounds_like)
     chunk_limit = generation - generation % generations_per_chunk + generations_per_chunk
@@ -396,6 +414,7 @@ def run_search(
       logs["generation_best"].append(chunk_logs.generation_best[i].astype(float).tolist())
       logs["num_diverged"].append(chunk_logs.num_diverged[i].astype(int).tolist())
       logs["living_fraction"].append(chunk_logs.living_fraction[i].astype(float).tolist())
+      logs["rollouts"].append(chunk_logs.rollouts[i].astype(int).tolist())  # an int, or one per lane
       logs["elapsed_s"].append(elapsed + seconds * (i + 1) / done)
       if choice is not None:
         logs["objective"].append(choice.names.index(name))
@@ -425,11 +444,14 @@ def _lane_budgets(budget: Budget | list[Budget], lanes: int) -> list[Budget]:
   return budgets
 
 
-def _generation_limit(budget: Budget, per_generation: int, rollouts_per_generation: int,
+def _generation_limit(budget: Budget, per_generation: int, rollouts_per_generation: int | None,
                       steps_per_rollout: int) -> int | None:
-  """The generations ``budget``'s count limits allow a search of ``per_generation`` candidates stepping
-  ``rollouts_per_generation`` rollouts a generation (None: seconds only)."""
+  """The generations ``budget``'s limits allow a search of ``per_generation`` candidates stepping
+  ``rollouts_per_generation`` rollouts a generation (None: a varying count, which only the rollout and
+  env-step checks between chunks limit). None: no count limit."""
   limit = budget.generation_limit(per_generation)
+  if rollouts_per_generation is None:
+    return limit
   for count_limit, per in ((budget.max_rollouts, rollouts_per_generation),
                            (budget.max_env_steps, rollouts_per_generation * steps_per_rollout)):
     if count_limit is not None:
@@ -452,13 +474,16 @@ def lane_history(result: SearchResult, lane: int) -> dict[str, np.ndarray]:
   return {name: (values[:count, lane] if values.ndim > 1 else values[:count]) for name, values in result.history.items()}
 
 
-LOG_NAMES = ("best_fitness", "generation_best", "num_diverged", "living_fraction")  # per generation, besides elapsed_s
+LOG_NAMES = ("best_fitness", "generation_best", "num_diverged", "living_fraction", "rollouts")  # besides elapsed_s
 
 
-def _missing_log(name: str, best_fitness: list) -> list:
-  """A log a resumed snapshot predates, for its generations: living_fraction NaN (per lane), objective −1."""
+def _missing_log(name: str, best_fitness: list, rollouts_per_generation: int, lanes: int = 0) -> list:
+  """A log a resumed snapshot predates, for its generations: living_fraction NaN (per lane), objective −1,
+  rollouts the fixed count a generation (per lane for lanes)."""
   if name == "objective":
     return [-1] * len(best_fitness)
+  if name == "rollouts":
+    return [[rollouts_per_generation] * lanes if lanes else rollouts_per_generation] * len(best_fitness)
   return np.full(np.shape(best_fitness), np.nan).tolist()
 
 
@@ -492,30 +517,23 @@ class _LazyChunks:
     return self._compiled[name]
 
 
-def rollouts_of(method: SearchMethod, rollouts_per_candidate: int) -> int:
-  """Rollouts ``method`` steps per generation at M = ``rollouts_per_candidate`` (its own count, else B · M)."""
-  if method.rollouts_per_generation is not None:
-    return int(method.rollouts_per_generation(rollouts_per_candidate))
-  return method.batch_size * rollouts_per_candidate
-
-
-def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int,
-                   rollouts_per_generation: int | None = None) -> dict:
-  """Per-generation logs as numpy arrays, with cumulative evaluation counts (rollouts: ``rollouts_per_generation``
-  a generation, default ``per_generation`` · ``rollouts_per_candidate``)."""
+def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int) -> dict:
+  """Per-generation logs as numpy arrays, with cumulative evaluation counts (rollouts: the logged ones, else
+  ``per_generation`` · ``rollouts_per_candidate`` a generation)."""
   count = len(logs["best_fitness"])
   generations = np.arange(1, count + 1)
   evaluations = generations * per_generation
-  if rollouts_per_generation is None:
-    rollouts_per_generation = per_generation * rollouts_per_candidate
-  rollouts = generations * rollouts_per_generation
+  if "rollouts" in logs:
+    rollouts = np.cumsum(np.asarray(logs["rollouts"], np.int64), axis=0)  # [G], or [G, L] for lanes
+  else:
+    rollouts = generations * per_generation * rollouts_per_candidate
   history = {
       "generation": generations,
       "best_fitness": np.asarray(logs["best_fitness"], np.float64),
       "generation_best": np.asarray(logs["generation_best"], np.float64),
       "num_diverged": np.asarray(logs["num_diverged"], np.int64),
-      "living_fraction": np.asarray(logs.get("living_fraction", _missing_log("living_fraction", logs["best_fitness"])),
-                                    np.float64),
+      "living_fraction": np.asarray(logs["living_fraction"] if "living_fraction" in logs
+                                    else _missing_log("living_fraction", logs["best_fitness"], 0), np.float64),
       "evaluations": evaluations,
       "rollouts": rollouts,
       "env_steps": rollouts * steps_per_rollout,
