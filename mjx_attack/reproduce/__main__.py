@@ -3,6 +3,7 @@
     python -m mjx_attack.reproduce run [--env ant humanoid] [--preset auto|cpu|paper] [--deadline-s S] [--out DIR]
                                        [--resume]
     python -m mjx_attack.reproduce report [--out DIR]
+    python -m mjx_attack.reproduce crosscheck [--env ant] [--policy-seed 0] [--episodes 200] [--out DIR] [--resume]
 
 ``run`` executes the units of :mod:`mjx_attack.reproduce.plan` that are not in
 ``DIR/<env>/`` yet, until the deadline (searches checkpoint and resume), and
@@ -11,7 +12,9 @@ assembles ``DIR/<env>.json`` once a robot is complete. Exit codes
 (the same command with ``--resume`` continues). ``report`` reads the assembled
 JSON, renders Fig. 8 with MuJoCo offscreen (EGL), draws the figures and writes
 ``DIR/report.md``; it reports the units that exist and gives a claim a verdict
-only from them.
+only from them. ``crosscheck`` runs every re-scored δ of a policy seed again in
+MuJoCo C on the CPU (:mod:`mjx_attack.reproduce.crosscheck`), into
+``DIR/crosscheck/<env>-p<k>.json``, which ``report`` sets beside the MJX drops.
 """
 
 from __future__ import annotations
@@ -47,8 +50,20 @@ def main(argv: list[str] | None = None) -> int:
                                formatter_class=cli.HelpFormatter)
   report.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the assembled <env>.json")
   report.add_argument("--no-render", action="store_true", help="skip Fig. 8 (no OpenGL)")
+  check = commands.add_parser("crosscheck", help="re-score the re-score's δ in MuJoCo C (CPU)",
+                               formatter_class=cli.HelpFormatter)
+  check.add_argument("--env", default="ant", choices=["ant", "humanoid"], help="the robot whose units to check")
+  check.add_argument("--policy-seed", type=int, default=0, help="the policy seed whose re-score to check")
+  check.add_argument("--episodes", type=int, default=200, help="MuJoCo C episodes per δ (the same for every δ)")
+  check.add_argument("--horizon", type=int, default=1000, help="T, env steps per episode")
+  check.add_argument("--first-seed", type=int, default=0, help="numpy seed of the first episode's initial state")
+  check.add_argument("--deadline-s", type=float, help="stop starting δ after this many seconds (resume later)")
+  check.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the units (reads <env>/rescore-p<k>.json)")
+  check.add_argument("--resume", action="store_true", help="continue the cross-check already in --out")
   args = parser.parse_args(argv)
 
+  if args.command == "crosscheck":
+    return _crosscheck(args)
   if args.command == "run":
     import dataclasses
 
@@ -108,6 +123,34 @@ def main(argv: list[str] | None = None) -> int:
   path = report_module.write_report(results, args.out, render=not args.no_render)
   print(f"wrote {path}")
   return 0
+
+
+def _crosscheck(args: argparse.Namespace) -> int:
+  from mjx_attack.reproduce import crosscheck
+
+  source = crosscheck.rescore_path(args.out, args.env, args.policy_seed)
+  path = crosscheck.output_path(args.out, args.env, args.policy_seed)
+  if not source.is_file():
+    return cli.report_error(cli.UsageError(f"no re-score of {args.env} policy seed {args.policy_seed} ({source}): "
+                                           "nothing to cross-check yet"))
+  if path.is_file() and not args.resume:
+    return cli.report_error(cli.UsageError(f"{path} exists; pass --resume to continue it"))
+  if args.deadline_s is not None and args.deadline_s <= 0:
+    return cli.report_error(cli.UsageError(f"--deadline-s must be > 0, got {args.deadline_s}"))
+  rescore = json.loads(source.read_text())
+  try:
+    config = crosscheck.CrosscheckConfig(args.env, args.policy_seed, rescore["policy"], episodes=args.episodes,
+                                         horizon=args.horizon, first_seed=args.first_seed)
+    deadline = time.time() + args.deadline_s if args.deadline_s else None
+    record = crosscheck.run_crosscheck(config, rescore, path, deadline=deadline,
+                                       log=lambda line: print(line, flush=True))
+  except ValueError as error:
+    message = str(error)
+    for field in ("episodes", "horizon"):
+      message = message.replace(f"CrosscheckConfig.{field}", f"--{field}")
+    return cli.report_error(ValueError(message))
+  print(f"{'wrote' if record['complete'] else 'paused, --resume continues'} {path}")
+  return cli.DONE if record["complete"] else cli.PAUSED
 
 
 if __name__ == "__main__":
