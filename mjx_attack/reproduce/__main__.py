@@ -120,9 +120,27 @@ def main(argv: list[str] | None = None) -> int:
   if not results:
     print(f"error: no <env>.json in {args.out}; run `python -m mjx_attack.reproduce run` first", file=sys.stderr)
     return 2
-  path = report_module.write_report(results, args.out, render=not args.no_render)
+  try:
+    crosschecks = {env_name: _crosschecks(args.out, env_name) for env_name in results}
+  except ValueError as error:
+    return cli.report_error(error)
+  path = report_module.write_report(results, args.out, render=not args.no_render, crosschecks=crosschecks)
   print(f"wrote {path}")
   return 0
+
+
+def _crosschecks(out: Path, env_name: str) -> dict[str, dict]:
+  """The MuJoCo C cross-checks of a robot in ``out`` by policy seed (ValueError for one of another schema)."""
+  from mjx_attack.reproduce import crosscheck
+
+  found = {}
+  for path in sorted((out / "crosscheck").glob(f"{env_name}-p*.json")):
+    record = json.loads(path.read_text())
+    if record.get("schema_version") != crosscheck.SCHEMA_VERSION:
+      raise ValueError(f"{path} has cross-check schema {record.get('schema_version')}, this report reads "
+                       f"{crosscheck.SCHEMA_VERSION}; move it away and rerun `python -m mjx_attack.reproduce crosscheck`")
+    found[str(record["identity"]["policy_seed"])] = record
+  return found
 
 
 def _crosscheck(args: argparse.Namespace) -> int:

@@ -6,6 +6,9 @@ table or a verdict only from policy seeds whose units it needs exist. The claims
 (Figs. 3–4), F2 Ant vulnerable at ε ≥ 0.3 (Fig. 5), F3 Humanoid robust (Fig. 6), F4 the attack
 spares one Ant leg (Table 1), F5 the last generation and the attacked gait (Figs. 7–8). Each
 verdict's rule is stated beside it. Intervals are 95 % Student-t intervals across search seeds.
+Where a policy seed's re-scored δ have been run again in MuJoCo C (:mod:`.crosscheck`), the report sets
+both engines' drops side by side (:mod:`.agreement`) and gives F1–F3 a verdict by the same rules on the
+MuJoCo C returns; the paper's stated values stand beside ours (:mod:`.beside`).
 """
 
 from __future__ import annotations
@@ -16,25 +19,18 @@ import numpy as np
 
 from mjx_attack import provenance
 from mjx_attack.reproduce import figures
-from mjx_attack.stats import change_words, format_ci, is_clear_drop, paired_wilcoxon, return_change
+from mjx_attack.reproduce.agreement import crosscheck_section
+from mjx_attack.reproduce.beside import beside_section
+from mjx_attack.reproduce.paper import table_1_by_actuator
+from mjx_attack.reproduce.claims import (JOINT_MATTERS, change_vs_unattacked, claim_joints, claim_methods,
+                                         claim_vulnerability, fresh_means, labels_with, mujoco_c_claim_lines,
+                                         paired_drops, rescored_scores, strongest_label, with_units)
+from mjx_attack.stats import change_words, format_ci, return_change
 
-SIGNIFICANT_DROP = 0.20  # a "significant" reduction: ≥ 20 % of the unattacked mean, paired p < 0.01
-ROBUST_DROP = 0.10  # "robust": the strongest attack costs < 10 % of the unattacked mean
-SAME_STRENGTH = 0.05  # "comparable": two methods' fresh means within 5 % of the unattacked mean
-JOINT_MATTERS = 0.05  # leaving a joint out changes the attacked return by ≥ 5 % of the unattacked mean
+__all__ = ["TERMS", "claim_joints", "claim_methods", "claim_vulnerability", "units_status", "with_units",
+           "write_report"]  # the claims live in claims.py; callers of report.claim_* keep working
+
 TERMS = ("reward_forward", "reward_ctrl", "reward_ctrl_applied", "reward_contact", "reward_survive")
-
-
-def _has(entry: dict, need: str) -> bool:
-  """Whether a policy seed's units that ``need`` names ('rescore', 'attribution', 'sweeps') all exist."""
-  if need == "sweeps":
-    return all(run is not None for run in entry["sweeps"].values())
-  return entry.get(need) is not None
-
-
-def with_units(result: dict, *needs: str) -> dict:
-  """``result`` restricted to the policy seeds whose ``needs`` exist (figures and verdicts read only these)."""
-  return {**result, "policies": {p: e for p, e in result["policies"].items() if all(_has(e, n) for n in needs)}}
 
 
 def units_status(result: dict) -> list[str]:
@@ -52,34 +48,6 @@ def units_status(result: dict) -> list[str]:
     lines += ["Still to run (verdicts below come only from the units that exist):"]
     lines += [f"- {tier}: {', '.join(names)}" for tier, names in by_tier.items()]
   return lines
-
-
-def _scores(entry: dict) -> dict:
-  return entry["rescore"]["scores"]
-
-
-def _labels(entry: dict, prefix: str) -> list[str]:
-  return [label for label in _scores(entry) if label.startswith(prefix)]
-
-
-def _fresh(entry: dict, prefix: str) -> list[float]:
-  """Fresh mean returns of every search seed's δ whose label starts with ``prefix``."""
-  return [_scores(entry)[label]["mean_return"] for label in _labels(entry, prefix)]
-
-
-def _strongest(entry: dict, prefix: str) -> str:
-  return min(_labels(entry, prefix), key=lambda label: _scores(entry)[label]["mean_return"])
-
-
-def _drops(entry: dict, prefix: str) -> list[dict]:
-  """The paired Wilcoxon test against δ = 0 of every search seed's δ whose label starts with ``prefix``."""
-  none = _scores(entry)["none"]["returns"]
-  return [paired_wilcoxon(none, _scores(entry)[label]["returns"]) for label in _labels(entry, prefix)]
-
-
-def _change(entry: dict, prefix: str) -> str:
-  """'fell by 14.5 %' or 'rose by …': the mean fresh return over search seeds against δ = 0's."""
-  return change_words(return_change(_scores(entry)["none"]["mean_return"], np.mean(_fresh(entry, prefix))))
 
 
 def _largest_p(tests: list[dict]) -> str:
@@ -109,7 +77,7 @@ def _sizes(result: dict) -> list[str]:
 def _victims(result: dict) -> list[str]:
   lines = ["| policy seed | physics | unattacked fresh return | fall rate | speed (m/s) |", "|---|---|---|---|---|"]
   for p, entry in result["policies"].items():
-    none = _scores(entry)["none"]
+    none = rescored_scores(entry)["none"]
     lines.append(f"| {p} | {entry['physics']} | {none['mean_return']:.1f} | {none['fall_rate']:.1%} | "
                  f"{none['mean_forward_speed_m_per_s']:.2f} |")
   return lines
@@ -121,8 +89,8 @@ def _methods_table(result: dict) -> list[str]:
   for p, entry in result["policies"].items():
     cells = []
     for m in result["methods"]:
-      falls = np.mean([_scores(entry)[label]["fall_rate"] for label in _labels(entry, f"compare_{m}_s")])
-      cells.append(f"{format_ci(_fresh(entry, f'compare_{m}_s'), '.1f')}, {falls:.0%}")
+      falls = np.mean([rescored_scores(entry)[label]["fall_rate"] for label in labels_with(entry, f"compare_{m}_s")])
+      cells.append(f"{format_ci(fresh_means(entry, f'compare_{m}_s'), '.1f')}, {falls:.0%}")
     lines.append(f"| {p} | " + " | ".join(cells) + " |")
   return lines
 
@@ -133,18 +101,18 @@ def _epsilon_table(result: dict) -> list[str]:
   for p, entry in result["policies"].items():
     for eps in result["epsilons"]:
       prefix = f"de_eps_{eps}_s"
-      fresh = _fresh(entry, prefix)
-      rows = [_scores(entry)[label] for label in _labels(entry, prefix)]
+      fresh = fresh_means(entry, prefix)
+      rows = [rescored_scores(entry)[label] for label in labels_with(entry, prefix)]
       times = [r["mean_time_to_fall_steps"] for r in rows if r["mean_time_to_fall_steps"] is not None]
       time_to_fall = f"{np.mean(times):.0f} steps" if times else "–"
-      lines.append(f"| {p} | {eps} | {format_ci(fresh, '.1f')} | {_change(entry, prefix)} | "
+      lines.append(f"| {p} | {eps} | {format_ci(fresh, '.1f')} | {change_vs_unattacked(entry, prefix)} | "
                    f"{np.mean([r['fall_rate'] for r in rows]):.0%} | {time_to_fall} | "
-                   f"{_largest_p(_drops(entry, prefix))} |")
+                   f"{_largest_p(paired_drops(entry, prefix))} |")
   return lines
 
 
 def _mean_terms(entry: dict, prefix: str) -> dict:
-  rows = [_scores(entry)[label] for label in _labels(entry, prefix)] if prefix != "none" else [_scores(entry)["none"]]
+  rows = [rescored_scores(entry)[label] for label in labels_with(entry, prefix)] if prefix != "none" else [rescored_scores(entry)["none"]]
   mean = {name: float(np.mean([r["reward_terms"].get(name, np.nan) for r in rows])) for name in TERMS}
   mean.update(fall_rate=float(np.mean([r["fall_rate"] for r in rows])),
               mean_return=float(np.mean([r["mean_return"] for r in rows])),
@@ -225,109 +193,19 @@ def _transfer_cell(result: dict, found_on: str, scored_on: str) -> tuple[dict, d
   if found_on == scored_on:
     if entry["rescore"] is None:
       return None
-    scores = _scores(entry)
-    return scores[_strongest(entry, f"de_eps_{result['compare_epsilon']}_s")], scores["none"]
+    scores = rescored_scores(entry)
+    return scores[strongest_label(entry, f"de_eps_{result['compare_epsilon']}_s")], scores["none"]
   scores = (entry.get("transfer") or entry.get("attribution") or {}).get("scores", {})
   hit = scores.get(f"transfer_from_p{found_on}")
   return (hit, scores["none"]) if hit is not None else None
 
 
-def _verdicts(values: dict[str, bool], planned: int | None = None) -> str:
-  """The verdict over the policy seeds judged; ``planned`` (if more) says how many are still to come."""
-  held = [p for p, ok in values.items() if ok]
-  pending = f"; {planned - len(values)} more policy seed(s) still to run" if planned and planned > len(values) else ""
-  if len(held) == len(values):
-    return f"**reproduced** (on every policy seed judged: {', '.join(values)}{pending})"
-  if not held:
-    return f"**not reproduced** (on none of the {len(values)} policy seeds judged{pending})"
-  return f"**reproduced on {len(held)} of {len(values)} policy seeds** ({', '.join(held)}{pending})"
+def write_report(results: dict[str, dict], out: Path, *, render: bool = True,
+                 crosschecks: dict[str, dict[str, dict]] | None = None) -> Path:
+  """Draws every figure the existing units allow into ``out`` and writes ``out/report.md``; returns its path.
 
-
-def _pending(result: dict, claim: str, unit: str) -> str | None:
-  """The claim's line when no policy seed has the units it needs yet (None when one has)."""
-  if result["policies"]:
-    return None
-  return f"*{claim}:* no verdict yet: it needs {unit} of at least one policy seed, still to run."
-
-
-def _planned(result: dict) -> int:
-  return len(result["scale"]["policy_seeds"])
-
-
-def claim_methods(result: dict) -> str:
-  result = with_units(result, "rescore")
-  if (line := _pending(result, "F1, the methods", "the re-score")) is not None:
-    return line
-  holds, parts = {}, []
-  for p, entry in result["policies"].items():
-    fresh = {m: np.mean(_fresh(entry, f"compare_{m}_s")) for m in result["methods"]}
-    none = _scores(entry)["none"]["mean_return"]
-    if result["env"] == "ant":
-      holds[p] = min(fresh, key=fresh.get) == "de"
-    else:
-      holds[p] = abs(fresh["de"] - fresh["random"]) / abs(none) < SAME_STRENGTH
-    parts.append(f"seed {p}: " + ", ".join(f"{figures.LABELS[m]} {fresh[m]:.1f}" for m in result["methods"]))
-  rule = ("DE's best δ has the lowest fresh mean return (mean over search seeds) of the three" if result["env"] == "ant"
-          else f"DE and random search within {SAME_STRENGTH:.0%} of the unattacked return of each other")
-  paper = ("DE finds the strongest attack" if result["env"] == "ant" else "DE is comparable to random search")
-  return (f"*F1, paper: {paper}.* Fresh means: {'; '.join(parts)}. Rule: {rule}. "
-          f"Verdict: {_verdicts(holds, _planned(result))}.")
-
-
-def claim_vulnerability(result: dict) -> str:
-  claim = "F2, Ant vulnerable" if result["env"] == "ant" else "F3, Humanoid robust"
-  result = with_units(result, "rescore")
-  if (line := _pending(result, claim, "the re-score")) is not None:
-    return line
-  holds, parts = {}, []
-  for p, entry in result["policies"].items():
-    if result["env"] == "ant":
-      checks = [is_clear_drop(test, SIGNIFICANT_DROP, 0.01) for eps in result["epsilons"] if eps >= 0.3
-                for test in _drops(entry, f"de_eps_{eps}_s")]
-      holds[p] = all(checks)
-    else:
-      strongest = _strongest(entry, f"de_eps_{result['epsilons'][-1]}_s")
-      test = paired_wilcoxon(_scores(entry)["none"]["returns"], _scores(entry)[strongest]["returns"])
-      holds[p] = test["relative_drop"] is not None and test["relative_drop"] < ROBUST_DROP  # a rise costs nothing
-    drops = [f"ε {eps}: {_change(entry, f'de_eps_{eps}_s')}" for eps in result["epsilons"]]
-    parts.append(f"seed {p} ({', '.join(drops)})")
-  if result["env"] == "ant":
-    return (f"*F2, paper: attacks with ε ≥ 0.3 significantly reduce Ant's return.* Mean fresh return: "
-            f"{'; '.join(parts)}. Rule: under every search seed's δ at every ε ≥ 0.3 the fresh mean fell by "
-            f"≥ {SIGNIFICANT_DROP:.0%} with a "
-            f"paired Wilcoxon p < 0.01. Verdict: {_verdicts(holds, _planned(result))}.")
-  return (f"*F3, paper: Humanoid's return is unchanged at every ε.* Mean fresh return: {'; '.join(parts)}. "
-          "Rule: the "
-          f"strongest δ at ε = {result['epsilons'][-1]} costs < {ROBUST_DROP:.0%} (of |unattacked mean|). "
-          f"Verdict: {_verdicts(holds, _planned(result))}.")
-
-
-def claim_joints(result: dict, matters: dict[str, list[str]]) -> str:
-  result = with_units(result, "attribution")
-  if (line := _pending(result, "F4, the joints", "the attribution")) is not None:
-    return line
-  if result["env"] != "ant":
-    return "Joints that matter, per policy seed: " + "; ".join(f"seed {p}: {', '.join(m) or 'none alone'}"
-                                                               for p, m in matters.items()) + "."
-  holds, parts = {}, []
-  for p, entry in result["policies"].items():
-    delta = np.asarray(entry["attribution"]["scores"]["best"]["delta"])
-    legs = {}
-    for name in result["actuators"]:
-      legs.setdefault(name.split("_")[-1], []).append(name)
-    spared = [leg for leg, joints in legs.items() if not any(j in matters[p] for j in joints)]
-    positive = int(np.sum(delta > 0))
-    holds[p] = len(spared) == 1 and positive >= 6
-    parts.append(f"seed {p}: legs whose joints do not matter {', '.join(spared) or 'none'}, {positive} of "
-                 f"{delta.size} entries of the best δ positive")
-  return ("*F4, paper (Table 1, Fig. 7): the attack amplifies three legs' torques and spares leg 1.* Judged on the "
-          f"attribution, not on one δ: {'; '.join(parts)}. Rule: exactly one leg none of whose joints matters "
-          f"(leaving it out recovers < {JOINT_MATTERS:.0%}) and ≥ 6 of 8 entries positive. "
-          f"Verdict: {_verdicts(holds, _planned(result))}.")
-
-
-def write_report(results: dict[str, dict], out: Path, *, render: bool = True) -> Path:
-  """Draws every figure the existing units allow into ``out`` and writes ``out/report.md``; returns its path."""
+  ``crosschecks``: robot -> policy seed -> its MuJoCo C cross-check record (:mod:`.crosscheck`), if any."""
+  crosschecks = crosschecks or {}
   lines = ["# Reproduction of *Adversarial joint attacks on legged robots*", "",
            "Generated by `python -m mjx_attack.reproduce report` from the JSON beside this file "
            "(`make reproduce` runs the experiments on a GPU first, in resumable pieces).", ""]
@@ -346,6 +224,8 @@ def write_report(results: dict[str, dict], out: Path, *, render: bool = True) ->
     attributed = with_units(result, "attribution")
     best = {f"policy seed {p}": np.asarray(e["attribution"]["scores"]["best"]["delta"])
             for p, e in attributed["policies"].items()}
+    if best and name == "ant":
+      best["paper, Table I"] = np.asarray(list(table_1_by_actuator(result["actuators"]).values()))
     lines += [f"### F4, Table 1 and joint attribution (ε = {result['compare_epsilon']})", ""]
     lines += ([figures.table1(result["actuators"], best), "", *attribution_lines] if best
               else ["Not run yet (the attribution units).", ""])
@@ -358,6 +238,10 @@ def write_report(results: dict[str, dict], out: Path, *, render: bool = True) ->
       lines += _render(name, attributed, out)
     lines += ["### Claims", "", "- " + claim_methods(result), "- " + claim_vulnerability(result),
               "- " + claim_joints(result, matters), ""]
+    checks = crosschecks.get(name, {})
+    lines += ["### The claims cross-checked in MuJoCo C", "", *crosscheck_section(result, checks),
+              *mujoco_c_claim_lines(result, checks)]
+    lines += ["### The paper beside us", "", *beside_section(result, checks, matters)]
   path = out / "report.md"
   provenance.write_atomic(path, "\n".join(lines))
   return path
