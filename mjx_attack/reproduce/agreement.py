@@ -138,7 +138,7 @@ def _header(p: str, entry: dict, check: dict) -> list[str]:
           f"{ident['seeds'][0]}–{ident['seeds'][1]}, T = {ident['horizon']}), every δ on the same episodes as "
           f"δ = 0; commit {check['commit']}, {check['cpu'].get('model', 'CPU')}. MJX: the re-score's "
           f"{rescore['rollouts']} fresh rollouts in {rescore['physics']} (the victim's training physics) on "
-          f"{rescore['device']['kind']}.", "",
+          f"{rescore.get('device', {}).get('kind', 'its device')}.", "",
           f"Unattacked: MJX {mjx_none['mean_return']:.1f} (falls {mjx_none['fall_rate']:.1%}), MuJoCo C "
           f"{c_none['mean_return']:.1f} (falls {c_none['fall_rate']:.1%}).", ""]
 

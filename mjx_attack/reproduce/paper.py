@@ -41,14 +41,14 @@ PAPER: dict[str, dict[str, PaperValue]] = {
     "ant": {
         "robot": PaperValue("Ant-v2", "§IV-A", "the quadruped robot Ant-v2 ... from OpenAI Gym ... MuJoCo"),
         "joints": PaperValue(8, "§IV-A", "Ant-v2 and Humanoid-v2 have eight and seventeen joints"),
-        "training": PaperValue(None, "§IV-A", "trained to walk sufficiently using PPO in advance"),
+        "training": PaperValue(None, "§IV-A", "trained to walk sufficiently using proximal policy optimization (PPO) ... in advance"),
         "rollouts": PaperValue(100, "§III-B", "In the experiments, we set M = 100"),
         "population": PaperValue(120, "§IV-C", "NP = 120 for Ant-v2"),
         "search_minutes": PaperValue(1250, "§IV-B", "the search time is set to 1250 min for Ant-v2"),
         "epsilons": PaperValue((0.0, 0.1, 0.2, 0.3, 0.4, 0.5), "§IV-C, Fig. 5", "ε = 0.0 means no attack"),
         "boxplot_simulations": PaperValue(1000, "§IV-C, Figs. 5–6", "box plots of the cumulative rewards by 1000 "
                                           "simulations"),
-        "methods": PaperValue(None, "§IV-B, Fig. 3", "the differential evolution method can find the strongest "
+        "methods": PaperValue(None, "§IV-B, Fig. 3", "the differential evolution method (green line) can find the strongest "
                               "attack parameters than the other two methods for Ant-v2 ... stably converges ... "
                               "highest convergence speed"),
         "vulnerability": PaperValue(None, "§IV-C, Fig. 5", "the attacks to Ant-v2 with ε = 0.3 and greater "
@@ -66,7 +66,7 @@ PAPER: dict[str, dict[str, PaperValue]] = {
     "humanoid": {
         "robot": PaperValue("Humanoid-v2", "§IV-A", "the bipedal robot Humanoid-v2 ... from OpenAI Gym"),
         "joints": PaperValue(17, "§IV-A", "Ant-v2 and Humanoid-v2 have eight and seventeen joints"),
-        "training": PaperValue(None, "§IV-A", "trained to walk sufficiently using PPO in advance"),
+        "training": PaperValue(None, "§IV-A", "trained to walk sufficiently using proximal policy optimization (PPO) ... in advance"),
         "rollouts": PaperValue(100, "§III-B", "In the experiments, we set M = 100"),
         "population": PaperValue(255, "§IV-C", "NP = 255 for Humanoid-v2"),
         "search_minutes": PaperValue(2250, "§IV-B", "2250 min for Humanoid-v2"),
