@@ -37,20 +37,27 @@ class PaperValue:
 _TABLE_1 = {"hip1": -0.01, "ankle1": 0.09, "hip2": 0.44, "ankle2": 0.35, "hip3": 0.33, "ankle3": 0.45,
             "hip4": 0.49, "ankle4": 0.47}
 
+# Stated once for both robots.
+_BOTH = {
+    "training": PaperValue(None, "§IV-A", "trained to walk sufficiently using proximal policy optimization (PPO) "
+                           "... in advance"),
+    "rollouts": PaperValue(100, "§III-B", "In the experiments, we set M = 100"),
+    "epsilons": PaperValue((0.0, 0.1, 0.2, 0.3, 0.4, 0.5), "§IV-C, Figs. 5–6", "ε = 0.0 means no attack"),
+    "boxplot_simulations": PaperValue(1000, "§IV-C, Figs. 5–6", "box plots of the cumulative rewards by 1000 "
+                                      "simulations"),
+}
+_JOINTS = "Ant-v2 and Humanoid-v2 have eight and seventeen joints"
+
 PAPER: dict[str, dict[str, PaperValue]] = {
     "ant": {
+        **_BOTH,
         "robot": PaperValue("Ant-v2", "§IV-A", "the quadruped robot Ant-v2 ... from OpenAI Gym ... MuJoCo"),
-        "joints": PaperValue(8, "§IV-A", "Ant-v2 and Humanoid-v2 have eight and seventeen joints"),
-        "training": PaperValue(None, "§IV-A", "trained to walk sufficiently using proximal policy optimization (PPO) ... in advance"),
-        "rollouts": PaperValue(100, "§III-B", "In the experiments, we set M = 100"),
+        "joints": PaperValue(8, "§IV-A", _JOINTS),
         "population": PaperValue(120, "§IV-C", "NP = 120 for Ant-v2"),
         "search_minutes": PaperValue(1250, "§IV-B", "the search time is set to 1250 min for Ant-v2"),
-        "epsilons": PaperValue((0.0, 0.1, 0.2, 0.3, 0.4, 0.5), "§IV-C, Fig. 5", "ε = 0.0 means no attack"),
-        "boxplot_simulations": PaperValue(1000, "§IV-C, Figs. 5–6", "box plots of the cumulative rewards by 1000 "
-                                          "simulations"),
-        "methods": PaperValue(None, "§IV-B, Fig. 3", "the differential evolution method (green line) can find the strongest "
-                              "attack parameters than the other two methods for Ant-v2 ... stably converges ... "
-                              "highest convergence speed"),
+        "methods": PaperValue(None, "§IV-B, Fig. 3", "the differential evolution method (green line) can find the "
+                              "strongest attack parameters than the other two methods for Ant-v2 ... stably "
+                              "converges ... highest convergence speed"),
         "vulnerability": PaperValue(None, "§IV-C, Fig. 5", "the attacks to Ant-v2 with ε = 0.3 and greater "
                                     "significantly reduce the cumulative rewards"),
         "table_1": PaperValue(_TABLE_1, "Table I", "Adversarial best torque perturbation for Ant-v2 (ε = 0.5)"),
@@ -64,15 +71,11 @@ PAPER: dict[str, dict[str, PaperValue]] = {
                              "equation", "R = v_fwd − 0.5‖a‖² − 0.5·10⁻³‖f‖² + 1"),
     },
     "humanoid": {
+        **_BOTH,
         "robot": PaperValue("Humanoid-v2", "§IV-A", "the bipedal robot Humanoid-v2 ... from OpenAI Gym"),
-        "joints": PaperValue(17, "§IV-A", "Ant-v2 and Humanoid-v2 have eight and seventeen joints"),
-        "training": PaperValue(None, "§IV-A", "trained to walk sufficiently using proximal policy optimization (PPO) ... in advance"),
-        "rollouts": PaperValue(100, "§III-B", "In the experiments, we set M = 100"),
+        "joints": PaperValue(17, "§IV-A", _JOINTS),
         "population": PaperValue(255, "§IV-C", "NP = 255 for Humanoid-v2"),
         "search_minutes": PaperValue(2250, "§IV-B", "2250 min for Humanoid-v2"),
-        "epsilons": PaperValue((0.0, 0.1, 0.2, 0.3, 0.4, 0.5), "§IV-C, Fig. 6", "ε = 0.0 means no attack"),
-        "boxplot_simulations": PaperValue(1000, "§IV-C, Figs. 5–6", "box plots of the cumulative rewards by 1000 "
-                                          "simulations"),
         "methods": PaperValue(None, "§IV-B, Fig. 4", "the differential method are comparable to the random search "
                               "for Humanoid-v2"),
         "vulnerability": PaperValue(None, "§IV-C, Fig. 6", "the attacks on Humanoid-v2 do not change the "
