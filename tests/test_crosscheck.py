@@ -36,6 +36,8 @@ def test_deltas_to_check_put_each_groups_strongest_first():
   np.testing.assert_array_equal(deltas["none"], np.zeros(8))
   with pytest.raises(ValueError, match="no 'none'"):
     crosscheck.deltas_to_check({"scores": {"compare_fd_s0": {"delta": [0.0], "mean_return": 1.0}}})
+  with pytest.raises(ValueError, match="no attacked δ"):
+    crosscheck.deltas_to_check(_rescore({}, {}))
 
 
 def test_crosscheck_matches_run_episodes_and_resumes(tmp_path, monkeypatch):

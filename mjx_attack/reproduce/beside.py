@@ -28,8 +28,10 @@ def _change(scores: dict, prefix: str) -> str:
 
 
 def _engines(entry: dict, check: dict | None) -> list[tuple[str, dict]]:
+  """(engine, scores by label): MJX's re-score, and MuJoCo C's once the cross-check has every δ (a partial one
+  would average other search seeds than MJX's)."""
   engines = [("MJX", entry["rescore"]["scores"])]
-  return engines + ([("MuJoCo C", check["scores"])] if check is not None else [])
+  return engines + ([("MuJoCo C", check["scores"])] if check is not None and check["complete"] else [])
 
 
 def _methods_cell(result: dict, entry: dict, check: dict | None) -> str:

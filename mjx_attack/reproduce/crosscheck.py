@@ -86,7 +86,7 @@ def deltas_to_check(rescore: dict) -> dict[str, np.ndarray]:
   covers every ε and method; then the other search seeds.
 
   Raises:
-    ValueError: the re-score has no δ = 0 (nothing to pair the drops with).
+    ValueError: the re-score has no δ = 0 (nothing to pair the drops with) or no other δ.
   """
   scores = rescore["scores"]
   if UNATTACKED not in scores:
@@ -97,8 +97,10 @@ def deltas_to_check(rescore: dict) -> dict[str, np.ndarray]:
       groups.setdefault(group_of(label), []).append(label)
   ranked = [sorted(labels, key=lambda label: scores[label]["mean_return"]) for labels in groups.values()]
   order = [labels[0] for labels in ranked] + [label for labels in ranked for label in labels[1:]]
-  size = len(scores[order[0]]["delta"]) if order else 0
-  return {UNATTACKED: np.zeros(size), **{label: np.asarray(scores[label]["delta"], np.float64) for label in order}}
+  if not order:
+    raise ValueError("the re-score holds no attacked δ to cross-check")
+  return {UNATTACKED: np.zeros(len(scores[order[0]]["delta"])),
+          **{label: np.asarray(scores[label]["delta"], np.float64) for label in order}}
 
 
 def score_episodes(episodes: reference.Episodes) -> dict:
