@@ -71,13 +71,16 @@ def difference(mjx: dict, mujoco_c: dict, confidence: float = CONFIDENCE) -> dic
 
 
 def side_by_side(mjx_scores: dict, mujoco_c_scores: dict) -> list[dict]:
-  """One row per δ scored in both engines (every label of ``mujoco_c_scores`` but δ = 0, in its order):
+  """One row per δ scored in both engines (every label of ``mujoco_c_scores`` but δ = 0, by ε or method in
+  the re-score's order, then by search seed):
   ``label``, ``group`` (its ε or method), ``mjx`` and ``mujoco_c`` (:func:`drop_with_interval` plus
   ``fall_rate``), and ``difference``. Both score dicts map labels to dicts with ``returns`` and ``fall_rate``."""
+  groups = list(dict.fromkeys(group_of(label) for label in mjx_scores))
+  labels = sorted((label for label in mujoco_c_scores if label != UNATTACKED and label in mjx_scores),
+                  key=lambda label: (groups.index(group_of(label)), int(label.rsplit("_s", 1)[1])))
   rows = []
-  for label, checked in mujoco_c_scores.items():
-    if label == UNATTACKED or label not in mjx_scores:
-      continue
+  for label in labels:
+    checked = mujoco_c_scores[label]
     mjx = {**drop_with_interval(mjx_scores[UNATTACKED]["returns"], mjx_scores[label]["returns"]),
            "fall_rate": mjx_scores[label]["fall_rate"]}
     mujoco_c = {**drop_with_interval(mujoco_c_scores[UNATTACKED]["returns"], checked["returns"]),
@@ -114,8 +117,10 @@ def disagreement_line(rows: list[dict], describe) -> str:
            f"{_percent(r['mujoco_c']['relative_drop'])} %)" for r in rows if r["difference"]["disagree"]]
   if not named:
     return f"No drop disagrees: for all {len(rows)} δ the difference's 95 % interval contains 0."
-  return f"{len(named)} of {len(rows)} drops disagree (the difference's 95 % interval excludes 0): " + \
-      "; ".join(named) + "."
+  chance = (f" With {len(rows)} intervals at {CONFIDENCE:.0%}, about {(1 - CONFIDENCE) * len(rows):.1f} would "
+            "exclude 0 by chance alone if the engines agreed everywhere." if len(rows) > 1 else "")
+  return (f"{len(named)} of {len(rows)} drops disagree (the difference's 95 % interval excludes 0): "
+          + "; ".join(named) + "." + chance)
 
 
 def describe_label(label: str, compare_epsilon: float) -> str:
