@@ -3,6 +3,7 @@
     python -m mjx_attack.reproduce run [--env ant humanoid] [--preset auto|cpu|paper] [--deadline-s S] [--out DIR]
                                        [--resume]
     python -m mjx_attack.reproduce report [--out DIR]
+    python -m mjx_attack.reproduce crosscheck [--env ant] [--policy-seed 0] [--episodes 200] [--out DIR] [--resume]
 
 ``run`` executes the units of :mod:`mjx_attack.reproduce.plan` that are not in
 ``DIR/<env>/`` yet, until the deadline (searches checkpoint and resume), and
@@ -12,7 +13,9 @@ assembles ``DIR/<env>.json`` once a robot is complete. Exit codes
 running search stops after its chunk, checkpointed; ``--resume`` continues). ``report`` reads the assembled
 JSON, renders Fig. 8 with MuJoCo offscreen (EGL), draws the figures and writes
 ``DIR/report.md``; it reports the units that exist and gives a claim a verdict
-only from them.
+only from them. ``crosscheck`` runs every re-scored δ of a policy seed again in
+MuJoCo C on the CPU (:mod:`mjx_attack.reproduce.crosscheck`), into
+``DIR/crosscheck/<env>-p<k>.json``, which ``report`` sets beside the MJX drops.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
   run.add_argument("--policy-seeds", type=int, nargs="+", help="only these policy seeds (default: the scale's)")
   run.add_argument("--policy", action="append", default=None, metavar="SEED=POLICY",
                    help="attack this policy (name or folder) as policy seed SEED (default: the shipped '<env>/seed<SEED>')")
-  cli.add_output_flags(run, str(DEFAULT_OUT.relative_to(DEFAULT_OUT.parents[2])))
+  cli.add_output_flags(run, str(DEFAULT_OUT))
   cli.add_quiet_flag(run)
   run.add_argument("--impl", choices=["jax", "warp"], default=None,
                    help="MJX implementation the victims step in (default: warp where warp-lang runs, else jax)")
@@ -48,8 +51,20 @@ def main(argv: list[str] | None = None) -> int:
                                formatter_class=cli.HelpFormatter)
   report.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the assembled <env>.json")
   report.add_argument("--no-render", action="store_true", help="skip Fig. 8 (no OpenGL)")
+  check = commands.add_parser("crosscheck", help="re-score the re-score's δ in MuJoCo C (CPU)",
+                               formatter_class=cli.HelpFormatter)
+  check.add_argument("--env", default="ant", choices=["ant", "humanoid"], help="the robot whose units to check")
+  check.add_argument("--policy-seed", type=int, default=0, help="the policy seed whose re-score to check")
+  check.add_argument("--episodes", type=int, default=200, help="MuJoCo C episodes per δ (the same for every δ)")
+  check.add_argument("--horizon", type=int, default=1000, help="T, env steps per episode")
+  check.add_argument("--first-seed", type=int, default=0, help="numpy seed of the first episode's initial state")
+  check.add_argument("--deadline-s", type=float, help="stop starting δ after this many seconds (resume later)")
+  check.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the units (reads <env>/rescore-p<k>.json)")
+  check.add_argument("--resume", action="store_true", help="continue the cross-check already in --out")
   args = parser.parse_args(argv)
 
+  if args.command == "crosscheck":
+    return _crosscheck(args)
   if args.command == "run":
     return _run(parser, args)
 
@@ -72,7 +87,11 @@ def main(argv: list[str] | None = None) -> int:
   if not results:
     print(f"error: no <env>.json in {args.out}; run `python -m mjx_attack.reproduce run` first", file=sys.stderr)
     return 2
-  path = report_module.write_report(results, args.out, render=not args.no_render)
+  try:
+    crosschecks = {env_name: _crosschecks(args.out, env_name) for env_name in results}
+  except ValueError as error:
+    return cli.report_error(error)
+  path = report_module.write_report(results, args.out, render=not args.no_render, crosschecks=crosschecks)
   print(f"wrote {path}")
   return 0
 
@@ -119,6 +138,48 @@ def _run(parser, args) -> int:
   if stop.stopped:
     return cli.interrupted()
   return cli.DONE if complete else cli.PAUSED
+
+
+def _crosschecks(out: Path, env_name: str) -> dict[str, dict]:
+  """The MuJoCo C cross-checks of a robot in ``out`` by policy seed (ValueError for one of another schema)."""
+  from mjx_attack.reproduce import crosscheck
+
+  found = {}
+  for path in sorted((out / "crosscheck").glob(f"{env_name}-p*.json")):
+    record = json.loads(path.read_text())
+    if record.get("schema_version") != crosscheck.SCHEMA_VERSION:
+      raise ValueError(f"{path} has cross-check schema {record.get('schema_version')}, this report reads "
+                       f"{crosscheck.SCHEMA_VERSION}; move it away and rerun `python -m mjx_attack.reproduce crosscheck`")
+    found[str(record["identity"]["policy_seed"])] = record
+  return found
+
+
+def _crosscheck(args: argparse.Namespace) -> int:
+  from mjx_attack.reproduce import crosscheck
+
+  source = crosscheck.rescore_path(args.out, args.env, args.policy_seed)
+  path = crosscheck.output_path(args.out, args.env, args.policy_seed)
+  if not source.is_file():
+    return cli.report_error(cli.UsageError(f"no re-score of {args.env} policy seed {args.policy_seed} ({source}): "
+                                           "nothing to cross-check yet"))
+  if path.is_file() and not args.resume:
+    return cli.report_error(cli.UsageError(f"{path} exists; pass --resume to continue it"))
+  if args.deadline_s is not None and args.deadline_s <= 0:
+    return cli.report_error(cli.UsageError(f"--deadline-s must be > 0, got {args.deadline_s}"))
+  rescore = json.loads(source.read_text())
+  try:
+    config = crosscheck.CrosscheckConfig(args.env, args.policy_seed, rescore["policy"], episodes=args.episodes,
+                                         horizon=args.horizon, first_seed=args.first_seed)
+    deadline = time.time() + args.deadline_s if args.deadline_s else None
+    record = crosscheck.run_crosscheck(config, rescore, path, deadline=deadline,
+                                       log=lambda line: print(line, flush=True))
+  except ValueError as error:
+    message = str(error)
+    for field in ("episodes", "horizon"):
+      message = message.replace(f"CrosscheckConfig.{field}", f"--{field}")
+    return cli.report_error(ValueError(message))
+  print(f"{'wrote' if record['complete'] else 'paused, --resume continues'} {path}")
+  return cli.DONE if record["complete"] else cli.PAUSED
 
 
 def console_main() -> None:
