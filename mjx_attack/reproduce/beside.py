@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from mjx_attack.physics import get_physics
+from mjx_attack.reproduce.claims import SAME_STRENGTH
 from mjx_attack.reproduce.crosscheck import CROSSCHECK_PHYSICS
 from mjx_attack.reproduce.figures import LABELS
 from mjx_attack.reproduce.paper import NOT_STATED, paper_value, table_1_by_actuator
@@ -34,16 +35,26 @@ def _engines(entry: dict, check: dict | None) -> list[tuple[str, dict]]:
   return engines + ([("MuJoCo C", check["scores"])] if check is not None and check["complete"] else [])
 
 
-def _methods_cell(result: dict, entry: dict, check: dict | None) -> str:
-  parts = []
+def _methods_cell(result: dict, entry: dict, check: dict | None) -> tuple[str, bool]:
+  """Each engine's mean fresh return per method, and whether every engine agrees with the paper (Ant: DE
+  lowest; Humanoid: DE and random search within :data:`~.claims.SAME_STRENGTH` of the unattacked return)."""
+  parts, agree = [], True
   for engine, scores in _engines(entry, check):
     means = {m: _group_mean(scores, f"compare_{m}_s") for m in result["methods"]}
     if None in means.values():
       continue
     lowest = min(means, key=means.get)
+    if result["env"] == "ant":
+      agree &= lowest == "de"
+    else:
+      agree &= abs(means["de"] - means["random"]) / abs(scores["none"]["mean_return"]) < SAME_STRENGTH
     parts.append(f"{engine}: " + ", ".join(f"{LABELS[m]} {v:.0f}" for m, v in means.items()) +
                  f" (lowest: {LABELS[lowest]})")
-  return "; ".join(parts)
+  return "; ".join(parts), agree
+
+
+def _verdict(agree: bool) -> str:
+  return "same" if agree else "**differs**"
 
 
 def _epsilon_rows(result: dict, entry: dict, check: dict | None) -> list[str]:
@@ -70,37 +81,44 @@ def _table_1_line(result: dict, entry: dict) -> str:
           "its leg 1 would be the MJCF's leg 4).")
 
 
-def _last_generation(result: dict, entry: dict) -> str:
+def _last_generation(result: dict, entry: dict) -> tuple[str, list[str]]:
   members = np.concatenate([np.asarray(run["final_population"])[-1] for run in entry["sweeps"].values()])
   strength = np.abs(members).mean(axis=0)  # [N_a] mean |δ_i| of the last generation at the largest ε
   top = np.argsort(strength)[::-1][:2]
-  return ", ".join(f"{result['actuators'][i]} (mean |δ| {strength[i]:.2f}, mean δ {members[:, i].mean():+.2f})"
-                   for i in top) + f" over {len(members)} members"
+  words = ", ".join(f"{result['actuators'][i]} (mean |δ| {strength[i]:.2f}, mean δ {members[:, i].mean():+.2f})"
+                    for i in top) + f" over {len(members)} members"
+  return words, [result["actuators"][i] for i in top]
 
 
-def _falls(result: dict, entry: dict, check: dict | None) -> str:
+def _falls(result: dict, entry: dict, check: dict | None) -> tuple[str, bool]:
   eps = result["epsilons"][-1]
-  parts = []
+  parts, more = [], True
   for engine, scores in _engines(entry, check):
     attacked = [s["fall_rate"] for label, s in scores.items() if label.startswith(f"de_eps_{eps}_s")]
     under = f"{np.mean(attacked):.0%}" if attacked else "–"
+    more &= bool(attacked) and np.mean(attacked) > scores["none"]["fall_rate"]
     parts.append(f"{engine}: falls {scores['none']['fall_rate']:.0%} unattacked, {under} under DE's ε = {eps} δ "
                  "(mean over search seeds)")
-  return "; ".join(parts)
+  return "; ".join(parts), more
 
 
 def _ant_rows(result: dict, entry: dict, check: dict | None, matters: list[str] | None) -> list[str]:
-  rows = [f"| F1, methods (Fig. 3) | {_cite('ant', 'methods')} | {_methods_cell(result, entry, check)} |"]
-  rows.append(f"| falls (Fig. 8) | {_cite('ant', 'falls')} | {_falls(result, entry, check)} |")
+  methods, methods_agree = _methods_cell(result, entry, check)
+  falls, falls_agree = _falls(result, entry, check)
+  rows = [f"| F1, methods (Fig. 3) | {_cite('ant', 'methods')} | {methods} | {_verdict(methods_agree)} |",
+          f"| falls (Fig. 8) | {_cite('ant', 'falls')} | {falls} | {_verdict(falls_agree)} |"]
   if entry.get("sweeps") and all(run is not None for run in entry["sweeps"].values()):
+    words, top = _last_generation(result, entry)
+    paper = [f"{name[:-1]}_{name[-1]}" for name in paper_value("ant", "most_attacked").value]  # hip4 -> hip_4
     rows.append(f"| most attacked in the last generation (Fig. 7) | {_cite('ant', 'most_attacked')} | "
-                f"largest mean |δ| at ε = {result['epsilons'][-1]}: {_last_generation(result, entry)} |")
+                f"largest mean |δ| at ε = {result['epsilons'][-1]}: {words} | {_verdict(set(top) == set(paper))} |")
   if matters is not None:
     legs = sorted({name.split("_")[-1] for name in result["actuators"]})
     spared = [leg for leg in legs if not any(name.endswith(f"_{leg}") for name in matters)]
-    rows.append(f"| spared leg (Table I) | leg {paper_value('ant', 'spared_leg').value}: "
-                f"{_cite('ant', 'spared_leg')} | leg(s) none of whose joints matter in the attribution: "
-                f"{', '.join(spared) or 'none'} |")
+    paper_leg = paper_value("ant", "spared_leg").value
+    rows.append(f"| spared leg (Table I) | leg {paper_leg}: {_cite('ant', 'spared_leg')} | leg(s) none of whose "
+                f"joints matter in the attribution: {', '.join(spared) or 'none'} | "
+                f"{_verdict(spared == [paper_leg])} |")
   return rows
 
 
@@ -119,12 +137,13 @@ def beside_section(result: dict, checks: dict[str, dict], matters: dict[str, lis
     return lines + _why(result)
   p, entry = next(iter(rescored.items()))
   check = checks.get(p)
-  lines += [f"Policy seed {p}.", "", "| claim | paper | ours |", "|---|---|---|"]
+  lines += [f"Policy seed {p}.", "", "| claim | paper | ours | ours vs the paper |", "|---|---|---|---|"]
   if env == "ant":
     lines += _ant_rows(result, entry, check, matters.get(p))
   else:
-    lines += [f"| F1, methods (Fig. 4) | {_cite(env, 'methods')} | {_methods_cell(result, entry, check)} |",
-              f"| why robust | {_cite(env, 'why_robust')} | not tested here |"]
+    methods, methods_agree = _methods_cell(result, entry, check)
+    lines += [f"| F1, methods (Fig. 4) | {_cite(env, 'methods')} | {methods} | {_verdict(methods_agree)} |",
+              f"| why robust | {_cite(env, 'why_robust')} | not tested here | – |"]
   lines += ["", f"{'F2' if env == 'ant' else 'F3'}: {_cite(env, 'vulnerability')}", "",
             *_epsilon_rows(result, entry, check), ""]
   if env == "ant" and entry.get("attribution") is not None:
