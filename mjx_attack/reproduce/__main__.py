@@ -20,6 +20,7 @@ MuJoCo C on the CPU (:mod:`mjx_attack.reproduce.crosscheck`), into
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
