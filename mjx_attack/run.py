@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
   """The attack CLI (see the module docstring); ``policy``: a JAX ``obs -> action`` function to attack
   instead of ``--policy`` (a robot registered in this process, say). Returns the exit code."""
   args = build_parser().parse_args(argv)
-  progress = cli.Progress(args.quiet)
+  progress = cli.Progress(args.quiet)  # its first line once the inputs are checked: bad input is one line
   try:
     if policy is not None and args.policy is not None:
       raise cli.UsageError("--policy and main(..., policy=fn) exclude each other; give one")
@@ -242,7 +242,6 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
     from mjx_attack import job
     from mjx_attack.sharding import is_main_process
 
-    progress.line(f"loading the victim: {spec.victim.policy} on {spec.victim.env}…")
     victim = job.load_victim(spec.victim, policy)  # a policy that does not fit the robot is refused before --out
     cli.create_folder(out, overwrite=args.overwrite)
     main_process = is_main_process()
