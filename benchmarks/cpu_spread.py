@@ -53,8 +53,8 @@ def main() -> None:
   table = [[run["isa"], f"{run['baseline_mean']:.1f}", f"{run['attacked_mean']:.1f}", f"{100 * run['relative_drop']:.1f} %",
             f"{100 * run['fall_rate_baseline']:.1f} % → {100 * run['fall_rate_attacked']:.1f} %", f"{run['p_value']:.1e}"]
            for run in runs]
-  notes = [f"relative drop from {min(drops):.1f} % to {max(drops):.1f} % (spread {max(drops) - min(drops):.1f} "
-           "points) over the instruction sets on this machine"]
+  notes = [(f"relative drop from {min(drops):.1f} % to {max(drops):.1f} % (spread {max(drops) - min(drops):.1f} "
+            "points) over the instruction sets on this machine")]
   write_results(args.out if args.out != RESULTS_DIR else RESULTS_DIR, "cpu_spread",
                 {"benchmark": "cpu_spread", "runs": runs,
                  "relative_drop_percent": {"min": min(drops), "max": max(drops)}},

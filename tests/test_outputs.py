@@ -22,7 +22,7 @@ def _main(name: str):
   import importlib
 
   module = importlib.import_module(CLIS[name])
-  return getattr(module, "main")
+  return module.main
 
 
 @pytest.mark.parametrize("name,argv,message", [
@@ -108,10 +108,10 @@ def test_the_sweep_figure_holds_its_title(tmp_path):
 def test_a_registered_robot_with_a_function_policy_runs_from_the_cli(tmp_path, capsys):
   """The README's Cart and its policy function, through ``main(argv, policy=fn)``; its return on the fresh
   rollouts of the re-score against a plain Python loop from the same reset keys."""
+  import cart_robot
   import jax
   import jax.numpy as jnp
 
-  import cart_robot
   from mjx_attack.job import RESCORE_STREAM
   from mjx_attack.run import main
 
@@ -149,9 +149,9 @@ def test_policy_module_function_that_cannot_be_imported_is_one_line(tmp_path):
 def test_a_rescore_in_pieces_is_the_whole_rescore_and_a_stopped_one_continues_to_it(tmp_path):
   """Pieces of 3 of 8 rollouts against one evaluate_perturbations call over all 8 (the same starts); a piece
   stop, then a second call that continues from the saved rollouts, gives the uninterrupted pieces exactly."""
+  import cart_robot
   import jax
 
-  import cart_robot
   from mjx_attack import job
   from mjx_attack.evaluate import evaluate_perturbations
   from mjx_attack.policies import load_policy
@@ -176,7 +176,7 @@ def test_a_rescore_in_pieces_is_the_whole_rescore_and_a_stopped_one_continues_to
   for name in ("returns", "lengths", "diverged", "fell", "mean_return"):
     np.testing.assert_array_equal(getattr(continued, name), getattr(pieces, name))
   other = job.rescore_in_chunks(victim, deltas, **sizes, folder=tmp_path, identity={"run": 2}, on_chunk=polls.append)
-  assert polls[-3:] == [3, 6, 8]  # another job's saved rollouts are not used
+  assert polls[-3:] == [3, 6, 8] and np.array_equal(other.returns, pieces.returns)  # another job's saved rollouts are not used
 
 
 def test_a_video_stopped_before_it_starts_writes_nothing(tmp_path):
