@@ -7,7 +7,7 @@ hardest case, or spread over ±0.5 noise units) and per-rollout returns
 δ₀ + σ(c_j + w(δ, j)): c_j common to every candidate on rollout j (common random
 numbers), w a normal draw fixed by the key, j and δ's bits, so that the race and
 full-M DE (the same race that never stops early) see the same rollouts. For each
-α and capacity setting it measures, over all pairs and repeats: the share of
+α and μ setting it measures, over all pairs and repeats: the share of
 pairs whose decision differs from full-M DE's, the share stopped early, the
 share decided against the sign of μ, and the rollouts of use and those stepped
 against full M's.

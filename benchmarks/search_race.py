@@ -206,7 +206,7 @@ def run_engine(config: RaceConfig, victim: Victim, name: str) -> dict:
           "rollouts": result.history["rollouts"].tolist(),
           "compilation_cache": jax.config.jax_compilation_cache_dir,
           "searcher_s_per_generation": None if method.evaluate else _searcher_cost(method)}
-  if hasattr(result.state, "counters"):  # de-race: pairs stopped by the test, forced, rollouts of use
+  if hasattr(result.state, "counters"):  # de-race: pairs stopped by the test, rollouts of use
     counters = jax.device_get(result.state.counters)
     part["race_counters"] = {f: np.asarray(getattr(counters, f)).tolist() for f in ("stopped", "needed_rollouts")}
   if method_name == "de":
