@@ -18,7 +18,8 @@ import inspect
 from collections.abc import Callable
 
 from mjx_attack.envs import ant, brax_robots, humanoid
-from mjx_attack.envs.base import resolve_env_physics
+from mjx_attack.envs.base import NATIVE_PHYSICS, resolve_env_physics
+from mjx_attack.envs.gymnasium_source import PREFIX as GYMNASIUM_PREFIX
 from mjx_attack.envs.protocol import check_env
 from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting, resolve_impl
 
@@ -80,14 +81,21 @@ def unregister_env(name: str) -> None:
   del _REGISTERED[name]
 
 
-def make_env(name: str, physics: str | PhysicsSetting = DEFAULT_PHYSICS, impl: str | None = None,
+def is_env_name(name: str) -> bool:
+  """Whether ``name`` names a robot :func:`make_env` can build: one of :func:`env_names` or 'gymnasium:<id>'."""
+  return name in env_names() or name.startswith(GYMNASIUM_PREFIX)
+
+
+def make_env(name: str, physics: str | PhysicsSetting | None = None, impl: str | None = None,
              **reward_overrides):
   """Builds robot ``name`` in a physics setting and MJX implementation.
 
   Args:
     name: one of :func:`env_names` ('ant', 'humanoid', 'hopper', … or a registered one).
     physics: a named solver setting (see :mod:`mjx_attack.physics`), a
-      :class:`PhysicsSetting`, or 'native' (the env's own solver options); the
+      :class:`PhysicsSetting`, or 'native' (the env's own solver options); None: 'brax' for the
+      built-in robots, 'native' for Gymnasium's ('gymnasium:Hopper-v5', :mod:`~mjx_attack.envs.gymnasium_robots`,
+      whose ``reward_overrides`` are its constructor's keyword arguments); the
       env keeps it as ``env.physics``. To attack a policy in the solve it was
       trained in, as the CLI does, pass ``policy_physics(policy)`` (the shipped
       Ant: 'newton4').
@@ -103,6 +111,12 @@ def make_env(name: str, physics: str | PhysicsSetting = DEFAULT_PHYSICS, impl: s
     ValueError: an unknown name, physics setting, implementation or override, 'warp' without
       warp-lang, or a registered env that does not follow :mod:`mjx_attack.envs.protocol`.
   """
+  if name.startswith(GYMNASIUM_PREFIX):
+    from mjx_attack.envs import gymnasium_robots
+
+    physics = resolve_env_physics(NATIVE_PHYSICS if physics is None else physics)
+    return gymnasium_robots.make(name, physics=physics, impl=resolve_impl(impl), **reward_overrides)
+  physics = DEFAULT_PHYSICS if physics is None else physics
   factory = _BUILT_IN.get(name) or _REGISTERED.get(name)
   if factory is None:
     raise ValueError(f"unknown env {name!r}; choose one of {', '.join(env_names())}")
