@@ -36,6 +36,7 @@ from brax.training.agents.sac import networks as sac_networks
 from mjx_attack import provenance
 from mjx_attack._orbax import quiet_orbax
 from mjx_attack.evaluate import Policy, check_policy
+from mjx_attack.external_policies import is_external, load_external, trained_physics
 from mjx_attack.physics import DEFAULT_PHYSICS
 
 SHIPPED_POLICIES_DIR = Path(__file__).resolve().parents[1] / "policies"
@@ -175,7 +176,7 @@ def load_policy(policy: str | Path | Policy | LoadedPolicy, env: Env | None = No
   """Loads a shipped policy by name, a Brax PPO or SAC checkpoint folder, or wraps a policy function.
 
   Args:
-    policy: a shipped policy ('ant' or 'humanoid' for the default seed,
+    policy: ``sb3:<model.zip>`` or ``onnx:<file>`` (:mod:`mjx_attack.external_policies`); a shipped policy ('ant' or 'humanoid' for the default seed,
       'ant/seed1', ...); a checkpoint folder (the step folder Brax writes, or
       its parent, in which case the newest step is taken), PPO or SAC of any
       network size; a JAX function ``obs [N_s] -> action [N_a]`` (needs
@@ -187,6 +188,8 @@ def load_policy(policy: str | Path | Policy | LoadedPolicy, env: Env | None = No
     ValueError: it is not a Brax PPO or SAC checkpoint, is corrupt, or does
       not fit ``env``; a policy function without ``env`` or of the wrong shape.
   """
+  if is_external(policy):  # sb3:<model.zip>, onnx:<file> (mjx_attack.external_policies)
+    return load_external(policy, env)
   if isinstance(policy, LoadedPolicy):
     if env is not None:
       _check_sizes(policy.path or "policy", policy.observation_size, policy.action_size, env)
@@ -265,7 +268,10 @@ def training_physics(metadata: dict) -> str:
 
 
 def policy_physics(name_or_path: str | Path) -> str:
-  """:func:`training_physics` of a policy (a shipped name or a folder); reads only ``metadata.json``."""
+  """:func:`training_physics` of a policy (a shipped name or a folder); reads only ``metadata.json``.
+  An ``sb3:`` or ``onnx:`` policy: its metadata's, else 'native'."""
+  if is_external(str(name_or_path)):
+    return trained_physics(str(name_or_path))
   return training_physics(read_metadata(resolve_policy_path(name_or_path)))
 
 
