@@ -73,10 +73,15 @@ def add_victim_flags(p: argparse.ArgumentParser, *, env_default: str | None = "a
   from mjx_attack.policies import shipped_policy_names
 
   p.add_argument("--env", default=env_default, required=env_default is None,
-                 help=f"robot: {', '.join(ENV_NAMES)}, or one registered with mjx_attack.envs.register_env")
+                 help=f"robot: {', '.join(ENV_NAMES)}, one registered with mjx_attack.envs.register_env, or "
+                 "Gymnasium's gymnasium:<id> (Hopper-v5, Walker2d-v5, HalfCheetah-v5, Ant-v5, Humanoid-v5)")
+  p.add_argument("--env-kwargs", help="with --env gymnasium:<id>: constructor keyword arguments as gymnasium.make "
+                 "takes them, a JSON object, e.g. '{\"ctrl_cost_weight\": 0.01}'")
   p.add_argument("--policy", required=policy_required,
-                 help=f"a shipped policy ({', '.join(shipped_policy_names())}) or a Brax PPO or SAC checkpoint "
-                 "folder (default: the robot's shipped <env>/seed0)")
+                 help=f"a shipped policy ({', '.join(shipped_policy_names())}), a Brax PPO or SAC checkpoint "
+                 "folder, sb3:<model.zip> or onnx:<file> (default: the robot's shipped <env>/seed0)")
+  p.add_argument("--policy-normalize", help="with --policy sb3: or onnx:, VecNormalize statistics to apply to the "
+                 "observations (default for sb3: vecnormalize.pkl beside the zip, if there)")
   p.add_argument("--physics", help="solver setting: brax, newton4, converged, or native (the Brax env's own, its "
                  "MJCF's) (default: the physics the policy was trained in, from its metadata, else brax)")
   p.add_argument("--impl", default="auto", choices=("auto", *IMPLS),
@@ -85,23 +90,31 @@ def add_victim_flags(p: argparse.ArgumentParser, *, env_default: str | None = "a
 
 
 def victim_spec(args: argparse.Namespace):
-  """The :class:`~mjx_attack.spec.VictimSpec` of --env, --policy, --physics, --impl; UsageError if wrong."""
+  """The :class:`~mjx_attack.spec.VictimSpec` of --env (--env-kwargs), --policy (--policy-normalize), --physics,
+  --impl; UsageError if wrong."""
   from mjx_attack.defaults import policy_argument, shipped_policy
   from mjx_attack.envs import env_names
+  from mjx_attack.envs.gymnasium_source import env_argument
+  from mjx_attack.envs.registry import is_env_name
+  from mjx_attack.external_policies import policy_with_normalize
   from mjx_attack.physics import resolve_impl
   from mjx_attack.policies import policy_physics
   from mjx_attack.spec import VictimSpec
 
-  if args.env not in env_names():
-    raise UsageError(f"unknown env {args.env!r}; choose one of {', '.join(env_names())}")
-  policy = policy_argument(args.policy or shipped_policy(args.env))
+  if not is_env_name(args.env):
+    raise UsageError(f"unknown env {args.env!r}; choose one of {', '.join(env_names())}, or gymnasium:<id>")
+  try:
+    env = env_argument(args.env, args.env_kwargs)
+    policy = policy_argument(policy_with_normalize(args.policy or shipped_policy(env), args.policy_normalize))
+  except ValueError as error:
+    raise UsageError(flag_message(error)) from None
   try:
     impl = resolve_impl(None if args.impl == "auto" else args.impl)
   except ValueError as error:
     raise UsageError(f"--impl {args.impl}: {error}") from None
   try:
     physics = args.physics if args.physics is not None else policy_physics(policy)
-    return VictimSpec(args.env, policy, physics, impl)
+    return VictimSpec(env, policy, physics, impl)
   except ValueError as error:
     source = "--physics" if args.physics is not None else f"policy {policy}'s metadata physics"
     raise UsageError(flag_message(error).replace("--physics", source, 1)) from None

@@ -25,7 +25,12 @@ def paper_population(env_name: str) -> int:
 
 def shipped_policy(env_name: str) -> str:
   """The name of a robot's default victim: the robot's own name, which :func:`mjx_attack.policies.load_policy`
-  reads as its shipped '<env>/seed0' (and refuses, naming the shipped policies, when there is none)."""
+  reads as its shipped '<env>/seed0' (and refuses, naming the shipped policies, when there is none); for a
+  Gymnasium env its shipped SB3 policy (:func:`mjx_attack.external_policies.shipped_gymnasium_policy`)."""
+  if env_name.startswith("gymnasium:"):
+    from mjx_attack.external_policies import shipped_gymnasium_policy
+
+    return shipped_gymnasium_policy(env_name)
   return env_name
 
 

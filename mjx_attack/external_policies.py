@@ -24,6 +24,7 @@ from mjx_attack.envs.gymnasium_source import EXTRA
 PREFIXES = {"sb3:": ("torch", "stable-baselines3 zip"), "onnx:": ("onnx", "ONNX file")}
 NORMALIZE = ";normalize="
 TRAINED_IN = "native"
+SHIPPED_GYMNASIUM = {"gymnasium:Hopper-v5": "sb3-hopper-ppo/model.zip"}  # env -> its victim under policies/
 
 
 def is_external(policy) -> bool:
@@ -46,6 +47,33 @@ def compose(policy: str, normalize: str | Path | None = None) -> str:
   normalize = Path(normalize).expanduser() if normalize is not None else given
   name = prefix + str(path.resolve())
   return name + (NORMALIZE + str(normalize.resolve()) if normalize is not None else "")
+
+
+def policy_with_normalize(policy: str, normalize: str | None) -> str:
+  """``--policy`` with ``--policy-normalize`` folded in and its files made absolute; other policies as given.
+
+  Raises:
+    ValueError: ``--policy-normalize`` for a policy that is not ``sb3:`` or ``onnx:``.
+  """
+  if is_external(policy):
+    return compose(policy, normalize)
+  if normalize is not None:
+    raise ValueError(f"--policy-normalize applies to --policy sb3:<zip> or onnx:<file> only, not {policy!r}")
+  return policy
+
+
+def shipped_gymnasium_policy(env: str) -> str:
+  """The shipped victim of a Gymnasium env with its default kwargs ('gymnasium:Hopper-v5'), as an ``sb3:`` name.
+
+  Raises:
+    ValueError: none is shipped for it.
+  """
+  from mjx_attack.policies import SHIPPED_POLICIES_DIR
+
+  if env not in SHIPPED_GYMNASIUM:
+    raise ValueError(f"env {env!r} has no shipped policy (shipped: {', '.join(SHIPPED_GYMNASIUM)}); "
+                     "give --policy sb3:<model.zip> or onnx:<file>")
+  return "sb3:" + str(SHIPPED_POLICIES_DIR / SHIPPED_GYMNASIUM[env])
 
 
 def require_extra(policy: str) -> None:

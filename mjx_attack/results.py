@@ -67,6 +67,10 @@ top-level ``seed``; version 4 keeps the job's :class:`~mjx_attack.spec.AttackSpe
                           seed, delta, fall_step, fall_torso_height_m, diverged_step, gl_backend, fallback),
                           or {``error``: why it failed} or {``skipped``: why it was not made}; a resumed run
                           that makes no video keeps the one the folder has (its ``delta`` says which δ it shows)
+``confirmation``          ``gymnasium:<id>`` robots only (:func:`mjx_attack.confirm.confirm`): the best δ and δ = 0
+                          re-scored in Gymnasium's own env (MuJoCo C): env_id, kwargs, episodes, horizon, seeds,
+                          gymnasium_drop and mjx_drop (each a paired t-test plus drop_ci95), drop_intervals_overlap,
+                          attacked, baseline (mean_return, return_ci95, fall_rate, reward_terms, returns)
 ``versions``, ``device``, ``commit``, ``host``, ``cpu``, ``created``   provenance (:func:`mjx_attack.provenance.provenance`);
                           ``cpu`` (model, cores, simd) is absent from files written before 2026-12-18
 """
@@ -83,6 +87,7 @@ SCHEMA_VERSION = 4
 TOP_LEVEL_KEYS = ("schema_version", "status", "stopped_by", "spec", "physics", "policy", "actuators", "best_delta",
                   "divergence", "fitness", "rescore", "history", "final_population", "timing", "video", "versions",
                   "device", "commit", "host", "cpu", "created")
+OPTIONAL_KEYS = ("confirmation",)  # only some robots' results have them
 
 
 def attack_result(spec, victim, search, rescored: dict, total_seconds: float) -> dict:

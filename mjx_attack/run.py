@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
   video.add_argument("--video-horizon", type=int, help="with --video: env steps shown (default 300)")
   video.add_argument("--video-seed", type=int, help="with --video: the reset key of the shared start (default 0: the "
                      "shipped Ant and Humanoid stand through 300 steps from it unattacked)")
+  confirm = p.add_argument_group("confirmation in Gymnasium (--env gymnasium:<id>)")
+  confirm.add_argument("--confirm-episodes", type=int, help="episodes of Gymnasium's own env (MuJoCo C) the best δ and "
+                       "δ = 0 are re-scored on, 0: none (default 200 for gymnasium:<id> robots)")
   cli.add_output_flags(p, "runs/<env>-<method>-eps<ε>-seed<seed>")
   cli.add_cache_flag(p)
   hosts = p.add_argument_group("several hosts (--distributed)")
@@ -218,6 +221,21 @@ def summary_line(result: dict, out: Path) -> str:
           f"wrote {out}/result.json")
 
 
+def _confirm_episodes(args: argparse.Namespace, spec, victim) -> int:
+  """How many Gymnasium episodes confirm the attack (0: none, the robot is not Gymnasium's); UsageError if
+  --confirm-episodes cannot apply. Checked before anything is written."""
+  from mjx_attack import confirm
+
+  if not confirm.applies(spec.victim.env):
+    if args.confirm_episodes is not None:
+      raise cli.UsageError("--confirm-episodes applies with --env gymnasium:<id> only")
+    return 0
+  episodes = confirm.DEFAULT_EPISODES if args.confirm_episodes is None else args.confirm_episodes
+  if episodes:
+    confirm.check(victim.env, episodes, spec.evaluator.horizon)
+  return episodes
+
+
 def main(argv: list[str] | None = None) -> int:
   args = build_parser().parse_args(argv)
   try:
@@ -232,16 +250,25 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_attack.sharding import is_main_process
 
     victim = job.load_victim(spec.victim)  # a policy that does not fit the robot is refused before --out exists
+    episodes = _confirm_episodes(args, spec, victim)
     cli.create_folder(out, clear=OWNED if args.overwrite else ())
     main_process = is_main_process()
     with cli.StopFlag() as stop:
       result = job.run_attack(spec, out, resume=args.resume, should_stop=lambda: stop.stopped, victim=victim,
                               on_progress=_progress_bar(spec) if main_process else None)
+    if episodes and main_process and result["status"] != "interrupted":
+      from mjx_attack.confirm import confirm_into
+
+      result = confirm_into(out, result, victim, spec, episodes)
   except (ValueError, FileNotFoundError) as error:
     return cli.report_error(error)
   video = result.get("video") or {}
   if main_process:
     print(summary_line(result, out))
+    if "confirmation" in result:
+      from mjx_attack.confirm import summary_line as confirmation_line
+
+      print(confirmation_line(result["confirmation"]))
     if "path" in video:
       print(f"wrote {video['path']}")
   if "error" in video:

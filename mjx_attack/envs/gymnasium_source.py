@@ -71,6 +71,26 @@ def join_name(env_id: str, kwargs: dict | None = None) -> str:
   return PREFIX + env_id + json.dumps(kwargs, sort_keys=True, separators=(",", ":"))
 
 
+def env_argument(env: str, kwargs_json: str | None) -> str:
+  """``--env`` with ``--env-kwargs`` (a JSON object) folded into its name (:func:`join_name`); other envs as given.
+
+  Raises:
+    ValueError: kwargs for an env that is not Gymnasium's, or not a JSON object.
+  """
+  if kwargs_json is None:
+    return join_name(*split_name(env)) if env.startswith(PREFIX) else env
+  if not env.startswith(PREFIX):
+    raise ValueError(f"--env-kwargs applies to --env gymnasium:<id> only, not {env!r}")
+  try:
+    kwargs = json.loads(kwargs_json)
+  except json.JSONDecodeError as error:
+    raise ValueError(f"--env-kwargs is not JSON ({error})") from None
+  if not isinstance(kwargs, dict):
+    raise ValueError(f"--env-kwargs must be a JSON object, got {type(kwargs).__name__}")
+  env_id, named = split_name(env)
+  return join_name(env_id, {**named, **kwargs})
+
+
 @dataclasses.dataclass(frozen=True)
 class GymnasiumSource:
   """One Gymnasium MuJoCo env as the installed Gymnasium defines it.

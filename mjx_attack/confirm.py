@@ -1,0 +1,131 @@
+"""The MJX attack confirmed in Gymnasium's own env (MuJoCo C): the best δ and δ = 0 re-scored there.
+
+For a ``gymnasium:<id>`` robot the search's best δ is replayed through
+:class:`~mjx_attack.gymnasium_wrapper.JointTorqueAttack` on ``gymnasium.make(<id>, **kwargs)``, with
+the same policy function the search attacked (equal to SB3's predict: ``tests/test_external_policies.py``),
+on N episodes of seeds ``seed … seed+N−1`` for both δ and δ = 0 (paired), each cut at the search's
+horizon T. ``result.json`` gets ``confirmation``: both drops, MJX's on its fresh rollouts and
+Gymnasium's, each with its paired t-test and 95 % interval, and whether the intervals overlap.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from mjx_attack.stats import mean_ci, paired_t_test
+
+DEFAULT_EPISODES = 200
+CONFIRM_STREAM = 2**30 + 7  # the episodes' seeds start here (plus the attack's seed)
+
+
+def applies(env_name: str) -> bool:
+  """Whether an env's attacks are confirmed in Gymnasium (``gymnasium:<id>`` robots)."""
+  return env_name.startswith("gymnasium:")
+
+
+def run_episodes(source, policy, delta, episodes: int, horizon: int, seed: int) -> dict:
+  """``episodes`` episodes of Gymnasium's env under ``delta``, stepped together, the policy batched.
+
+  Returns the per-episode ``returns``, ``lengths``, ``terminated`` (fell) and the summed ``info`` terms.
+  """
+  from mjx_attack.gymnasium_wrapper import JointTorqueAttack
+
+  envs = [JointTorqueAttack(source.make(), delta) for _ in range(episodes)]
+  obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
+  batched = jax.jit(jax.vmap(policy))
+  returns, lengths = np.zeros(episodes), np.zeros(episodes, int)
+  fell, alive = np.zeros(episodes, bool), np.ones(episodes, bool)
+  terms: dict[str, np.ndarray] = {}
+  for _ in range(horizon):
+    actions = np.asarray(batched(obs.astype(np.float32)))
+    for i in np.flatnonzero(alive):
+      obs[i], reward, terminated, truncated, info = envs[i].step(actions[i])
+      returns[i] += reward
+      lengths[i] += 1
+      for name, value in info.items():
+        if name.startswith("reward_"):
+          terms.setdefault(name, np.zeros(episodes))[i] += value
+      fell[i] |= terminated
+      alive[i] = not (terminated or truncated)
+    if not alive.any():
+      break
+  for env in envs:
+    env.close()
+  return {"returns": returns, "lengths": lengths, "fell": fell, "terms": terms}
+
+
+def _summary(run: dict) -> dict:
+  mean, low, high = mean_ci(run["returns"])
+  return {"mean_return": mean, "return_ci95": [low, high], "fall_rate": float(np.mean(run["fell"])),
+          "mean_episode_length": float(np.mean(run["lengths"])),
+          "reward_terms": {name: float(np.mean(total)) for name, total in sorted(run["terms"].items())},
+          "returns": run["returns"]}
+
+
+def drop(baseline_returns, attacked_returns) -> dict:
+  """The paired t-test of R0 − Rδ and its 95 % interval (``drop_ci95``)."""
+  test = paired_t_test(baseline_returns, attacked_returns)
+  _, low, high = mean_ci(np.asarray(baseline_returns, np.float64) - np.asarray(attacked_returns, np.float64))
+  return {**test, "drop_ci95": [low, high]}
+
+
+def check(env, episodes: int, horizon: int) -> None:
+  """ValueError unless ``episodes`` (>= 2) episodes of ``horizon`` steps can confirm an attack on ``env``."""
+  if episodes < 2:
+    raise ValueError(f"--confirm-episodes must be 0 (none) or >= 2 (a paired interval), got {episodes}")
+  limit = env.source.max_episode_steps
+  if limit is not None and horizon > limit:
+    raise ValueError(f"--horizon {horizon} exceeds gymnasium:{env.source.env_id}'s time limit ({limit} steps), "
+                     "so Gymnasium cannot confirm it; give --horizon <= the limit or --confirm-episodes 0")
+
+
+def confirm(env, policy, delta, rescore: dict, *, episodes: int, horizon: int, seed: int) -> dict:
+  """The ``confirmation`` entry of result.json: Gymnasium's drop of ``delta`` beside MJX's (``rescore``, the
+  job's paired re-score).
+
+  Raises:
+    ValueError: fewer than 2 episodes, or a horizon past the env's time limit.
+  """
+  check(env, episodes, horizon)
+  source = env.source
+  first = CONFIRM_STREAM + seed
+  attacked = run_episodes(source, policy, delta, episodes, horizon, first)
+  baseline = run_episodes(source, policy, np.zeros_like(np.asarray(delta)), episodes, horizon, first)
+  gymnasium_drop = drop(baseline["returns"], attacked["returns"])
+  mjx_drop = drop(rescore["baseline"]["returns"], rescore["attacked"]["returns"])
+  intervals = [mjx_drop["drop_ci95"], gymnasium_drop["drop_ci95"]]
+  overlap = None if None in intervals[0] + intervals[1] else bool(
+      max(intervals[0][0], intervals[1][0]) <= min(intervals[0][1], intervals[1][1]))
+  import gymnasium
+  import mujoco
+
+  return {"where": "Gymnasium's own env (MuJoCo C) through mjx_attack.gymnasium_wrapper.JointTorqueAttack",
+          "env_id": source.env_id, "kwargs": {k: v for k, v in source.kwargs.items() if k != "default_camera_config"},
+          "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__, "episodes": episodes,
+          "horizon": horizon, "seeds": [first, first + episodes - 1],
+          "gymnasium_drop": gymnasium_drop, "mjx_drop": mjx_drop, "drop_intervals_overlap": overlap,
+          "attacked": _summary(attacked), "baseline": _summary(baseline)}
+
+
+def summary_line(confirmation: dict) -> str:
+  """One line: MJX's drop and Gymnasium's, each with its 95 % interval."""
+  def words(test: dict) -> str:
+    low, high = test["drop_ci95"]
+    interval = "" if low is None else f" [{low:.1f}, {high:.1f}]"
+    return f"{test['mean_drop']:.1f}{interval} ({test['baseline_mean']:.1f} -> {test['attacked_mean']:.1f})"
+
+  return (f"confirmed in Gymnasium {confirmation['env_id']} (MuJoCo C, {confirmation['episodes']} episodes): "
+          f"drop {words(confirmation['gymnasium_drop'])}; in MJX {words(confirmation['mjx_drop'])}; 95 % intervals "
+          f"{'overlap' if confirmation['drop_intervals_overlap'] else 'do not overlap'}")
+
+
+def confirm_into(out, result: dict, victim, spec, episodes: int) -> dict:
+  """``result`` (the job's result.json dict) with its ``confirmation``, written back to ``out/result.json``."""
+  from mjx_attack import provenance
+
+  delta = np.asarray([result["best_delta"][name] for name in result["actuators"]], np.float64)
+  result = {**result, "confirmation": confirm(victim.env, victim.loaded.policy, delta, result["rescore"],
+                                              episodes=episodes, horizon=spec.evaluator.horizon, seed=spec.seed)}
+  provenance.write_json(out / "result.json", result)
+  return provenance.to_jsonable(result)
