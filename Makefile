@@ -2,6 +2,8 @@
 PY ?= python3
 VENV ?= .venv
 PIP_INSTALL = $(VENV)/bin/pip install -q
+# torch for the gymnasium extra, alone and first: the CPU build (2.13.0+cpu) where pip finds its wheel locally
+TORCH_CPU ?= torch==2.13.0
 
 .PHONY: setup demo demo-results audit-quick test test-all policies gpu gpu-status gpu-call-command victims-warp bench bench-quick race race-quick harden harden-quick reproduce reproduce-report reproduce-quick clean
 
@@ -9,6 +11,7 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(PIP_INSTALL) --upgrade pip
+	$(PIP_INSTALL) "$(TORCH_CPU)"
 	$(PIP_INSTALL) -e ".[test]"
 	touch $@
 

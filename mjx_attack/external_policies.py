@@ -76,11 +76,16 @@ def shipped_gymnasium_policy(env: str) -> str:
   return "sb3:" + str(SHIPPED_POLICIES_DIR / SHIPPED_GYMNASIUM[env])
 
 
+def installed(module: str) -> bool:
+  """Whether ``module`` is importable (without importing it)."""
+  return importlib.util.find_spec(module) is not None
+
+
 def require_extra(policy: str) -> None:
   """ValueError naming the extra when the loader's package is missing."""
   prefix = next(p for p in PREFIXES if policy.startswith(p))
   module, what = PREFIXES[prefix]
-  if importlib.util.find_spec(module) is None:
+  if not installed(module):
     raise ValueError(f"--policy {prefix}<file> (a {what}) needs the gymnasium extra, which is not installed: {EXTRA}")
 
 

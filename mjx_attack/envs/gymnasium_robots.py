@@ -56,6 +56,8 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
     if physics == base.NATIVE_PHYSICS and model.opt.solver == mujoco.mjtSolver.mjSOL_PGS:
       raise ValueError(f"env gymnasium:{source.env_id}: its MJCF's solver is PGS, which MJX does not implement; "
                        "give a named physics setting (e.g. physics 'converged': Newton to tolerance)")
+    if isinstance(physics, PhysicsSetting):
+      model = physics.apply_mujoco(model)  # before MJX sees the model (PGS: it cannot put it)
     super().__init__(mjcf.load_model(model), backend="mjx", n_frames=int(self.kw["frame_skip"]))
     self._set_physics(physics, impl, external_forces_needed=self._needs_external_forces())
     self._qpos0 = jnp.asarray(model.qpos0)

@@ -2,6 +2,7 @@
 hyperparameters, so the attack has a policy trained where users train theirs.
 
     python -m mjx_attack.train.sb3 --env Hopper-v5 --steps 1000000 --out policies/sb3-hopper-ppo
+    python -m mjx_attack.train.sb3 --evaluate policies/sb3-hopper-ppo --episodes 1000   # quality.json
 
 Every ``--checkpoint-every`` steps it writes ``model.zip`` and ``vecnormalize.pkl`` (atomically) and
 ``training.json`` (steps reached, wall time, the hyperparameters), so a run stopped early still ships
@@ -96,6 +97,44 @@ def train(env_id: str, steps: int, out: Path, seed: int, checkpoint_every: int) 
     checkpoint(model.num_timesteps, True)
 
 
+# RL Zoo's benchmark.md (rl-baselines3-zoo) for its PPO Hopper agent, the same hyperparameters and 1e6 steps:
+# deterministic policy, 150 evaluation episodes (150,000 steps: every one ran the full 1000 steps).
+PUBLISHED_SCORE = {"source": "rl-baselines3-zoo benchmark.md, row 'ppo Hopper-v3'", "env": "Hopper-v3",
+                   "mean_reward": 2410.435, "std_reward": 10.026, "n_timesteps": "1M", "eval_episodes": 150,
+                   "eval_timesteps": 150000}
+
+
+def evaluate(folder: Path, episodes: int, seed: int = 0) -> dict:
+  """The policy in ``folder`` (model.zip, vecnormalize.pkl) on ``episodes`` episodes of Gymnasium's own env at its
+  full time limit, as the attack loads it (:mod:`mjx_attack.external_policies`); writes ``quality.json``."""
+  import numpy as np
+
+  from mjx_attack.confirm import run_episodes
+  from mjx_attack.envs import make_env
+  from mjx_attack.external_policies import load_external
+  from mjx_attack.stats import mean_ci, wilson_interval
+
+  training = json.loads((folder / "training.json").read_text())
+  env = make_env(f"gymnasium:{training['env_id']}", impl="jax")
+  loaded = load_external(f"sb3:{(folder / 'model.zip').resolve()}", env)
+  horizon = env.source.max_episode_steps
+  start = time.time()
+  run = run_episodes(env.source, loaded.policy, np.zeros(env.action_size), episodes, horizon, seed)
+  reached = int(np.sum(~run["fell"] & (run["lengths"] == horizon)))
+  mean, low, high = mean_ci(run["returns"])
+  quality = {
+      "env_id": training["env_id"], "where": "Gymnasium's own env (MuJoCo C), deterministic policy",
+      "episodes": episodes, "horizon": horizon, "seeds": [seed, seed + episodes - 1],
+      "timesteps_trained": training["timesteps_reached"],
+      "reach_T_fraction": reached / episodes, "reach_T_ci95": list(wilson_interval(reached, episodes)),
+      "mean_return": mean, "mean_return_ci95": [low, high], "std_return": float(np.std(run["returns"])),
+      "mean_episode_length": float(np.mean(run["lengths"])), "published": PUBLISHED_SCORE,
+      "wall_seconds": round(time.time() - start, 1), "versions": training["versions"],
+  }
+  _write_json(folder / "quality.json", quality)
+  return quality
+
+
 def main(argv: list[str] | None = None) -> None:
     """CLI entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -104,8 +143,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("policies/sb3-hopper-ppo"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint-every", type=int, default=50_000)
+    parser.add_argument("--evaluate", type=Path, help="score the policy in this folder instead of training (quality.json)")
+    parser.add_argument("--episodes", type=int, default=1000, help="with --evaluate: Gymnasium episodes")
     args = parser.parse_args(argv)
-    train(args.env, args.steps, args.out, args.seed, args.checkpoint_every)
+    if args.evaluate is not None:
+      print(json.dumps({k: v for k, v in evaluate(args.evaluate, args.episodes).items() if k != "versions"}, indent=1))
+    else:
+      train(args.env, args.steps, args.out, args.seed, args.checkpoint_every)
 
 
 if __name__ == "__main__":
