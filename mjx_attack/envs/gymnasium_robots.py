@@ -18,6 +18,8 @@ same state and action.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -60,6 +62,9 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
       model = physics.apply_mujoco(model)  # before MJX sees the model (PGS: it cannot put it)
     super().__init__(mjcf.load_model(model), backend="mjx", n_frames=int(self.kw["frame_skip"]))
     self._set_physics(physics, impl, external_forces_needed=self._needs_external_forces())
+    if physics == base.NATIVE_PHYSICS:
+      self.physics = dataclasses.replace(self.physics, description=f"the solver options of Gymnasium's "
+                                         f"{source.kwargs['xml_file']} (its MJCF's), untouched")
     self._qpos0 = jnp.asarray(model.qpos0)
 
   def _needs_external_forces(self) -> bool:
