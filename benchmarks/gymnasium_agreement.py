@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("--horizon", type=int, default=1000)
   p.add_argument("--delta", help="a JSON list: a joint-torque fault to compare under, besides δ = 0")
   p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--out", type=Path, default=OUT)
+  p.set_defaults(out=OUT)
   args = p.parse_args(argv)
   policy = args.policy or shipped_policy(args.env)
   action_size = make_env(args.env, impl="jax").action_size

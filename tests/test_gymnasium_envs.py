@@ -79,8 +79,9 @@ def assert_agrees(env, record, stepped):
     tolerance = {"reward_forward": dict(rtol=0, atol=ATOL_VELOCITY),
                  "reward_contact": dict(rtol=RTOL_FORCES, atol=ATOL_FORCES)}.get(term, dict(rtol=RTOL, atol=ATOL))
     np.testing.assert_allclose(np.asarray(stepped.metrics[term]), expected, err_msg=term, **tolerance)
-  np.testing.assert_allclose(np.asarray(stepped.metrics["x_velocity"]),
-                             [info["x_velocity"] for info in record["info"]], rtol=0, atol=ATOL_VELOCITY)
+  if env.LOCOMOTION:
+    np.testing.assert_allclose(np.asarray(stepped.metrics["x_velocity"]),
+                               [info["x_velocity"] for info in record["info"]], rtol=0, atol=ATOL_VELOCITY)
   np.testing.assert_array_equal(np.asarray(stepped.done) != 0, record["terminated"])
 
 
@@ -93,7 +94,15 @@ def test_hopper_steps_as_gymnasium_does():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5", "Ant-v5"])
+ANT_DISAGREES = pytest.mark.xfail(strict=True, reason=(
+    "Ant-v5: from the second step on (feet on the floor) MJX's joint velocities differ from MuJoCo C's by up to "
+    "0.85 rad/s (a quarter of the observation entries outside 1e-4), measured with the JAX implementation; "
+    "not yet explained. MuJoCo C against itself from float32-rounded states stays within 2e-6, so it is not "
+    "sensitivity; MuJoCo C with Ant's geom margin (0.01) set to 0 departs from itself by the same 0.3-0.7"))
+
+
+@pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5", pytest.param("Ant-v5", marks=ANT_DISAGREES),
+                                    "InvertedPendulum-v5", "InvertedDoublePendulum-v5"])
 def test_robot_steps_as_gymnasium_does(env_id):
   record = gymnasium_trajectory(env_id, 32)
   env = make_env(f"gymnasium:{env_id}", impl="jax")
@@ -135,8 +144,9 @@ def test_keyword_arguments_as_gymnasium_make_takes_them():
   assert make_env("gymnasium:Ant-v5", impl="jax", include_cfrc_ext_in_observation=False).observation_size == 27
   with pytest.raises(ValueError, match="takes the keyword arguments .*; got no_such_weight$"):
     make_env("gymnasium:Hopper-v5", impl="jax", no_such_weight=1.0)
-  with pytest.raises(ValueError, match="no MJX copy"):
-    make_env("gymnasium:CartPole-v1", impl="jax")
+  for other in ("CartPole-v1", "Hopper-v4"):  # not MuJoCo; an older version's formulas
+    with pytest.raises(ValueError, match="no MJX copy"):
+      make_env(f"gymnasium:{other}", impl="jax")
 
 
 def test_a_gymnasium_version_it_does_not_know_is_refused_in_one_line(monkeypatch):

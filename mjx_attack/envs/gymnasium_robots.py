@@ -30,8 +30,8 @@ from mjx_attack.envs import base
 from mjx_attack.envs.gymnasium_source import GymnasiumSource, read_source, split_name
 from mjx_attack.physics import PhysicsSetting
 
-_COMMON = ("xml_file", "frame_skip", "default_camera_config", "reset_noise_scale",
-           "exclude_current_positions_from_observation")
+_PENDULUM = ("xml_file", "frame_skip", "default_camera_config", "reset_noise_scale")
+_COMMON = (*_PENDULUM, "exclude_current_positions_from_observation")
 
 
 class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEnv):
@@ -49,6 +49,7 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
   SKIPPED_QPOS = 1
   NORMAL_QVEL_NOISE = False
   TERMS: tuple[str, ...] = ("reward_forward", "reward_ctrl", "reward_survive")
+  LOCOMOTION = True  # a forward speed and position: x_velocity and x_position metrics
 
   def __init__(self, source: GymnasiumSource, physics: str | PhysicsSetting = base.NATIVE_PHYSICS,
                impl: str | None = None):
@@ -77,7 +78,8 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
     return jnp.stack([data.qpos[0], jnp.zeros_like(data.qpos[0])])
 
   def _observe(self, data, at_reset: bool) -> jax.Array:
-    position = data.qpos[self.SKIPPED_QPOS:] if self.kw["exclude_current_positions_from_observation"] else data.qpos
+    skip = self.kw.get("exclude_current_positions_from_observation", False)
+    position = data.qpos[self.SKIPPED_QPOS:] if skip else data.qpos
     return jnp.concatenate([position, self._observed_velocity(data)])
 
   def _observed_velocity(self, data) -> jax.Array:
@@ -93,6 +95,14 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
   def _terminates(self) -> bool:
     return bool(self.kw.get("terminate_when_unhealthy", False))
 
+  def _terms(self, data0, data, action, healthy) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
+    """The reward terms of ``info`` (summing to the reward), and the other metrics."""
+    velocity = (self._position(data) - self._position(data0)) / self.dt
+    terms = {"reward_forward": self.kw["forward_reward_weight"] * velocity[0], **self._costs(data, action)}
+    if "reward_survive" in self.TERMS:
+      terms["reward_survive"] = healthy * self.kw["healthy_reward"]
+    return terms, {"x_velocity": velocity[0], "x_position": data.qpos[0]}
+
   # --- reset and step -------------------------------------------------------------------------------
 
   def reset(self, rng: jax.Array) -> State:
@@ -107,7 +117,7 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
       qd = jax.random.uniform(key_v, (nv,), minval=-scale, maxval=scale)
     data = self.pipeline_init(q, qd)
     zero = jnp.zeros(())
-    metrics = {name: zero for name in (*self.TERMS, "x_velocity", "x_position")}
+    metrics = {name: zero for name in (*self.TERMS, *(("x_velocity", "x_position") if self.LOCOMOTION else ()))}
     return State(data, self._observe(data, at_reset=True), zero, zero, metrics)
 
   def step(self, state: State, action: jax.Array) -> State:
@@ -115,16 +125,12 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
     terms, the observation and ``terminated``."""
     data0 = state.pipeline_state
     data = self.pipeline_step(data0, action)
-    velocity = (self._position(data) - self._position(data0)) / self.dt
     healthy = self._healthy(data)
-    terms = {"reward_forward": self.kw["forward_reward_weight"] * velocity[0], **self._costs(data, action)}
-    if "reward_survive" in self.TERMS:
-      terms["reward_survive"] = healthy * self.kw["healthy_reward"]
+    terms, others = self._terms(data0, data, action, healthy)
     reward = sum(terms[name] for name in self.TERMS)
     done = (1.0 - healthy) if self._terminates() else jnp.zeros(())
-    metrics = {**terms, "x_velocity": velocity[0], "x_position": data.qpos[0]}
     return state.replace(pipeline_state=data, obs=self._observe(data, at_reset=False), reward=reward,
-                         done=done, metrics=metrics)
+                         done=done, metrics={**terms, **others})
 
 
 def _inside(value, bounds, closed: bool = False) -> jax.Array:
@@ -261,9 +267,55 @@ class Humanoid(GymnasiumRobot):
     return _inside(data.qpos[2], self.kw["healthy_z_range"]).astype(jnp.float32)
 
 
+class InvertedPendulum(GymnasiumRobot):
+  """Gymnasium's InvertedPendulum-v5: 1 while the pole is within 0.2 rad, which ends the episode."""
+
+  PARAMETERS = _PENDULUM
+  TERMS = ("reward_survive",)
+  LOCOMOTION = False
+
+  def _terminates(self):
+    return True
+
+  def _healthy(self, data):
+    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+    return (finite & (jnp.abs(data.qpos[1]) <= 0.2)).astype(jnp.float32)
+
+  def _terms(self, data0, data, action, healthy):
+    return {"reward_survive": healthy}, {}
+
+
+class InvertedDoublePendulum(GymnasiumRobot):
+  """Gymnasium's InvertedDoublePendulum-v5: an alive bonus while the tip is above 1 m, less distance and
+  velocity penalties."""
+
+  PARAMETERS = (*_PENDULUM, "healthy_reward")
+  NORMAL_QVEL_NOISE = True
+  TERMS = ("reward_survive", "distance_penalty", "velocity_penalty")
+  LOCOMOTION = False
+
+  def _terminates(self):
+    return True
+
+  def _observe(self, data, at_reset):
+    return jnp.concatenate([data.qpos[:1], jnp.sin(data.qpos[1:]), jnp.cos(data.qpos[1:]),
+                            jnp.clip(data.qvel, -10, 10), jnp.clip(data.qfrc_constraint, -10, 10)[:1]])
+
+  def _healthy(self, data):
+    return (data.site_xpos[0, 2] > 1).astype(jnp.float32)
+
+  def _terms(self, data0, data, action, healthy):
+    x, y = data.site_xpos[0, 0], data.site_xpos[0, 2]
+    v1, v2 = data.qvel[1], data.qvel[2]
+    return {"reward_survive": self.kw["healthy_reward"] * healthy,
+            "distance_penalty": -(0.01 * x**2 + (y - 2) ** 2),
+            "velocity_penalty": -(1e-3 * v1**2 + 5e-3 * v2**2)}, {}
+
+
 ROBOTS: dict[str, type[GymnasiumRobot]] = {
     "HopperEnv": Hopper, "Walker2dEnv": Walker2d, "HalfCheetahEnv": HalfCheetah, "AntEnv": Ant,
-    "HumanoidEnv": Humanoid,
+    "HumanoidEnv": Humanoid, "InvertedPendulumEnv": InvertedPendulum,
+    "InvertedDoublePendulumEnv": InvertedDoublePendulum,
 }
 KNOWN_PARAMETERS = {name: robot.PARAMETERS for name, robot in ROBOTS.items()}
 

@@ -159,7 +159,8 @@ def read_source(env_id: str, kwargs: dict, known_parameters: dict[str, tuple[str
   if not isinstance(spec.entry_point, str):
     raise ValueError(f"env {PREFIX}{env_id}: its entry point is not a Gymnasium MuJoCo env class")
   module_name, _, class_name = spec.entry_point.partition(":")
-  if class_name not in known_parameters or not module_name.startswith("gymnasium.envs.mujoco."):
+  if class_name not in known_parameters or not (module_name.startswith("gymnasium.envs.mujoco.")
+                                                and module_name.endswith("_v5")):
     raise ValueError(f"env {PREFIX}{env_id} ({spec.entry_point}) has no MJX copy here; Gymnasium envs with one: "
                      f"{', '.join(sorted(known_parameters))} (v5)")
   env_class = getattr(importlib.import_module(module_name), class_name)
