@@ -93,14 +93,14 @@ def test_hopper_steps_as_gymnasium_does():
   assert_agrees(env, record, mjx_steps(env, record))
 
 
-@pytest.mark.slow
 ANT_DISAGREES = pytest.mark.xfail(strict=True, reason=(
     "Ant-v5: from the second step on (feet on the floor) MJX's joint velocities differ from MuJoCo C's by up to "
-    "0.85 rad/s (a quarter of the observation entries outside 1e-4), measured with the JAX implementation; "
-    "not yet explained. MuJoCo C against itself from float32-rounded states stays within 2e-6, so it is not "
-    "sensitivity; MuJoCo C with Ant's geom margin (0.01) set to 0 departs from itself by the same 0.3-0.7"))
+    "0.85 rad/s (a quarter of the observation entries outside 1e-4), measured with the JAX implementation; not "
+    "yet explained. MuJoCo C against itself from float32-rounded states stays within 2e-6 (not sensitivity); "
+    "halving the geom margins in the MJX copy (MJX adds the two geoms' margins) made it worse"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5", pytest.param("Ant-v5", marks=ANT_DISAGREES),
                                     "InvertedPendulum-v5", "InvertedDoublePendulum-v5"])
 def test_robot_steps_as_gymnasium_does(env_id):
