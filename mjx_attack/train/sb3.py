@@ -104,22 +104,45 @@ PUBLISHED_SCORE = {"source": "rl-baselines3-zoo benchmark.md, row 'ppo Hopper-v3
                    "eval_timesteps": 150000}
 
 
-def evaluate(folder: Path, episodes: int, seed: int = 0) -> dict:
-  """The policy in ``folder`` (model.zip, vecnormalize.pkl) on ``episodes`` episodes of Gymnasium's own env at its
-  full time limit, as the attack loads it (:mod:`mjx_attack.external_policies`); writes ``quality.json``."""
+def _episodes(task: tuple[str, str, int, int]) -> dict:
+  """One worker's share of :func:`evaluate`: (zip, env id, first seed, count) -> :func:`run_episodes`'s dict."""
   import numpy as np
 
   from mjx_attack.confirm import run_episodes
-  from mjx_attack.envs import make_env
+  from mjx_attack.envs.gymnasium_robots import KNOWN_PARAMETERS
+  from mjx_attack.envs.gymnasium_source import read_source
   from mjx_attack.external_policies import load_external
+
+  zip_path, env_id, first, count = task
+  source = read_source(env_id, {}, KNOWN_PARAMETERS)
+  loaded = load_external(f"sb3:{zip_path}")
+  return run_episodes(source, loaded.policy, np.zeros(loaded.action_size), count, source.max_episode_steps, first)
+
+
+def _max_steps(env_id: str) -> int:
+  import gymnasium
+
+  return gymnasium.spec(env_id).max_episode_steps
+
+
+def evaluate(folder: Path, episodes: int, seed: int = 0, workers: int = 1) -> dict:
+  """The policy in ``folder`` (model.zip, vecnormalize.pkl) on ``episodes`` episodes of Gymnasium's own env at its
+  full time limit (seeds ``seed`` …), as the attack loads it (:mod:`mjx_attack.external_policies`), in ``workers``
+  processes; writes ``quality.json``."""
+  import multiprocessing
+
+  import numpy as np
+
   from mjx_attack.stats import mean_ci, wilson_interval
 
   training = json.loads((folder / "training.json").read_text())
-  env = make_env(f"gymnasium:{training['env_id']}", impl="jax")
-  loaded = load_external(f"sb3:{(folder / 'model.zip').resolve()}", env)
-  horizon = env.source.max_episode_steps
+  shares = np.array_split(np.arange(seed, seed + episodes), workers)
+  tasks = [(str((folder / "model.zip").resolve()), training["env_id"], int(s[0]), len(s)) for s in shares if len(s)]
   start = time.time()
-  run = run_episodes(env.source, loaded.policy, np.zeros(env.action_size), episodes, horizon, seed)
+  with multiprocessing.get_context("spawn").Pool(len(tasks)) as pool:  # spawn: no forked JAX runtime
+    parts = pool.map(_episodes, tasks)
+  run = {name: np.concatenate([part[name] for part in parts]) for name in ("returns", "lengths", "fell")}
+  horizon = int(_max_steps(training["env_id"]))
   reached = int(np.sum(~run["fell"] & (run["lengths"] == horizon)))
   mean, low, high = mean_ci(run["returns"])
   quality = {
@@ -129,7 +152,7 @@ def evaluate(folder: Path, episodes: int, seed: int = 0) -> dict:
       "reach_T_fraction": reached / episodes, "reach_T_ci95": list(wilson_interval(reached, episodes)),
       "mean_return": mean, "mean_return_ci95": [low, high], "std_return": float(np.std(run["returns"])),
       "mean_episode_length": float(np.mean(run["lengths"])), "published": PUBLISHED_SCORE,
-      "wall_seconds": round(time.time() - start, 1), "versions": training["versions"],
+      "wall_seconds": round(time.time() - start, 1), "workers": len(tasks), "versions": training["versions"],
   }
   _write_json(folder / "quality.json", quality)
   return quality
@@ -145,9 +168,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint-every", type=int, default=50_000)
     parser.add_argument("--evaluate", type=Path, help="score the policy in this folder instead of training (quality.json)")
     parser.add_argument("--episodes", type=int, default=1000, help="with --evaluate: Gymnasium episodes")
+    parser.add_argument("--workers", type=int, default=1, help="with --evaluate: processes the episodes are split over")
     args = parser.parse_args(argv)
     if args.evaluate is not None:
-      print(json.dumps({k: v for k, v in evaluate(args.evaluate, args.episodes).items() if k != "versions"}, indent=1))
+      print(json.dumps({k: v for k, v in evaluate(args.evaluate, args.episodes, workers=args.workers).items() if k != "versions"}, indent=1))
     else:
       train(args.env, args.steps, args.out, args.seed, args.checkpoint_every)
 
