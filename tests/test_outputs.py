@@ -95,7 +95,7 @@ def test_the_sweep_figure_holds_its_title(tmp_path):
   """One policy seed: a 4.2-inch-wide figure whose title is longer; nothing may touch the image's border."""
   import matplotlib.image
 
-  from mjx_attack.reproduce import figures
+  from mjx_attack.experiments import figures
 
   history = {"generation": [1, 2, 3], "best_fitness": np.linspace(0, -1, 15).reshape(3, 5).tolist()}
   result = {"env": "halfcheetah", "epsilons": [0.1, 0.2, 0.3, 0.4, 0.5],

@@ -125,7 +125,7 @@ def disagreement_line(rows: list[dict], describe) -> str:
 
 def describe_label(label: str, compare_epsilon: float) -> str:
   """A re-scored δ in words: 'DE ε = 0.3, search seed 1', 'random search ε = 0.5, search seed 0'."""
-  from mjx_attack.reproduce.figures import LABELS
+  from mjx_attack.experiments.figures import LABELS
 
   group, seed = group_of(label), label.rsplit("_s", 1)[1]
   if group.startswith("de_eps_"):

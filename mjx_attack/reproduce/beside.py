@@ -8,7 +8,7 @@ import numpy as np
 from mjx_attack.physics import get_physics
 from mjx_attack.reproduce.claims import SAME_STRENGTH
 from mjx_attack.reproduce.crosscheck import CROSSCHECK_PHYSICS
-from mjx_attack.reproduce.figures import LABELS
+from mjx_attack.experiments.figures import LABELS
 from mjx_attack.reproduce.paper import NOT_STATED, paper_value, table_1_by_actuator
 from mjx_attack.stats import change_words, return_change
 

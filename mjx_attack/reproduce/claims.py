@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjx_attack.reproduce import figures
+from mjx_attack.experiments import figures
 from mjx_attack.stats import change_words, is_clear_drop, paired_wilcoxon, return_change
 
 SIGNIFICANT_DROP = 0.20  # a "significant" reduction: ≥ 20 % of the unattacked mean, paired p < 0.01
