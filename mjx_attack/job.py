@@ -96,7 +96,8 @@ def build_objective(victim: Victim, evaluator: EvaluatorSpec) -> Fitness | Objec
 def checkpointed_search(method: SearchMethod, objective, key: jax.Array, budget: Budget, *, chunk: int,
                         folder: Path | None, identity: dict, resume: bool = False,
                         should_stop: Callable[[], bool] | None = None,
-                        on_chunk: Callable[[dict], None] | None = None) -> SearchResult:
+                        on_chunk: Callable[[dict], None] | None = None,
+                        on_start: Callable[[], None] | None = None) -> SearchResult:
   """:func:`~mjx_attack.search.run_search` with a checkpoint in ``folder`` after every chunk.
 
   Args:
@@ -107,6 +108,7 @@ def checkpointed_search(method: SearchMethod, objective, key: jax.Array, budget:
     resume: continue from ``folder``'s checkpoint if it has one.
     should_stop: polled after every chunk; True stops the search ('interrupted', resumable).
     on_chunk: called with the snapshot after each chunk's checkpoint (progress).
+    on_start: called once the checkpoint (if any) is read and checked, before the search compiles.
 
   Raises:
     ValueError: the checkpoint is corrupt, of another identity, or ahead of the generation budget.
@@ -125,6 +127,8 @@ def checkpointed_search(method: SearchMethod, objective, key: jax.Array, budget:
     if on_chunk is not None:
       on_chunk(snapshot)
 
+  if on_start is not None:
+    on_start()
   return run_search(method, objective, key, budget, generations_per_chunk=chunk, initial=initial,
                     on_chunk=save_and_report, should_stop=should_stop)
 
@@ -292,12 +296,13 @@ def run_attack(spec: AttackSpec, out: Path, *, resume: bool = False, should_stop
   method = build_method(spec.search, victim.env.action_size)
   key = jax.random.PRNGKey(spec.seed)
   earlier = _earlier_timing(out) if resume else {"total_s": 0.0, "generation": 0}
-  log(f"compiling the search ({spec.method}, {method.batch_size} candidates × M = {spec.evaluator.rollouts} "
-      f"rollouts × T = {spec.evaluator.horizon} steps a generation)…")
+  compiling = (f"compiling the search ({spec.method}, {method.batch_size} candidates × M = "
+               f"{spec.evaluator.rollouts} rollouts × T = {spec.evaluator.horizon} steps a generation)…")
   result = checkpointed_search(method, build_objective(victim, spec.evaluator), key,
                                Budget(max_generations=spec.generations, max_seconds=spec.seconds),
                                chunk=spec.chunk, folder=out / "checkpoint", identity=attack_identity(spec, victim),
-                               resume=resume, should_stop=stop, on_chunk=on_progress)
+                               resume=resume, should_stop=stop, on_chunk=on_progress,
+                               on_start=lambda: log(compiling))
   history = {name: values for name, values in result.history.items() if name != "objective"}
   result = dataclasses.replace(result, history={**history, "compacted": compacted_generations(spec.evaluator, result)})
   rescored = None if result.stopped_by == "interrupted" else _rescore_best(spec, victim, method, out, result, stop, log)

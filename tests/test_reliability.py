@@ -447,7 +447,7 @@ CLI_CASES = [
     pytest.param(lambda out: ["--f-min", "0.9", "--f-max", "0.5", "--overwrite"],
                  r"--f-min and --f-max must satisfy 0 <= f_low < f_high <= 2, got \(0.9, 0.5\]", id="f-range-reversed"),
     pytest.param(lambda out: ["--f-max", "3", "--overwrite"], "must satisfy 0 <= f_low < f_high <= 2", id="f-max-3"),
-    pytest.param(lambda out: _fd(out, "--f-min", "0.6"), "--f-min applies to --method de only, not fd",
+    pytest.param(lambda out: _fd(out, "--f-min", "0.6"), "--f-min applies to --method de or de-race only, not fd",
                  id="f-min-for-fd"),
     pytest.param(lambda out: ["--de-base", "worst", "--overwrite"],
                  "--de-base must be best_ever or population_best, got 'worst'", id="de-base-unknown"),
@@ -604,21 +604,26 @@ def test_a_save_killed_before_its_index_still_resumes(tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- 4. no pickle
 
 UNSAFE_LOADERS = {
-    "pickle": r"\bpickle\b",
+    "pickle": r"\bimport pickle\b|\bpickle\.(load|loads|Unpickler)\b",
     "cloudpickle": r"cloudpickle",
     "dill": r"\bdill\b",
     "joblib": r"\bjoblib\b",
     "shelve": r"\bshelve\b",
     "marshal": r"\bmarshal\b",
     "np.load(allow_pickle=True)": r"allow_pickle\s*=\s*True",
-    "torch.load": r"torch\.load",
+    "torch.load without weights_only=True": r"torch\.load\((?!.*weights_only=True)",
     "yaml.load": r"yaml\.(unsafe_)?load\(",
     "eval/exec": r"(?<![\w.])(eval|exec)\(",
 }
 
 
+# The one unpickler of the package: a restricted one that builds data and named references only, never calls
+# what a file names (tests/test_external_policies.py hands it a pickle that would write a file: refused).
+RESTRICTED_UNPICKLER = "safe_pickle.py"
+
+
 def test_package_source_uses_no_loader_that_can_run_code():
-  files = sorted(Path(mjx_attack.__file__).parent.rglob("*.py"))
+  files = sorted(f for f in Path(mjx_attack.__file__).parent.rglob("*.py") if f.name != RESTRICTED_UNPICKLER)
   assert len(files) >= 15 and any(f.name == "checkpoint.py" for f in files)
   found = [f"{f.relative_to(Path(mjx_attack.__file__).parent)}:{n}: {name}"
            for f in files for n, line in enumerate(f.read_text().splitlines(), 1)
