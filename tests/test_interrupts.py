@@ -201,7 +201,7 @@ from mjx_attack import cli
 from mjx_attack.reproduce import plan
 from mjx_attack.reproduce.__main__ import main
 
-def waiting(env_name, scale, out, *, policies, deadline, log, should_stop):
+def waiting(env_name, scale, out, *, policies, deadline, log, should_stop, impl=None):
   (out / env_name / "checkpoints").mkdir(parents=True, exist_ok=True)  # as the real one starts
   log("sweep-p0-s0: running")
   while not should_stop():
