@@ -127,13 +127,15 @@ def test_verdicts_follow_the_sign_of_the_drop(tmp_path, sign, change, direction)
     np.testing.assert_allclose([test["mean_drop"], test["relative_drop"]], [drop, drop / abs(none.mean())],
                                rtol=1e-9)
     assert test["direction"] == direction == ("fell" if drop > 0 else "rose")
-    words = f"{direction} by {100 * abs(drop) / abs(none.mean()):.1f} %"
+    worded = {"fell": "dropped", "rose": "rose"}[direction]  # a return drops; robots fall
+    words = f"{worded} by {100 * abs(drop) / abs(none.mean()):.1f} %"
     assert f"± {row['std_return']:.1f} | {words} |" in text  # the ε table's change column
     if expected_clear is None and drop > 0 and drop / abs(none.mean()) >= 0.1 and p < 0.01:
       expected_clear = row["epsilon"]
   assert summary.first_clear_epsilon(rows) == expected_clear == (0.3 if direction == "fell" else None)
   strongest = rows[-1]["paired_test"]
-  assert f"the fresh mean return **{strongest['direction']} by " in text and direction in ("fell", "rose")
+  worded = {"fell": "dropped", "rose": "rose"}[strongest["direction"]]
+  assert f"the fresh mean return **{worded} by " in text and direction in ("fell", "rose")
   if direction == "rose":
     assert "No ε up to 0.5 gives a clear drop" in text
     assert text.count("fell by") == text.count("fell by ≥")  # only the rule says "fell"
