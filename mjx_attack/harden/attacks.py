@@ -19,12 +19,10 @@ import numpy as np
 from brax.envs.base import Env
 
 from mjx_attack.evaluate import Policy, make_fitness
+from mjx_attack.experiments.units import HISTORY_FIELDS
 from mjx_attack.job import checkpointed_search
 from mjx_attack.job import rescore as job_rescore
 from mjx_attack.search import Budget, DEConfig, make_de, make_sweep
-
-HISTORY_FIELDS = ("generation", "best_fitness", "generation_best", "num_diverged", "rollouts", "env_steps",
-                  "elapsed_s")
 
 
 @dataclasses.dataclass(frozen=True)
