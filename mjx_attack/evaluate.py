@@ -386,20 +386,43 @@ def _evaluate_episodes(env: Env, policy, flat_deltas: jax.Array, reset_keys: jax
   return Evaluation(mean, returns, lengths, diverged, mean_speed, fell, terms, horizon=horizon)
 
 
-def evaluate_from_starts(env: Env, policy: Policy, deltas: jax.Array, reset_keys: jax.Array, *, horizon: int,
-                         chunk_size: int | None = None, compaction: Compaction | None = None,
-                         mesh: Mesh | None = None) -> Evaluation:
-  """:func:`evaluate_perturbations` with common random numbers on the episodes of ``reset_keys`` [R]: every
+def evaluate_from_starts(env: Env, policy: Policy | PolicyLanes, deltas: jax.Array, reset_keys: jax.Array, *,
+                         horizon: int, chunk_size: int | None = None, compaction: Compaction | None = None,
+                         mesh: Mesh | None = None, policy_index: jax.Array | None = None) -> Evaluation:
+  """:func:`evaluate_perturbations` with common random numbers on the episodes of ``reset_keys``: every
   candidate of ``deltas`` [P, N_a] starts its R rollouts from them. With ``reset_keys`` a slice of
   ``split(key, M)`` it scores those of the M rollouts that ``evaluate_perturbations(key, …)`` steps, so a
-  long re-score can run in pieces (:func:`join_evaluations` puts them together)."""
-  num_rollouts = int(reset_keys.shape[0])
+  long re-score can run in pieces (:func:`join_evaluations` puts them together).
+
+  ``reset_keys`` is [R] (every candidate's) or [P, R] (row p: candidate p's own R episodes, e.g. the
+  re-score rollouts of the policy ``policy_index`` [P] names in a :class:`PolicyLanes`)."""
+  _check_compaction(policy, compaction)
+  per_candidate = len(key_batch_shape(reset_keys)) == 2
+  num_rollouts = int(reset_keys.shape[1 if per_candidate else 0])
   _validate_sizes(num_rollouts, horizon, chunk_size)
   deltas = validate_perturbations(deltas, env.action_size)
-  flat_keys = reset_keys[jnp.arange(deltas.shape[0] * num_rollouts) % num_rollouts]
+  if per_candidate:
+    if reset_keys.shape[0] != deltas.shape[0]:
+      raise ValueError(f"reset_keys has rows for {reset_keys.shape[0]} candidates, deltas {deltas.shape[0]}")
+    flat_keys = reset_keys.reshape((-1,) + reset_keys.shape[2:])
+  else:
+    flat_keys = reset_keys[jnp.arange(deltas.shape[0] * num_rollouts) % num_rollouts]
   return _evaluate_episodes(env, policy, jnp.repeat(deltas, num_rollouts, axis=0), flat_keys,
-                            _candidate_policies(None, deltas.shape[0]), num_rollouts=num_rollouts, horizon=horizon,
-                            chunk_size=chunk_size, compaction=compaction, mesh=mesh)
+                            _candidate_policies(policy_index, deltas.shape[0]), num_rollouts=num_rollouts,
+                            horizon=horizon, chunk_size=chunk_size, compaction=compaction, mesh=mesh)
+
+
+def _check_compaction(policy, compaction: Compaction | None) -> None:
+  if compaction is not None and isinstance(policy, PolicyLanes) and len(policy.policies) > 1:
+    raise ValueError("compaction moves episodes within the batch and cannot carry each one's policy; "
+                     "score several policies without compaction")
+
+
+def key_batch_shape(keys: jax.Array) -> tuple[int, ...]:
+  """The batch shape of an array of PRNG keys (typed keys, or raw uint32 keys with a trailing [2]): () for
+  one key."""
+  typed = jnp.issubdtype(keys.dtype, jax.dtypes.prng_key)
+  return tuple(keys.shape if typed else keys.shape[:-1])
 
 
 def join_evaluations(parts: list[Evaluation]) -> Evaluation:
@@ -491,9 +514,7 @@ def make_fitness(
     available = len(policy.policies) if isinstance(policy, PolicyLanes) else 1
     if not lane_policies or not all(0 <= i < available for i in lane_policies):
       raise ValueError(f"lane_policies must name policies 0 … {available - 1}, got {lane_policies!r}")
-  if compaction is not None and isinstance(policy, PolicyLanes) and len(policy.policies) > 1:
-    raise ValueError("compaction moves episodes within the batch and cannot carry each one's policy; "
-                     "score several policies without compaction")
+  _check_compaction(policy, compaction)
   return Fitness(env, policy, num_rollouts, horizon, sharding.resolve_mesh(mesh), common_random_numbers, chunk_size,
                  compaction, lane_policies)
 

@@ -30,7 +30,8 @@ import numpy as np
 from mjx_attack import checkpoint, provenance, results, sharding
 from mjx_attack.compaction import COMPACTED, PLAIN, Compaction, CompactionPolicy
 from mjx_attack.envs import actuator_names, make_env
-from mjx_attack.evaluate import Evaluation, Fitness, make_fitness, summarize
+from mjx_attack.evaluate import (Evaluation, Fitness, evaluate_from_starts, join_evaluations, key_batch_shape,
+                                 make_fitness, summarize)
 from mjx_attack.policies import LoadedPolicy, load_policy
 from mjx_attack.search import Budget, SearchMethod, SearchResult, build_method, run_search
 from mjx_attack.search.driver import ObjectiveChoice, initial_state
@@ -198,35 +199,49 @@ def rescore_in_chunks(victim: Victim, deltas: np.ndarray, *, num_rollouts: int, 
                       rollouts_per_chunk: int, chunk_size: int | None = None, compaction: Compaction | None = None,
                       folder: Path | None = None, identity: dict | None = None,
                       should_stop: Callable[[], bool] | None = None,
-                      on_chunk: Callable[[int], None] | None = None) -> Evaluation | None:
+                      on_chunk: Callable[[int], None] | None = None,
+                      on_compile: Callable[[float], None] | None = None,
+                      policy_index: np.ndarray | None = None) -> Evaluation | None:
   """Every row of ``deltas`` [C, N_a] on the same ``num_rollouts`` fresh rollouts of ``key`` (the rollouts of
   ``split(key, num_rollouts)``), ``rollouts_per_chunk`` at a time through one compiled function.
 
+  ``key`` may also be [C] keys, one a row: row c on the rollouts of ``split(key[c], num_rollouts)``, acting
+  with policy ``policy_index[c]`` of the victim's :class:`~mjx_attack.evaluate.PolicyLanes` (several
+  victims' re-scores in one batch, each on the rollouts it would have alone).
+
   After every piece the rollouts done so far are saved in ``folder/rescore.npz`` with ``identity``, and
   ``should_stop`` is polled: True returns None, and a call with the same arguments continues where it
-  stopped (the result is the same as that of a call never stopped). ``on_chunk`` gets the rollouts done.
+  stopped (the result is the same as that of a call never stopped). ``on_chunk`` gets the rollouts done,
+  ``on_compile`` the seconds spent compiling (once, before the first piece).
   """
-  from mjx_attack.evaluate import evaluate_from_starts, join_evaluations
-
-  keys = jax.random.split(key, num_rollouts)
+  per_row = key_batch_shape(key) == (len(deltas),)
+  keys = jax.vmap(lambda k: jax.random.split(k, num_rollouts))(key) if per_row else jax.random.split(key, num_rollouts)
   per_chunk = min(rollouts_per_chunk, num_rollouts)
   path = folder / RESCORE_FILE if folder is not None else None
   identity = {**(identity or {}), "deltas": np.asarray(deltas, np.float64).tolist(), "num_rollouts": num_rollouts,
               "horizon": horizon, "rollouts_per_chunk": per_chunk, "key": _key_digits(key)}
+  if policy_index is not None:
+    identity["policy_index"] = np.asarray(policy_index).tolist()
   done_so_far = _load_rescore(path, identity, horizon) if path is not None else None
   parts = [done_so_far] if done_so_far is not None else []
   done = 0 if done_so_far is None else int(done_so_far.returns.shape[1])
+  index = None if policy_index is None else jnp.asarray(policy_index, jnp.int32)
   score = jax.jit(lambda d, k: evaluate_from_starts(victim.env, victim.loaded.policy, d, k, horizon=horizon,
-                                                   chunk_size=chunk_size, compaction=compaction))
+                                                   chunk_size=chunk_size, compaction=compaction,
+                                                   policy_index=index))
   deltas = jnp.asarray(deltas, jnp.float32)
+  compiled = None
   while done < num_rollouts:
     if should_stop is not None and should_stop():
       return None
     count = min(per_chunk, num_rollouts - done)
-    chunk_keys = keys[done:done + count]
-    if count < per_chunk:  # the last piece, padded to the compiled size with keys whose results are dropped
-      chunk_keys = jnp.concatenate([chunk_keys, keys[:per_chunk - count]])
-    part = jax.device_get(score(deltas, chunk_keys))
+    chunk_keys = _rollout_slice(keys, done, count, per_chunk, per_row)
+    if compiled is None:
+      started = time.perf_counter()
+      compiled = score.lower(deltas, chunk_keys).compile()
+      if on_compile is not None:
+        on_compile(time.perf_counter() - started)
+    part = jax.device_get(compiled(deltas, chunk_keys))
     parts.append(jax.tree.map(lambda x, count=count: x[:, :count] if np.ndim(x) == 2 else x, part))
     done += count
     if path is not None and sharding.is_main_process():
@@ -234,6 +249,16 @@ def rescore_in_chunks(victim: Victim, deltas: np.ndarray, *, num_rollouts: int, 
     if on_chunk is not None:
       on_chunk(done)
   return join_evaluations(parts)
+
+
+def _rollout_slice(keys: jax.Array, start: int, count: int, size: int, per_row: bool) -> jax.Array:
+  """Rollouts ``start … start + count`` of ``keys`` ([M], or [C, M] per row), padded to ``size`` with keys
+  whose results are dropped (the last piece keeps the compiled size)."""
+  axis = 1 if per_row else 0
+  piece = jax.lax.slice_in_dim(keys, start, start + count, axis=axis)
+  if count < size:
+    piece = jnp.concatenate([piece, jax.lax.slice_in_dim(keys, 0, size - count, axis=axis)], axis=axis)
+  return piece
 
 
 def _key_digits(key: jax.Array) -> list:

@@ -116,13 +116,34 @@ def test_lanes_of_two_victims_give_each_unit_as_it_runs_alone(ant_victims):
   assert sum(lane["search_s"] for lane in lanes) == pytest.approx(batch["search_s"])
 
 
+def test_transfers_as_lanes_give_each_unit_as_it_runs_alone(ant_victims):
+  scale = dataclasses.replace(TOY_SCALE, rescore_rollouts=3)
+  rng = np.random.default_rng(0)
+  found = {p: {f"transfer_from_p{1 - p}": rng.uniform(-0.5, 0.5, 8)} for p in (0, 1)}
+  lanes = units.transfer_lanes([(ant_victims[p], found[p]) for p in (0, 1)], scale)
+  alone = units.transfer(ant_victims[1], scale, found[1])
+  rescored = units.rescore(ant_victims[1], scale, {})  # δ = 0 on the same rollouts as the transfer's
+  assert [lane["policy_seed"] for lane in lanes] == [0, 1] and lanes[1]["unit"] == "transfer"
+  assert list(lanes[1]["scores"]) == ["none", "transfer_from_p0"]
+  for label, row in alone["scores"].items():
+    np.testing.assert_allclose(lanes[1]["scores"][label]["returns"], row["returns"], rtol=1e-4, atol=1e-3)
+  np.testing.assert_allclose(alone["scores"]["none"]["returns"], rescored["scores"]["none"]["returns"], rtol=1e-5)
+  assert not np.allclose(lanes[0]["scores"]["none"]["returns"], lanes[1]["scores"]["none"]["returns"])
+  batch = lanes[0]["lanes"]
+  assert batch["units"] == ["transfer-p0", "transfer-p1"] and batch["env_steps"] == 4 * 3 * scale.horizon
+  assert 0 < batch["compile_s"] < batch["wall_s"] and alone["env_steps"] == 2 * 3 * scale.horizon
+  assert sum(lane["score_s"] for lane in lanes) == pytest.approx(batch["score_s"])
+
+
 def test_the_plan_runs_small_compare_units_as_lanes():
   pending = [unit for unit in planned_units(SCALES["paper"]["ant"]) if unit.policy_seed > 0]
   steps = lane_groups(pending, SCALES["paper"]["ant"], actuators=8)
   fd = [step for step in steps if step[0].method == "fd"]
   assert len(fd) == 1 and [u.name for u in fd[0]] == [f"compare-fd-p{p}-s{s}" for p in (1, 2) for s in (0, 1, 2)]
+  transfer = [step for step in steps if step[0].kind == "transfer"]
+  assert len(transfer) == 1 and [u.name for u in transfer[0]] == [f"transfer-p{p}" for p in (1, 2)]
   # DE and random search fill a batch on their own at the paper's sizes: one unit a step, in plan order.
-  assert all(len(step) == 1 for step in steps if step[0].method != "fd")
+  assert all(len(step) == 1 for step in steps if step[0].method != "fd" and step[0].kind != "transfer")
   flat = [unit.name for step in steps for unit in step]
   assert sorted(flat) == sorted(unit.name for unit in pending)
   assert flat.index("compare-fd-p2-s2") < flat.index("rescore-p1")  # the group runs before what reads it

@@ -8,6 +8,10 @@
 * :func:`rescore`: δ = 0 and many δ on fresh rollouts with common random numbers,
   each split into its reward terms.
 * :func:`attribution`: a δ's actuators one at a time (alone at ±ε, and left out).
+* :func:`transfer`: other victims' best δ on a victim's re-score rollouts; :func:`transfer_lanes`: every
+  victim's transfer of a robot in one batch.
+
+Scoring units record their compile and scoring seconds and env steps beside their wall time.
 
 Searches checkpoint after every chunk and stop at a deadline; called again with
 the same arguments they resume, so a unit may span several GPU calls.
@@ -222,11 +226,7 @@ def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_nam
     if not any(victim is seen for seen in victims):
       victims.append(victim)
   first = victims[0]
-  for victim in victims[1:]:
-    if (victim.env_name, victim.physics, victim.spec.impl) != (first.env_name, first.physics, first.spec.impl):
-      raise ValueError("lanes share one robot, physics and implementation; got "
-                       f"{(victim.env_name, victim.physics, victim.spec.impl)} beside "
-                       f"{(first.env_name, first.physics, first.spec.impl)}")
+  _check_one_robot(victims)
   fitness = make_fitness(first.env, PolicyLanes(tuple(v.loaded.policy for v in victims)),
                          num_rollouts=scale.rollouts, horizon=scale.horizon,
                          lane_policies=tuple(next(i for i, seen in enumerate(victims) if seen is victim)
@@ -257,6 +257,15 @@ def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_nam
   return out
 
 
+def _check_one_robot(victims: list[Victim]) -> None:
+  first = victims[0]
+  for victim in victims[1:]:
+    if (victim.env_name, victim.physics, victim.spec.impl) != (first.env_name, first.physics, first.spec.impl):
+      raise ValueError("lanes share one robot, physics and implementation; got "
+                       f"{(victim.env_name, victim.physics, victim.spec.impl)} beside "
+                       f"{(first.env_name, first.physics, first.spec.impl)}")
+
+
 def sweep_labels(search_seeds) -> dict[str, tuple[int, int]]:
   """Rescore label -> (search seed, ε index) of every sweep's best δ."""
   return {f"de_eps_{eps}_s{s}": (s, k) for s in search_seeds for k, eps in enumerate(EPSILONS)}
@@ -269,13 +278,19 @@ def best_at_compare_epsilon(rescored: dict, search_seeds) -> str:
 
 
 def _score(victim: Victim, deltas: np.ndarray, scale: RobotScale, rollouts: int, key: jax.Array,
-           should_stop: Callable[[], bool] | None = None) -> list[dict] | None:
-  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states: summaries with reward terms. In
-  pieces of about one sweep generation's env rollouts, ``should_stop`` polled before each (True: None)."""
+           should_stop: Callable[[], bool] | None = None,
+           policy_index: np.ndarray | None = None) -> tuple[list[dict], dict] | None:
+  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states of ``key`` (or row c on those of
+  ``key[c]``, acting with policy ``policy_index[c]`` of the victim's lanes): summaries with reward terms,
+  and the timing (``compile_s``, ``score_s``, ``wall_s``, ``env_steps``). In pieces of about one sweep
+  generation's env rollouts, ``should_stop`` polled before each (True: None)."""
+  started = time.perf_counter()
+  compile_s = []
   chunk = MAX_BATCH if deltas.shape[0] * rollouts > MAX_BATCH else None
   per_piece = max(1, scale.population * scale.rollouts * len(EPSILONS) // deltas.shape[0])
   evaluation = job.rescore_in_chunks(victim, deltas, num_rollouts=rollouts, horizon=scale.horizon, key=key,
-                                     rollouts_per_chunk=per_piece, chunk_size=chunk, should_stop=should_stop)
+                                     rollouts_per_chunk=per_piece, chunk_size=chunk, should_stop=should_stop,
+                                     on_compile=compile_s.append, policy_index=policy_index)
   if evaluation is None:
     return None
   rows = []
@@ -284,23 +299,71 @@ def _score(victim: Victim, deltas: np.ndarray, scale: RobotScale, rollouts: int,
     row["mean_return_applied_ctrl"] = (row["mean_return"] - terms.get("reward_ctrl", 0.0)
                                        + terms.get("reward_ctrl_applied", 0.0))
     rows.append({"delta": delta, **row})
-  return rows
+  wall = time.perf_counter() - started
+  timing = {"env_steps": int(deltas.shape[0]) * rollouts * scale.horizon, "compile_s": sum(compile_s),
+            "score_s": wall - sum(compile_s), "wall_s": wall}
+  return rows, timing
+
+
+def _rescore_key(policy_seed: int) -> jax.Array:
+  return jax.random.fold_in(jax.random.PRNGKey(policy_seed), STREAMS["rescore"])
+
+
+def _rescore_rows(victim: Victim, deltas: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
+  labels = ["none", *deltas]
+  return labels, np.stack([np.zeros(victim.env.action_size), *[np.asarray(d, np.float64) for d in deltas.values()]])
+
+
+def _rescored(unit: str, victim: Victim, scale: RobotScale, labels: list[str], rows: list[dict], timing: dict) -> dict:
+  return {"unit": unit, "policy_seed": victim.policy_seed, "policy": victim.policy, "physics": victim.physics,
+          "rollouts": scale.rescore_rollouts, "scores": dict(zip(labels, rows)), **timing}
 
 
 def rescore(victim: Victim, scale: RobotScale, deltas: dict[str, np.ndarray],
             should_stop: Callable[[], bool] | None = None) -> dict | None:
   """δ = 0 ('none') and every labelled δ on ``scale.rescore_rollouts`` fresh rollouts (CRN); None if
   ``should_stop`` ended it."""
-  labels = ["none", *deltas]
-  matrix = np.stack([np.zeros(victim.env.action_size), *[np.asarray(d, np.float64) for d in deltas.values()]])
-  key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["rescore"])
-  started = time.perf_counter()
-  rows = _score(victim, matrix, scale, scale.rescore_rollouts, key, should_stop)
-  if rows is None:
+  labels, matrix = _rescore_rows(victim, deltas)
+  scored = _score(victim, matrix, scale, scale.rescore_rollouts, _rescore_key(victim.policy_seed), should_stop)
+  return None if scored is None else _rescored("rescore", victim, scale, labels, *scored)
+
+
+def transfer(victim: Victim, scale: RobotScale, deltas: dict[str, np.ndarray],
+             should_stop: Callable[[], bool] | None = None) -> dict | None:
+  """Other victims' best δ (labelled) scored on ``victim``, beside δ = 0, on its re-score's rollouts (so each
+  pairs with :func:`rescore`'s rows); None if ``should_stop`` ended it."""
+  result = transfer_lanes([(victim, deltas)], scale, should_stop)
+  return None if result is None else result[0]
+
+
+def transfer_lanes(lanes: list[tuple[Victim, dict[str, np.ndarray]]], scale: RobotScale,
+                   should_stop: Callable[[], bool] | None = None) -> list[dict] | None:
+  """:func:`transfer` of every (victim, labelled δ) of ``lanes`` in one batch (victims of one robot, physics
+  and implementation, as a :class:`~mjx_attack.evaluate.PolicyLanes`): each victim's rows on its own
+  re-score rollouts, so each result is the one it would be alone, up to the batch layout's floating-point
+  noise. A result's timing is its share of the batch's, by rows; ``lanes`` records the batch's."""
+  victims = [victim for victim, _ in lanes]
+  _check_one_robot(victims)
+  rows_of = [_rescore_rows(victim, deltas) for victim, deltas in lanes]
+  matrix = np.concatenate([rows for _, rows in rows_of])
+  index = np.concatenate([np.full(len(rows), lane) for lane, (_, rows) in enumerate(rows_of)])
+  keys = jax.numpy.stack([_rescore_key(victim.policy_seed) for victim in victims])[index]
+  batch_victim = dataclasses.replace(victims[0], loaded=dataclasses.replace(
+      victims[0].loaded, policy=PolicyLanes(tuple(victim.loaded.policy for victim in victims))))
+  scored = _score(batch_victim, matrix, scale, scale.rescore_rollouts, keys, should_stop, index)
+  if scored is None:
     return None
-  return {"unit": "rescore", "policy_seed": victim.policy_seed, "policy": victim.policy, "physics": victim.physics,
-          "rollouts": scale.rescore_rollouts,
-          "scores": dict(zip(labels, rows)), "wall_s": time.perf_counter() - started}
+  rows, timing = scored
+  batch = {"units": [f"transfer-p{victim.policy_seed}" for victim in victims], **timing}
+  out, first = [], 0
+  for victim, (labels, own) in zip(victims, rows_of):
+    share = len(own) / len(matrix)
+    own_timing = {name: value * share for name, value in timing.items()}
+    own_timing["env_steps"] = len(own) * scale.rescore_rollouts * scale.horizon
+    result = _rescored("transfer", victim, scale, labels, rows[first:first + len(own)], own_timing)
+    out.append({**result, "lanes": batch} if len(lanes) > 1 else result)
+    first += len(own)
+  return out
 
 
 def attribution_candidates(delta: np.ndarray, epsilon: float) -> dict[str, np.ndarray]:
@@ -324,10 +387,9 @@ def attribution(victim: Victim, scale: RobotScale, delta: np.ndarray, epsilon: f
   transfer) are scored on the same rollouts. None if ``should_stop`` ended it."""
   candidates = {"none": np.zeros(victim.env.action_size), **attribution_candidates(delta, epsilon), **(extra or {})}
   key = jax.random.fold_in(jax.random.PRNGKey(victim.policy_seed), STREAMS["attribution"])
-  started = time.perf_counter()
-  rows = _score(victim, np.stack(list(candidates.values())), scale, scale.attribution_rollouts, key, should_stop)
-  if rows is None:
+  scored = _score(victim, np.stack(list(candidates.values())), scale, scale.attribution_rollouts, key, should_stop)
+  if scored is None:
     return None
+  rows, timing = scored
   return {"unit": "attribution", "policy_seed": victim.policy_seed, "epsilon": epsilon, "actuators": victim.actuators,
-          "rollouts": scale.attribution_rollouts, "scores": dict(zip(candidates, rows)),
-          "wall_s": time.perf_counter() - started}
+          "rollouts": scale.attribution_rollouts, "scores": dict(zip(candidates, rows)), **timing}

@@ -10,10 +10,11 @@ Units come in tiers, the ones that decide the paper's claims first:
 * ``transfer``: ``transfer-p{q}``, every other seed's best δ scored on policy
   seed q's re-score rollouts (once all policy seeds are re-scored).
 
-Compare units too small to fill an accelerator (FD scores D + 1 candidates a generation) run together:
-:func:`lane_groups` puts every pending compare unit of one method whose generation is below
+Units too small to fill an accelerator (FD scores D + 1 candidates a generation, a transfer 3 δ) run
+together: :func:`lane_groups` puts every pending compare unit of one method whose generation is below
 :data:`LANE_BATCH` rollouts into one lanes search (:func:`~mjx_attack.experiments.units.compare_lanes`),
-which writes each unit's JSON as the unit alone would.
+and the transfer units of a robot into one batch (:func:`~mjx_attack.experiments.units.transfer_lanes`);
+each writes each unit's JSON as the unit alone would.
 
 A search stopped by the deadline leaves a checkpoint under ``checkpoints/``
 and resumes from it on the next call. After every call the units that exist
@@ -40,7 +41,7 @@ from mjx_attack.reproduce.scale import PAPER, unit_env_steps
 
 SCHEMA_VERSION = 2
 SCORING_MARGIN_S = 90.0  # a scoring unit (no checkpoint inside) starts only this long before the deadline
-LANE_BATCH = 24_000  # rollouts a generation (a paper-sized Ant DE generation) below which compare units share a batch
+LANE_BATCH = 24_000  # rollouts a generation (a paper-sized Ant DE generation) below which units share a batch
 TIERS = {
     "claims": "F1–F3: methods at ε = 0.5 and the ε sweep on the first policy seed, every search seed, re-scored",
     "joints": "F4–F5: the first policy seed's best δ taken apart joint by joint (Table 1, Figs. 7–8)",
@@ -116,17 +117,18 @@ def generation_rollouts(unit: PlannedUnit, scale: RobotScale, actuators: int) ->
 def lane_groups(pending: list[PlannedUnit], scale: RobotScale, actuators: int) -> list[list[PlannedUnit]]:
   """The pending units as the steps that run them, in plan order: one unit a step, except that every compare
   unit of one method whose generation is below :data:`LANE_BATCH` rollouts joins the step of that method's
-  first such unit (its lanes). Each step comes after the units it reads, since a group only moves later units
-  earlier."""
+  first such unit (its lanes), and every such transfer unit the first transfer's. Each step comes after the
+  units it reads, since a group only moves later units earlier."""
   steps, groups = [], {}
   for unit in pending:
-    small = unit.kind == "compare" and generation_rollouts(unit, scale, actuators) < LANE_BATCH
-    if small and unit.method in groups:
-      groups[unit.method].append(unit)
+    small = unit.kind in ("compare", "transfer") and generation_rollouts(unit, scale, actuators) < LANE_BATCH
+    group = (unit.kind, unit.method)
+    if small and group in groups:
+      groups[group].append(unit)
       continue
     step = [unit]
     if small:
-      groups[unit.method] = step
+      groups[group] = step
     steps.append(step)
   return steps
 
@@ -171,13 +173,16 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
       return units.rescore(victim(p), scale, _final_deltas(folder, p, scale), should_stop=stop)
     if unit.kind == "attribution":
       return units.attribution(victim(p), scale, _best_delta(folder, p, scale), should_stop=stop)
-    transfers = {f"transfer_from_p{q}": _best_delta(folder, q, scale) for q in scale.policy_seeds if q != p}
-    transferred = units.rescore(victim(p), scale, transfers, should_stop=stop)  # on the re-score's rollouts
-    return None if transferred is None else {**transferred, "unit": "transfer"}
+    return units.transfer(victim(p), scale, transfers(p), should_stop=stop)
+
+  def transfers(p: int) -> dict[str, np.ndarray]:
+    return {f"transfer_from_p{q}": _best_delta(folder, q, scale) for q in scale.policy_seeds if q != p}
 
   def checkpoints(step: list[PlannedUnit]) -> Path:
     if len(step) == 1:
       return folder / "checkpoints" / step[0].name
+    if step[0].kind == "transfer":
+      return folder / "checkpoints" / ("transfer-lanes-" + "-".join(f"p{u.policy_seed}" for u in step))
     return folder / "checkpoints" / (f"compare-{step[0].method}-lanes-"
                                      + "-".join(f"p{u.policy_seed}s{u.search_seed}" for u in step))
 
@@ -185,6 +190,9 @@ def run_robot(env_name: str, scale: RobotScale, out: Path, *, policies: dict[int
     if len(step) == 1:
       result = run(step[0], checkpoints(step))
       return None if result is None else [result]
+    if step[0].kind == "transfer":
+      return units.transfer_lanes([(victim(u.policy_seed), transfers(u.policy_seed)) for u in step], scale,
+                                  should_stop=stop)
     return units.compare_lanes([(victim(u.policy_seed), u.search_seed) for u in step], scale, step[0].method,
                                checkpoints(step), deadline, should_stop=stop)
 
