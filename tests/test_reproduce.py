@@ -121,17 +121,15 @@ def test_transfers_as_lanes_give_each_unit_as_it_runs_alone(ant_victims):
   rng = np.random.default_rng(0)
   found = {p: {f"transfer_from_p{1 - p}": rng.uniform(-0.5, 0.5, 8)} for p in (0, 1)}
   lanes = units.transfer_lanes([(ant_victims[p], found[p]) for p in (0, 1)], scale)
-  alone = units.transfer(ant_victims[1], scale, found[1])
-  rescored = units.rescore(ant_victims[1], scale, {})  # δ = 0 on the same rollouts as the transfer's
+  alone = units.rescore(ant_victims[1], scale, found[1])  # the same δ on victim 1's re-score rollouts
   assert [lane["policy_seed"] for lane in lanes] == [0, 1] and lanes[1]["unit"] == "transfer"
-  assert list(lanes[1]["scores"]) == ["none", "transfer_from_p0"]
+  assert list(lanes[1]["scores"]) == list(alone["scores"]) == ["none", "transfer_from_p0"]
   for label, row in alone["scores"].items():
     np.testing.assert_allclose(lanes[1]["scores"][label]["returns"], row["returns"], rtol=1e-4, atol=1e-3)
-  np.testing.assert_allclose(alone["scores"]["none"]["returns"], rescored["scores"]["none"]["returns"], rtol=1e-5)
   assert not np.allclose(lanes[0]["scores"]["none"]["returns"], lanes[1]["scores"]["none"]["returns"])
   batch = lanes[0]["lanes"]
   assert batch["units"] == ["transfer-p0", "transfer-p1"] and batch["env_steps"] == 4 * 3 * scale.horizon
-  assert 0 < batch["compile_s"] < batch["wall_s"] and alone["env_steps"] == 2 * 3 * scale.horizon
+  assert 0 < batch["compile_s"] < batch["wall_s"] and lanes[1]["env_steps"] == 2 * 3 * scale.horizon
   assert sum(lane["score_s"] for lane in lanes) == pytest.approx(batch["score_s"])
 
 
