@@ -340,7 +340,8 @@ def status_lines(plan: str, stages: list, state: Path | None, budget_s: float = 
       rows.append(f"{'':>5}result: {result}")
   rates = reproduction_estimates(state)
   where = source or state or "none (nothing run yet)"
-  lines = [f"GPU queue '{plan}': {len(done)} of {len(stages)} stages done; state: {where}",
+  finished = sum(stage.name in done for stage in stages)
+  lines = [f"GPU queue '{plan}': {finished} of {len(stages)} stages done; state: {where}",
            "Rates (best measured, the victims' physics): " + "; ".join(
                f"{env} {physics} {rate.env_steps_per_s / 1e6:.2f}M env-steps/s ({rate.impl}; {rate.source})"
                for env, (physics, rate, _) in rates.items()), "",
