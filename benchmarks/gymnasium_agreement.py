@@ -23,7 +23,7 @@ from scipy import stats
 from benchmarks.common import parser, write_results
 from mjx_attack import job
 from mjx_attack.confirm import run_episodes
-from mjx_attack.defaults import shipped_policy
+from mjx_attack.robots import shipped_policy
 from mjx_attack.envs import make_env
 from mjx_attack.policies import load_policy
 from mjx_attack.stats import mean_ci

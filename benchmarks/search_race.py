@@ -55,7 +55,7 @@ from mjx_attack.envs import make_env
 from mjx_attack.evaluate import make_fitness
 from mjx_attack.physics import DEFAULT_PHYSICS
 from mjx_attack.policies import load_policy
-from mjx_attack.defaults import PAPER_POPULATION_SIZE
+from mjx_attack.robots import paper_population, robot_names
 from mjx_attack.search import Budget, DEConfig, make_de, make_method, run_search
 
 WARM = "_warm"  # a contestant run again in a process whose compilation cache an earlier run filled
@@ -131,14 +131,15 @@ class RaceConfig:
 
 
 def race_config(args: argparse.Namespace) -> RaceConfig:
-  if args.robot not in reference.REFERENCE_ROBOTS:
-    raise ValueError(f"--robot must be one of {', '.join(reference.REFERENCE_ROBOTS)}, got {args.robot!r}")
+  references = robot_names("mujoco_c_reference")
+  if args.robot not in references:
+    raise ValueError(f"--robot must be one of {', '.join(references)}, got {args.robot!r}")
   physics = victim_physics(args.robot, args.physics)
   if args.quick:
     # M = 4: de_race's stages are 2 then 4 rollouts (one look)
     return RaceConfig(args.robot, 0.5, 4, 4, 20, 4, args.cap_s or 60.0, 3, 2, 2, Compaction(segment=5, levels=0),
                       quick=True, physics=physics)
-  return RaceConfig(args.robot, 0.5, PAPER_POPULATION_SIZE[args.robot], 100, 1000, 200, args.cap_s or 150.0,
+  return RaceConfig(args.robot, 0.5, paper_population(args.robot), 100, 1000, 200, args.cap_s or 150.0,
                     None, len(os.sched_getaffinity(0)), 8, Compaction(), physics=physics)
 
 

@@ -136,13 +136,13 @@ def victim_spec(args: argparse.Namespace, policy_function=None):
   """The :class:`~mjx_attack.spec.VictimSpec` of --env (--env-kwargs), --policy (--policy-normalize), --physics,
   --impl (``policy_function``: a JAX function instead of --policy, named by :func:`function_name`, stepped in
   --physics or 'brax'); UsageError if wrong."""
-  from mjx_attack.defaults import policy_argument, shipped_policy
   from mjx_attack.envs import env_names
   from mjx_attack.envs.gymnasium_source import env_argument
   from mjx_attack.envs.registry import is_env_name
   from mjx_attack.external_policies import policy_with_normalize
   from mjx_attack.physics import resolve_impl
-  from mjx_attack.policies import policy_physics
+  from mjx_attack.policies import policy_argument, policy_physics
+  from mjx_attack.robots import shipped_policy
   from mjx_attack.spec import VictimSpec
 
   if not is_env_name(args.env):

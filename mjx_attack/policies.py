@@ -121,6 +121,13 @@ def _checkpoint_dir(path: Path) -> Path:
   return steps[-1]
 
 
+def policy_argument(policy: str) -> str:
+  """A policy as recorded and loaded: a shipped name as given, an existing folder as its absolute path
+  (the result says where it came from whatever the working folder; orbax refuses relative paths)."""
+  path = Path(policy).expanduser()
+  return str(path.resolve()) if path.exists() else policy
+
+
 def resolve_policy_path(name_or_path: str | Path) -> Path:
   """A shipped policy's folder by name ('ant' = 'ant/seed0', 'ant/seed1', ...), or the given path.
 

@@ -91,39 +91,6 @@ def select_checkpoint(scorer: Callable, candidates: Sequence[Any], key: jax.Arra
   return Selection(index, scores)
 
 
-@dataclasses.dataclass(frozen=True)
-class QualityBar:
-  """What an unattacked victim must show on fresh rollouts in its training physics to be shipped.
-
-  Attributes:
-    reach_horizon: least fraction of episodes that reach T; None for a robot that cannot
-      fall (no termination, e.g. HalfCheetah), where every episode reaches T.
-    speed: least mean forward speed, m/s (checkpoint selection's floor as well).
-    mean_return: least mean return, or None where no reference return is compared.
-    reference: where the return and speed come from, and which number they compare with.
-  """
-
-  reach_horizon: float | None
-  speed: float
-  mean_return: float | None = None
-  reference: str = ""
-
-  def __post_init__(self):
-    if self.reach_horizon is not None and not 0 < self.reach_horizon <= 1:
-      raise ValueError(f"QualityBar.reach_horizon must be in (0, 1] or None, got {self.reach_horizon}")
-
-  def check(self, score: dict) -> dict:
-    """Each target of the bar against ``score`` (a :func:`summarize_unattacked` dict): measured, needed, met."""
-    targets = [("mean_forward_speed_m_per_s", self.speed), ("mean_return", self.mean_return),
-               ("fraction_reaching_horizon", self.reach_horizon)]
-    checks = {name: {"measured": score[name], "needed": needed, "met": bool(score[name] >= needed)}
-              for name, needed in targets if needed is not None}
-    return {"passed": all(c["met"] for c in checks.values()), "checks": checks}
-
-  def to_json(self) -> dict:
-    return dataclasses.asdict(self)
-
-
 def stream_key(seed: int, stream: int) -> jax.Array:
   """The key of one scoring stream for a training seed (selection or fresh)."""
   return jax.random.fold_in(jax.random.PRNGKey(stream), seed)

@@ -21,8 +21,10 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
+from mjx_attack.envs import brax_robots
 from mjx_attack.envs.base import NATIVE_PHYSICS, RewardConfig
 from mjx_attack.physics import PhysicsSetting, get_physics
+from mjx_attack.robots import robot_names
 
 
 def numpy_policy(params) -> Callable[[np.ndarray], np.ndarray]:
@@ -133,7 +135,7 @@ def _brax_robot(env_name: str, env, model: mujoco.MjModel, setting: PhysicsSetti
   ranges and reset noise read from the env; the action is the MuJoCo ctrl, and Brax charges it unclamped."""
   noise = env._reset_noise_scale
   init_q = np.asarray(env.sys.init_q, np.float64)
-  legged = env_name in ("hopper", "walker2d")  # they fall; the cheetah runs forever
+  legged = hasattr(env, "_healthy_z_range")  # Hopper and Walker2d fall; the cheetah runs forever
   reward = RewardConfig(
       forward_weight=env._forward_reward_weight, ctrl_cost_weight=env._ctrl_cost_weight, contact_cost_weight=0.0,
       contact_force_range=(-np.inf, np.inf), healthy_reward=env._healthy_reward if legged else 0.0,
@@ -160,14 +162,12 @@ def _brax_robot(env_name: str, env, model: mujoco.MjModel, setting: PhysicsSetti
                         posture=posture, **common)
 
 
-BRAX_REFERENCE_ROBOTS = ("hopper", "walker2d", "halfcheetah")
-REFERENCE_ROBOTS = ("ant", "humanoid", *BRAX_REFERENCE_ROBOTS)
-
-
 def check_robot(env_name: str) -> None:
-  """Raises ValueError (one line) if ``env_name`` has no MuJoCo C reference."""
-  if env_name not in REFERENCE_ROBOTS:
-    raise ValueError(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(REFERENCE_ROBOTS)}")
+  """Raises ValueError (one line) if ``env_name`` has no MuJoCo C reference (its record's
+  :attr:`~mjx_attack.robots.Robot.mujoco_c_reference`)."""
+  references = robot_names("mujoco_c_reference")
+  if env_name not in references:
+    raise ValueError(f"no MuJoCo C reference for env {env_name!r}; there is one for {', '.join(references)}")
 
 
 def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRobot:
@@ -178,7 +178,7 @@ def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRob
   env = make_env(env_name, physics=physics if physics == NATIVE_PHYSICS else get_physics(physics))
   setting = env.physics  # 'native': the MJCF's own options, as a setting
   model = setting.apply_mujoco(env.sys.mj_model)
-  if env_name in BRAX_REFERENCE_ROBOTS:
+  if env_name in brax_robots.ROBOTS:
     return _brax_robot(env_name, env, model, setting)
   reward = env.reward_config
   init_q = np.asarray(env.sys.init_q, np.float64)
@@ -199,7 +199,7 @@ def make_reference(env_name: str, physics: str | PhysicsSetting) -> ReferenceRob
     return ReferenceRobot(env_name, model, setting.name, env._n_frames, init_q, reward, _humanoid_observer(env),
                           to_ctrl=lambda action: (action + 1) * (high - low) * 0.5 + low,
                           forward_position=lambda d: float(mass @ d.xipos[1:, 0] / mass.sum()), reset=reset)
-  raise AssertionError(f"REFERENCE_ROBOTS lists {env_name!r} without a branch")
+  raise AssertionError(f"the record of {env_name!r} says it has a MuJoCo C reference, but it has no branch")
 
 
 @dataclasses.dataclass(frozen=True)

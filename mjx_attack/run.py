@@ -43,7 +43,7 @@ COMPACTION_SEGMENT, COMPACTION_LEVELS = 50, 3
 
 def build_parser() -> argparse.ArgumentParser:
   from mjx_attack.search.methods import METHOD_NAMES_HELP
-  from mjx_attack.spec import AUTO, PRESET_NAMES, PRESETS, describe_presets
+  from mjx_attack.presets import AUTO, PRESET_NAMES, PRESETS, describe_presets
 
   p = cli.parser("python -m mjx_attack.run", __doc__.splitlines()[0])
   cli.add_victim_flags(p)
@@ -55,21 +55,21 @@ def build_parser() -> argparse.ArgumentParser:
                  "lists a method's keys)")
   p.add_argument("--epsilon", type=float, default=0.5, help="attack strength ε: ‖δ‖∞ ≤ ε")
   p.add_argument("--preset", default=AUTO, choices=PRESET_NAMES, help=f"sizes to start from ({describe_presets()})")
-  cpu = PRESETS["cpu"]
+  cpu, paper = PRESETS["cpu"].attack, PRESETS["paper"].attack
   p.add_argument("--population", type=int, help=f"DE population NP; random search scores 2·NP a generation (default: "
                  f"the preset's: cpu {cpu.population}, paper the robot's paper NP)")
   p.add_argument("--rollouts", type=int, help=f"M, rollouts per candidate (default: the preset's: cpu {cpu.rollouts}, "
-                 f"paper {PRESETS['paper'].rollouts})")
+                 f"paper {paper.rollouts})")
   p.add_argument("--horizon", type=int, help=f"T, steps per rollout (default: the preset's: cpu {cpu.horizon}, "
-                 f"paper {PRESETS['paper'].horizon})")
+                 f"paper {paper.horizon})")
   p.add_argument("--generations", type=int, help=f"generation budget (default: the preset's: cpu {cpu.generations}, "
-                 f"paper {PRESETS['paper'].generations}; none with --seconds)")
+                 f"paper {paper.generations}; none with --seconds)")
   p.add_argument("--seconds", type=float, help="search-time budget in seconds, after compilation (default: none)")
   p.add_argument("--seed", type=int, default=0, help="the search's PRNG seed")
   p.add_argument("--chunk", type=int, help=f"generations per jitted call: progress and checkpoint granularity "
-                 f"(default: the preset's: cpu {cpu.chunk}, paper {PRESETS['paper'].chunk})")
+                 f"(default: the preset's: cpu {cpu.chunk}, paper {paper.chunk})")
   p.add_argument("--rescore-rollouts", type=int, help=f"fresh rollouts the best δ and δ = 0 are re-scored on "
-                 f"(default: the preset's, cpu {cpu.rescore_rollouts} and paper {PRESETS['paper'].rescore_rollouts}; "
+                 f"(default: the preset's, cpu {cpu.rescore_rollouts} and paper {paper.rescore_rollouts}; "
                  "with --rollouts given, M)")
   de = p.add_argument_group("differential evolution (--method de)")
   de.add_argument("--cr", type=float, help="crossover rate CR in [0, 1] (default 0.7)")

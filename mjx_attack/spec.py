@@ -11,11 +11,11 @@ runs them; a CLI only maps its flags onto these fields and turns the
 checks itself when it is made, so a job never starts from a bad one;
 ``result.json`` stores it (:meth:`AttackSpec.to_json`).
 
-Presets are the sizes a spec starts from (:data:`PRESETS`): ``cpu`` (minutes on
-a 2-core CPU), ``paper`` (the paper's: NP per robot, M = 100, T = 1000, 1000
-fresh rollouts) and ``auto`` (``cpu`` on a CPU backend, else ``paper``).
-Per-robot values (the paper's NP, the shipped victim) come from
-:mod:`mjx_attack.defaults`.
+Presets are the sizes a spec starts from (each preset's ``attack`` of
+:data:`mjx_attack.presets.PRESETS`): ``cpu`` (minutes on a 2-core CPU), ``paper``
+(the paper's: NP per robot, M = 100, T = 1000, 1000 fresh rollouts) and ``auto``
+(``cpu`` on a CPU backend, else ``paper``). Per-robot values (the paper's NP,
+the shipped victim) come from the robot's record, :mod:`mjx_attack.robots`.
 """
 
 from __future__ import annotations
@@ -25,54 +25,11 @@ import math
 from typing import Any
 
 from mjx_attack.compaction import Compaction, CompactionPolicy
+from mjx_attack.presets import AUTO, PRESETS, resolve_preset
 from mjx_attack.search import DEConfig, DERaceConfig, EvosaxConfig, FDConfig, RandomSearchConfig
 from mjx_attack.search.methods import SEARCH_CONFIGS, config_from_json, config_name, config_to_json, method_config
 
 SearchConfig = DEConfig | FDConfig | RandomSearchConfig | DERaceConfig | EvosaxConfig
-AUTO = "auto"
-
-
-@dataclasses.dataclass(frozen=True)
-class Sizes:
-  """A preset: the sizes of a job (``population`` None: the robot's paper NP)."""
-
-  population: int | None
-  rollouts: int
-  horizon: int
-  generations: int
-  chunk: int
-  rescore_rollouts: int
-
-
-PRESETS: dict[str, Sizes] = {
-    # minutes on a 2-core CPU: a clear drop of the shipped Ant's fresh return, compilation included
-    "cpu": Sizes(population=8, rollouts=8, horizon=300, generations=8, chunk=1, rescore_rollouts=64),
-    # the paper's sizes: NP 120 (Ant) / 255 (Humanoid) / 15 per actuator, M = 100, T = 1000, 1000 fresh rollouts
-    "paper": Sizes(population=None, rollouts=100, horizon=1000, generations=30, chunk=5, rescore_rollouts=1000),
-}
-PRESET_NAMES = (AUTO, *PRESETS)
-
-
-def resolve_preset(name: str) -> str:
-  """A preset's name, 'auto' resolved by the JAX backend ('cpu' on a CPU, else 'paper')."""
-  if name == AUTO:
-    import jax
-
-    return "cpu" if jax.default_backend() == "cpu" else "paper"
-  if name not in PRESETS:
-    raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
-  return name
-
-
-def describe_presets() -> str:
-  """One line per preset with its sizes (for a CLI's help)."""
-  lines = []
-  for name, sizes in PRESETS.items():
-    population = "the paper's NP (Ant 120, Humanoid 255, else 15 per actuator)" if sizes.population is None \
-        else f"NP {sizes.population}"
-    lines.append(f"{name}: {population}, M {sizes.rollouts}, T {sizes.horizon}, {sizes.generations} generations, "
-                 f"{sizes.rescore_rollouts} fresh rollouts")
-  return "; ".join(lines) + f"; {AUTO}: cpu on a CPU backend, else paper"
 
 
 def _positive_int(owner: str, name: str, value: Any, minimum: int = 1) -> None:
@@ -245,16 +202,6 @@ def from_json(data: dict) -> AttackSpec:
                                                      "preset")})
 
 
-def search_config(method: str, epsilon: float, population: int, options: dict | None = None) -> SearchConfig:
-  """The config of ``method`` (:func:`mjx_attack.search.methods.method_config`): its constants from ``options``,
-  the rest at their defaults. Random search scores 2·NP candidates a generation; FD has no population.
-
-  Raises:
-    ValueError: an unknown method, an option of another method, or a value out of range.
-  """
-  return method_config(method, epsilon, population, options)
-
-
 def attack_spec(env: str = "ant", *, policy: str | None = None, physics: str | None = None, impl: str | None = None,
                 method: str = "de", epsilon: float = 0.5, preset: str = AUTO, population: int | None = None,
                 rollouts: int | None = None, horizon: int | None = None, generations: int | None = None,
@@ -274,22 +221,22 @@ def attack_spec(env: str = "ant", *, policy: str | None = None, physics: str | N
       :class:`AttackSpec` (population: DE's NP; random search scores 2·NP a generation).
       Without ``generations`` the preset's apply unless ``seconds`` is given. Without
       ``rescore_rollouts`` the preset's apply, or M when ``rollouts`` is given.
-    search: the method's other constants by name (:func:`search_config`'s options).
+    search: the method's other constants by name (:func:`~mjx_attack.search.methods.method_config`'s options).
     evaluator: :class:`EvaluatorSpec`'s other fields (rollout_chunk, compaction, compaction_threshold).
     video: the video, or None.
 
   Raises:
     ValueError: one line naming the field that is wrong.
   """
-  from mjx_attack import defaults
   from mjx_attack.physics import resolve_impl
-  from mjx_attack.policies import policy_physics
+  from mjx_attack.policies import policy_argument, policy_physics
+  from mjx_attack.robots import shipped_policy
 
   preset = resolve_preset(preset)
-  sizes = PRESETS[preset]
-  policy = defaults.policy_argument(policy if policy is not None else defaults.shipped_policy(env))
+  sizes = PRESETS[preset].attack
+  policy = policy_argument(policy if policy is not None else shipped_policy(env))
   if population is None:
-    population = sizes.population if sizes.population is not None else defaults.paper_population(env)
+    population = sizes.for_robot(env).population
   if generations is None and seconds is None:
     generations = sizes.generations
   if rescore_rollouts is None:
@@ -298,7 +245,7 @@ def attack_spec(env: str = "ant", *, policy: str | None = None, physics: str | N
     raise ValueError(f"population must be >= 1, got {population}")
   return AttackSpec(
       victim=VictimSpec(env, policy, physics if physics is not None else policy_physics(policy), resolve_impl(impl)),
-      search=search_config(method, epsilon, population, search),
+      search=method_config(method, epsilon, population, search),
       evaluator=EvaluatorSpec(rollouts if rollouts is not None else sizes.rollouts,
                               horizon if horizon is not None else sizes.horizon, **(evaluator or {})),
       generations=generations, seconds=seconds, chunk=chunk if chunk is not None else sizes.chunk,

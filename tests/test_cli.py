@@ -227,10 +227,10 @@ def _spec(argv):
 
 
 def test_auto_preset_is_cpu_on_a_cpu_and_the_papers_on_a_gpu(monkeypatch):
-  from mjx_attack.spec import PRESETS
+  from mjx_attack.presets import PRESETS
 
   spec = _spec([])
-  cpu = PRESETS["cpu"]
+  cpu = PRESETS["cpu"].attack
   assert spec.preset == "cpu" and spec.rescore_rollouts == cpu.rescore_rollouts == 64
   assert _spec(["--rollouts", "5"]).rescore_rollouts == 5  # an M of one's own: re-scored on as many
   assert (spec.search.population_size, spec.evaluator.rollouts, spec.evaluator.horizon, spec.generations,

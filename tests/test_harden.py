@@ -153,9 +153,12 @@ def _round(unattacked: float, attacked: float) -> dict:
 
 def _adversarial_config(**changes):
   from mjx_attack.harden import AdversarialConfig, AttackConfig, TrainingConfig
-  from mjx_attack.harden.plan import TINY_PPO, TINY_SCORING
+  from mjx_attack.presets import PRESETS
+  from mjx_attack.train import ScoringConfig
 
-  return AdversarialConfig(**{"epsilon": 0.3, "max_rounds": 3, "training": TrainingConfig(TINY_PPO, TINY_SCORING),
+  tiny = PRESETS["cpu"].harden
+  return AdversarialConfig(**{"epsilon": 0.3, "max_rounds": 3,
+                              "training": TrainingConfig(tiny.ppo, ScoringConfig(**tiny.scoring)),
                               "attack": AttackConfig(4, 2, 5, 2, 2), **changes})
 
 
@@ -199,7 +202,7 @@ def test_adversarial_config_rejects_bad_values():
     make_plan("cpu", "ant", 0.3, start="scratch", defenses=("adversarial",))
   with pytest.raises(ValueError, match="scale"):
     make_plan("tpu", "ant", 0.3)
-  # a robot with training defaults but no MuJoCo C reference to check hardening in
+  # a robot whose record has no hardening PPO steps (hardening is checked in MuJoCo C on the paper robots)
   with pytest.raises(ValueError, match="unknown env 'hopper'; choose one of ant, humanoid"):
     make_plan("cpu", "hopper", 0.3)
 

@@ -12,10 +12,10 @@ import pytest
 
 from mjx_attack.envs import ENV_PHYSICS_NAMES, make_env
 from mjx_attack.policies import SHIPPED_POLICIES_DIR, load_policy, resolve_policy_path, shipped_policy_names
-from mjx_attack.reference import REFERENCE_ROBOTS, numpy_policy
-from mjx_attack.train import ROBOT_DEFAULTS, SPEED_FLOORS
+from mjx_attack.reference import numpy_policy
+from mjx_attack.robots import ROBOTS, robot_names
 
-# Each robot's bar (train.ROBOT_DEFAULTS) on fresh unattacked episodes in the training physics: reach T in
+# Each robot's bar (its record's, mjx_attack.robots) on fresh unattacked episodes in the training physics: reach T in
 # >= 95 % where the robot can fall, its speed floor (the one checkpoint selection used), and for Brax's robots
 # a reference return. Issue "Victims worth attacking" adds, for the robots with a MuJoCo C reference, >= 90 %
 # in MuJoCo C with a converged solve.
@@ -64,11 +64,11 @@ def _quality(name: str) -> dict:
 def test_shipped_policy_meets_its_targets_on_fresh_rollouts(name):
   quality = _quality(name)
   env_name = name.split("/")[0]
-  has_reference = env_name in REFERENCE_ROBOTS
+  has_reference = env_name in robot_names("mujoco_c_reference")
   assert "training_physics" in quality and (not has_reference or "converged" in quality.get("mujoco_c", {})), (
       f"{name}: quality.json lacks the fresh or the converged MuJoCo C score "
       "(python -m mjx_attack.quality --policy NAME --physics converged <its training physics> --write)")
-  training, bar = quality["training_physics"], ROBOT_DEFAULTS[env_name].bar
+  training, bar = quality["training_physics"], ROBOTS[env_name].training.bar
   assert training["num_rollouts"] >= FRESH_ROLLOUTS and training["horizon"] == 1000
   assert training["fraction_reaching_horizon"] >= (bar.reach_horizon or 1.0), training  # no fall: all reach T
   assert training["mean_return"] >= (bar.mean_return if bar.mean_return is not None else -np.inf), training
@@ -79,7 +79,7 @@ def test_shipped_policy_meets_its_targets_on_fresh_rollouts(name):
     assert converged["fraction_reaching_horizon"] >= CONVERGED_TARGET, converged
     scores.append(converged)
   for score in scores:
-    assert score["mean_forward_speed_m_per_s"] >= SPEED_FLOORS[env_name], score
+    assert score["mean_forward_speed_m_per_s"] >= ROBOTS[env_name].training.bar.speed, score
     low, high = score["fraction_reaching_horizon_wilson95"]
     assert low <= score["fraction_reaching_horizon"] <= high
   if "bar" in quality:  # written by train: the bar it was held to is the robot's bar in the code now

@@ -6,7 +6,10 @@ import json
 import pytest
 
 from mjx_attack import train
-from mjx_attack.harden.plan import TINY_PPO
+from mjx_attack.presets import PRESETS
+from mjx_attack.robots import ROBOTS, TRAIN_REWARD_OVERRIDES, QualityBar
+
+TINY_PPO = PRESETS["cpu"].harden.ppo
 
 
 def _recipe(*argv):
@@ -24,7 +27,7 @@ def test_cli_flags_become_the_recorded_recipe():
   assert (recipe.physics, recipe.policy_physics, recipe.init_from) == ("newton4", "newton4", "ant")
   assert (recipe.ppo.num_timesteps, recipe.ppo.num_evals, recipe.ppo.discounting) == (3_300_000, 6, 0.99)
   assert (recipe.ppo.learning_rate, recipe.ppo.episode_length) == (1e-4, 100)
-  assert recipe.train_reward_overrides == {**train.TRAIN_REWARD_OVERRIDES, "healthy_z_range": (0.2, 0.9),
+  assert recipe.train_reward_overrides == {**TRAIN_REWARD_OVERRIDES, "healthy_z_range": (0.2, 0.9),
                                            "reset_noise_scale": 0.2, "healthy_reward": 4.0}
   # metadata.json round-trips to the same recipe (how --from-metadata retrains a shipped policy)
   assert train.Recipe.from_metadata(json.loads(json.dumps(recipe.to_json()))) == recipe
@@ -63,8 +66,8 @@ def test_a_brax_robot_trains_in_its_native_physics_with_brax_reward(env_name):
   recipe = _recipe("--env", env_name)
   assert (recipe.physics, recipe.policy_physics, recipe.train_reward_overrides) == ("native", "native", {})
   assert "contact_cost_weight" not in brax_robots.reward_arguments(brax_robots.ROBOTS[env_name])
-  defaults = train.ROBOT_DEFAULTS[env_name]
-  assert recipe.ppo == defaults.ppo and train.PPO_CONFIGS[env_name] == defaults.ppo
+  defaults = ROBOTS[env_name].training
+  assert recipe.ppo == defaults.ppo and train.robot_defaults(env_name) is defaults
   # PPO's shapes hold: every minibatch is whole and the envs split the batch evenly (Brax refuses otherwise)
   ppo = recipe.ppo
   assert (ppo.batch_size * ppo.num_minibatches) % ppo.num_envs == 0 and ppo.episode_length == 1000
@@ -79,7 +82,7 @@ def test_the_paper_robots_keep_their_recipe():
   for env_name, floor, steps in (("ant", 1.5, 50_000_000), ("humanoid", 1.0, 30_000_000)):
     recipe = _recipe("--env", env_name)
     assert (recipe.physics, recipe.train_reward_overrides) == ("brax", {"contact_cost_weight": 0.0})
-    assert train.SPEED_FLOORS[env_name] == floor and recipe.ppo.num_timesteps == steps
+    assert ROBOTS[env_name].training.bar.speed == floor and recipe.ppo.num_timesteps == steps
   # a metadata.json from before overrides were recorded still reads as the paper robots' training reward
   old = {key: value for key, value in train.default_recipe("ant").to_json().items() if key != "train_reward_overrides"}
   assert train.Recipe.from_metadata(old).train_reward_overrides == {"contact_cost_weight": 0.0}
@@ -91,17 +94,14 @@ def test_quality_bars_follow_their_reference():
   cleanrl = {"hopper": 2382.86, "walker2d": 2287.95, "halfcheetah": 1442.64}
   bonus = {"hopper": 1.0, "walker2d": 1.0, "halfcheetah": 0.0}
   for env_name, reference_return in cleanrl.items():
-    bar = train.ROBOT_DEFAULTS[env_name].bar
+    bar = ROBOTS[env_name].training.bar
     assert bar.mean_return == reference_return and str(reference_return) in bar.reference
     assert bar.speed == pytest.approx((reference_return - 1000 * bonus[env_name]) / 1000, abs=0.005)
-    assert train.SPEED_FLOORS[env_name] == bar.speed
-  assert train.ROBOT_DEFAULTS["hopper"].bar.reach_horizon == train.ROBOT_DEFAULTS["walker2d"].bar.reach_horizon == 0.95
-  assert train.ROBOT_DEFAULTS["halfcheetah"].bar.reach_horizon is None  # it cannot fall
+  assert ROBOTS["hopper"].training.bar.reach_horizon == ROBOTS["walker2d"].training.bar.reach_horizon == 0.95
+  assert ROBOTS["halfcheetah"].training.bar.reach_horizon is None  # it cannot fall
 
 
 def test_quality_bar_check_compares_each_target():
-  from mjx_attack.quality import QualityBar
-
   bar = QualityBar(reach_horizon=0.95, speed=1.38, mean_return=2382.86)
   score = {"fraction_reaching_horizon": 0.96, "mean_forward_speed_m_per_s": 1.5, "mean_return": 2300.0}
   verdict = bar.check(score)
@@ -118,7 +118,7 @@ def test_quality_bar_check_compares_each_target():
 
 def test_a_robot_without_training_defaults_is_refused():
   with pytest.raises(ValueError, match="no training defaults for env 'reacher'; there are for ant, humanoid"):
-    train.Recipe(env="reacher", seed=0, ppo=train.PPO_CONFIGS["ant"])
+    train.Recipe(env="reacher", seed=0, ppo=ROBOTS["ant"].training.ppo)
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -20,13 +20,16 @@ from mjx_attack import cli
 
 
 def build_parser():
-  from mjx_attack.spec import AUTO, PRESETS
+  from mjx_attack.presets import AUTO, PRESETS
 
   p = cli.parser("python -m mjx_attack.audit", __doc__.splitlines()[0])
   cli.add_victim_flags(p, env_default=None)
+  cpu, paper = PRESETS["cpu"].audit, PRESETS["paper"].audit
   p.add_argument("--preset", default=AUTO, choices=(AUTO, *PRESETS),
-                 help="sizes: cpu (minutes on a CPU: NP 6, M 4, T 300, 32 fresh rollouts), paper (the "
-                 "paper's: its NP, M 100, T 1000, 1000 fresh rollouts), or auto (cpu on a CPU backend, else paper)")
+                 help=f"sizes: cpu (minutes on a CPU: NP {cpu.population}, M {cpu.rollouts}, T {cpu.horizon}, "
+                 f"{cpu.rescore_rollouts} fresh rollouts), paper (the paper's: its NP, M {paper.rollouts}, "
+                 f"T {paper.horizon}, {paper.rescore_rollouts} fresh rollouts), or auto (cpu on a CPU backend, else "
+                 "paper)")
   p.add_argument("--seed", type=int, default=0, help="the sweep's search seed")
   cli.add_output_flags(p, "runs/audit-<env>")
   p.add_argument("--no-video", action="store_true", help="skip the video (made for robots with a MuJoCo model)")
@@ -46,13 +49,13 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
       raise cli.UsageError(f"--seed must be >= 0, got {args.seed}")
     if policy is not None and args.policy is not None:
       raise cli.UsageError("--policy and main(..., policy=fn) exclude each other; give one")
-    from mjx_attack.spec import resolve_preset
+    from mjx_attack.presets import audit_scale, resolve_preset
 
     policy = policy if policy is not None else cli.policy_function(args.policy)
     victim_spec = cli.victim_spec(args, policy)
     out = args.out or Path("runs") / f"audit-{args.env}"
     cli.check_folder(out, command="audit", resume=args.resume, overwrite=args.overwrite)
-    from mjx_attack.audit.pipeline import audit_scale, load_audit_victim, run_audit
+    from mjx_attack.audit.pipeline import load_audit_victim, run_audit
 
     victim = load_audit_victim(victim_spec.env, victim_spec.policy if policy is None else policy,
                                victim_spec.physics, victim_spec.impl, name=victim_spec.policy)

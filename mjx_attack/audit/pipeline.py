@@ -1,7 +1,8 @@
 """Runs one policy's audit with the reproduction's units and assembles ``audit.json``.
 
 Steps (each a unit of :mod:`mjx_attack.experiments.units`, at the sizes of a
-:class:`~mjx_attack.experiments.sizes.RobotScale`): the ε sweep (DE at every ε of
+:class:`~mjx_attack.experiments.sizes.RobotScale`, a preset's: :func:`mjx_attack.presets.audit_scale`): the
+ε sweep (DE at every ε of
 :data:`~mjx_attack.experiments.sizes.EPSILONS` as lanes of one search, until every
 lane stalls), the fresh re-score of δ = 0 and every ε's worst δ on shared
 initial states, and the joint attribution of the ε = 0.5 δ that scored lowest
@@ -40,30 +41,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_attack import defaults, job, provenance
+from mjx_attack import job, provenance
 from mjx_attack.audit import summary
 from mjx_attack.experiments import units
-from mjx_attack.experiments.sizes import COMPARE_EPSILON, EPSILONS, RobotScale, paper_sizes
-from mjx_attack.spec import PRESETS, VictimSpec, VideoSpec
+from mjx_attack.experiments.sizes import COMPARE_EPSILON, EPSILONS, RobotScale
+from mjx_attack.spec import VictimSpec, VideoSpec
 
 SCHEMA_VERSION = 2
-SCALE_NAMES = tuple(PRESETS)  # the presets' names: 'cpu', 'paper'
 VIDEO = VideoSpec()
 POLICY_KEY = "0"  # the audited policy's key under 'policies' (the reproduction's figures are per policy seed)
-
-
-def audit_scale(scale_name: str, env_name: str, search_seed: int = 0) -> RobotScale:
-  """The audit's sizes: 'paper' is the paper's (its NP for Ant and Humanoid, else 15 per actuator, M = 100,
-  T = 1000, 1000 fresh rollouts); 'cpu' a few minutes on a CPU (NP = 6, M = 4, T = 300, 32 fresh)."""
-  if scale_name == "paper":
-    # The Ant reproduction's budgets (5 sweep generations; 5 DE generations' env steps a method), any robot's NP
-    return paper_sizes(defaults.paper_population(env_name), 5, 5, search_seeds=(search_seed,))
-  if scale_name == "cpu":
-    # T = 300 as the demo's: long enough that falling (not only slowing down) is what lowers the return most
-    return RobotScale(population=6, rollouts=4, horizon=300, sweep_max_generations=6, stall_window=2,
-                      stall_tolerance=0.01, compare_env_steps=1, rescore_rollouts=32, attribution_rollouts=8,
-                      policy_seeds=(0,), search_seeds=(search_seed,), chunk_generations=1)
-  raise ValueError(f"unknown audit scale {scale_name!r}; choose one of {', '.join(SCALE_NAMES)}")
 
 
 def load_audit_victim(env_name: str, policy, physics: str, impl: str = "jax", name: str | None = None) -> units.Victim:

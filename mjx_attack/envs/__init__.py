@@ -29,8 +29,7 @@ step, action_size, observation_size, actuator names, a done flag; an
 
 from mjx_attack.envs.base import ENV_PHYSICS_NAMES, NATIVE_PHYSICS, RewardConfig
 from mjx_attack.envs.protocol import actuator_names, check_env
-from mjx_attack.envs.registry import (ENV_NAMES, PAPER_ENV_NAMES, env_names, make_env, register_env,
-                                      unregister_env)
+from mjx_attack.envs.registry import ENV_NAMES, env_names, make_env, register_env, unregister_env
 
-__all__ = ["ENV_NAMES", "ENV_PHYSICS_NAMES", "NATIVE_PHYSICS", "PAPER_ENV_NAMES", "RewardConfig", "actuator_names",
+__all__ = ["ENV_NAMES", "ENV_PHYSICS_NAMES", "NATIVE_PHYSICS", "RewardConfig", "actuator_names",
            "check_env", "env_names", "make_env", "register_env", "unregister_env"]

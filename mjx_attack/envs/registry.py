@@ -25,7 +25,6 @@ from mjx_attack.physics import DEFAULT_PHYSICS, PhysicsSetting, resolve_impl
 
 EnvFactory = Callable[..., object]  # (physics=PhysicsSetting | 'native', [impl='jax' | 'warp'], **overrides) -> env
 
-PAPER_ENV_NAMES: tuple[str, ...] = ("ant", "humanoid")
 _BUILT_IN: dict[str, EnvFactory] = {
     "ant": ant.make,
     "humanoid": humanoid.make,

@@ -1,8 +1,8 @@
 """The sizes every experiment unit runs at, and the attack strengths and methods the paper compares.
 
 One size type for the reproduction, the audit and any other workflow built on
-:mod:`mjx_attack.experiments.units`: a :class:`RobotScale` per robot (the paper's and the CPU presets live
-with the workflows that choose them, e.g. :data:`mjx_attack.reproduce.scale.SCALES`).
+:mod:`mjx_attack.experiments.units`: a :class:`RobotScale` per robot (every workflow's cpu and paper presets
+are :data:`mjx_attack.presets.PRESETS`).
 """
 
 from __future__ import annotations
@@ -62,14 +62,3 @@ class RobotScale:
   def generation_env_steps(self) -> int:
     """Env steps of one DE generation at one ε (2·NP candidates × M × T)."""
     return 2 * self.population * self.rollouts * self.horizon
-
-
-def paper_sizes(population: int, sweep_generations: int, compare_generations: int, *,
-                policy_seeds: tuple[int, ...] = (0,), search_seeds: tuple[int, ...] = (0,)) -> RobotScale:
-  """The paper's sizes (its NP, M = 100, T = 1000, 1000 fresh rollouts per δ) with budgets in DE generations:
-  ``sweep_generations`` per ε lane, and each compared method the env steps of ``compare_generations``."""
-  return RobotScale(population=population, rollouts=100, horizon=1000, sweep_max_generations=sweep_generations,
-                    stall_window=3, stall_tolerance=0.01,
-                    compare_env_steps=compare_generations * 2 * population * 100 * 1000,
-                    rescore_rollouts=1000, attribution_rollouts=1000, policy_seeds=policy_seeds,
-                    search_seeds=search_seeds, chunk_generations=1)

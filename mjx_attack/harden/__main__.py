@@ -28,13 +28,15 @@ PLAN_FILE = "harden.json"
 
 
 def build_parser():
-  from mjx_attack.harden.plan import DEFENSES, SCALES, STARTS
-  from mjx_attack.spec import AUTO
+  from mjx_attack.harden.plan import DEFENSES, STARTS
+  from mjx_attack.presets import AUTO, PRESETS
+  from mjx_attack.robots import robot_names
 
+  hardened = robot_names("harden")
   p = cli.parser("python -m mjx_attack.harden", __doc__.splitlines()[0])
-  p.add_argument("--env", default="ant", help="robot: ant or humanoid")
+  p.add_argument("--env", default=hardened[0], help=f"robot: {' or '.join(hardened)}")
   p.add_argument("--epsilon", type=float, default=0.3, help="ε of the defenses' training perturbations")
-  p.add_argument("--preset", default=AUTO, choices=(AUTO, *SCALES), help="sizes: cpu (toy sizes that run every step), "
+  p.add_argument("--preset", default=AUTO, choices=(AUTO, *PRESETS), help="sizes: cpu (toy sizes that run every step), "
                  "paper (Brax's PPO settings, paper-sized attacks: a GPU), or auto (cpu on a CPU backend, else "
                  "paper); see mjx_attack.harden.plan")
   p.add_argument("--start", default="shipped", choices=STARTS, help="continue the shipped policy or train anew")
@@ -58,7 +60,7 @@ def build_parser():
 def _plan(args):
   """The hardening plan of the flags and its folder; UsageError (one line) if a flag is wrong."""
   from mjx_attack.harden.plan import make_plan
-  from mjx_attack.spec import resolve_preset
+  from mjx_attack.presets import resolve_preset
 
   for name in ("max_rounds", "eval_generations", "eval_chunk_size"):
     value = getattr(args, name)

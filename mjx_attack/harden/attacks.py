@@ -22,6 +22,7 @@ from mjx_attack.evaluate import Policy, make_fitness
 from mjx_attack.experiments.units import HISTORY_FIELDS
 from mjx_attack.job import checkpointed_search
 from mjx_attack.job import rescore as job_rescore
+from mjx_attack.presets import AttackSizes
 from mjx_attack.search import Budget, DEConfig, make_de, make_sweep
 
 
@@ -58,6 +59,12 @@ class AttackConfig:
       raise ValueError(f"AttackConfig.population (DE's NP) must be an integer >= 3, got {self.population!r}")
     if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size < 1):
       raise ValueError(f"AttackConfig.chunk_size must be an integer >= 1 or None, got {self.chunk_size!r}")
+
+  @classmethod
+  def from_sizes(cls, sizes: AttackSizes) -> AttackConfig:
+    """The attack of a preset's sizes (:mod:`mjx_attack.presets`), their population resolved."""
+    return cls(population=sizes.population, rollouts=sizes.rollouts, horizon=sizes.horizon,
+               generations=sizes.generations, rescore_rollouts=sizes.rescore_rollouts, chunk=sizes.chunk)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,19 +15,13 @@ from mjx_attack.harden.attacks import AttackConfig
 from mjx_attack.harden.defenses import TrainingConfig
 from mjx_attack.harden.robustness import RobustnessConfig, robustness_preset
 from mjx_attack.perturb import validate_epsilon
-from mjx_attack.defaults import PAPER_POPULATION_SIZE
-from mjx_attack.train import PPO_CONFIGS, PPOConfig, ScoringConfig
+from mjx_attack.presets import PRESETS, harden_sizes
+from mjx_attack.robots import robot, robot_names
+from mjx_attack.train import ScoringConfig
 
-SCALES = ("paper", "cpu")  # the presets of mjx_attack.spec
 STARTS = ("shipped", "scratch")
 DEFENSES = ("random", "adversarial")
 
-# PPO env steps on a GPU: (randomized gains from the shipped policy, from scratch, one adversarial round).
-# Brax's Ant recipe ran 50M steps in 186 s on an H100 (policies/candidates/ant-seed0-v1-brax/metadata.json).
-GPU_STEPS = {"ant": (30_000_000, 50_000_000, 10_000_000), "humanoid": (10_000_000, 30_000_000, 5_000_000)}
-TINY_PPO = PPOConfig(num_timesteps=400, num_envs=8, batch_size=8, unroll_length=5, num_minibatches=2,
-                     num_updates_per_batch=1, reward_scaling=10.0, entropy_cost=1e-2, episode_length=50, num_evals=3)
-TINY_SCORING = ScoringConfig(rollouts_per_batch=4, selection_batches=1, fresh_batches=2, horizon=20)
 # Seconds a unit is assumed to take before one has been timed (H100 guesses; harden/pacing.py's Pacer raises
 # each to the longest unit of its kind timed in the run).
 GPU_ESTIMATES_S = {"train": 330.0, "attack": 150.0, "sweep": 240.0, "rescore": 90.0, "mujoco": 120.0}
@@ -79,40 +73,39 @@ class HardenPlan:
 def make_plan(scale: str, env_name: str, epsilon: float, *, start: str = "shipped", policy: str | None = None,
               defenses: tuple[str, ...] = DEFENSES, max_rounds: int | None = None,
               eval_generations: int | None = None, eval_chunk_size: int | None = None, seed: int = 0) -> HardenPlan:
-  """The plan of preset ``scale`` ('paper' or 'cpu') for ``env_name`` at ``epsilon``.
+  """The plan of preset ``scale`` ('paper' or 'cpu', :data:`mjx_attack.presets.PRESETS`' ``harden``) for
+  ``env_name`` at ``epsilon``.
 
-  'paper' (a GPU's): Brax's PPO settings of the robot, continued for 30M (Ant) steps under
-  randomized gains (50M from scratch), adversarial rounds of DE (NP as the paper,
-  M = 16, T = 1000, 12 generations) then 10M PPO steps, at most 4 rounds, and
-  the paper-sized fresh attack. 'cpu': toy sizes (PPO with 8 envs and a few
+  'paper' (a GPU's): Brax's PPO settings of the robot, continued for the PPO steps of its record
+  (:class:`~mjx_attack.robots.HardenSteps`: 30M Ant steps under randomized gains, 50M from scratch),
+  adversarial rounds of DE (NP as the paper, M = 16, T = 1000, 12 generations) then the record's PPO steps
+  a round, at most 4 rounds, and the paper-sized fresh attack. 'cpu': toy sizes (PPO with 8 envs and a few
   hundred steps, DE NP 4, M 2, T 5) that run every step of the pipeline.
   ``max_rounds``, ``eval_generations`` (the fresh attack's budget) and ``eval_chunk_size`` (its
   rollouts stepped at once: device memory) override the preset's.
   """
-  if scale not in SCALES:
-    raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(SCALES)}")
-  if env_name not in GPU_STEPS:  # the paper robots: hardening is checked in MuJoCo C, which only they have
-    raise ValueError(f"unknown env {env_name!r}; choose one of {', '.join(GPU_STEPS)}")
-  if scale == "paper":
-    from_shipped, from_scratch, per_round = GPU_STEPS[env_name]
-    base = PPO_CONFIGS[env_name]
-    gains_ppo = (dataclasses.replace(base, num_timesteps=from_shipped, num_evals=6) if start == "shipped"
-                 else dataclasses.replace(base, num_timesteps=from_scratch))
-    round_ppo = dataclasses.replace(base, num_timesteps=per_round, num_evals=3)
-    scoring = ScoringConfig()
-    attack = AttackConfig(population=PAPER_POPULATION_SIZE[env_name], rollouts=16, horizon=1000, generations=12,
-                          rescore_rollouts=250, chunk=4)
-    rounds, robustness, estimates = 4, robustness_preset("paper", env_name), GPU_ESTIMATES_S
+  if scale not in PRESETS:
+    raise ValueError(f"unknown scale {scale!r}; choose one of {', '.join(PRESETS)}")
+  hardened = robot_names("harden")  # the paper robots: hardening is checked in MuJoCo C, which only they have
+  if env_name not in hardened:
+    raise ValueError(f"unknown env {env_name!r}; choose one of {', '.join(hardened)}")
+  sizes = harden_sizes(scale, env_name)
+  if sizes.ppo is None:  # the robot's recipe, for its record's steps
+    steps, base = robot(env_name).harden, robot(env_name).training.ppo
+    gains_ppo = (dataclasses.replace(base, num_timesteps=steps.from_shipped, num_evals=6) if start == "shipped"
+                 else dataclasses.replace(base, num_timesteps=steps.from_scratch))
+    round_ppo = dataclasses.replace(base, num_timesteps=steps.per_round, num_evals=3)
   else:
-    gains_ppo = round_ppo = TINY_PPO
-    scoring = TINY_SCORING
-    attack = AttackConfig(population=4, rollouts=2, horizon=5, generations=2, rescore_rollouts=2, chunk=1)
-    rounds, robustness, estimates = 2, robustness_preset("cpu", env_name), {}
+    gains_ppo = round_ppo = sizes.ppo
+  scoring = ScoringConfig(**(sizes.scoring or {}))
+  robustness = robustness_preset(scale, env_name)
   changes = {k: v for k, v in (("generations", eval_generations), ("chunk_size", eval_chunk_size)) if v is not None}
   if changes:
     robustness = dataclasses.replace(robustness, attack=dataclasses.replace(robustness.attack, **changes))
-  adversarial = AdversarialConfig(epsilon=epsilon, max_rounds=max_rounds or rounds,
-                                  training=TrainingConfig(round_ppo, scoring), attack=attack, seed=seed)
+  adversarial = AdversarialConfig(epsilon=epsilon, max_rounds=max_rounds or sizes.rounds,
+                                  training=TrainingConfig(round_ppo, scoring),
+                                  attack=AttackConfig.from_sizes(sizes.round_attack), seed=seed)
+  estimates = GPU_ESTIMATES_S if scale == "paper" else {}
   return HardenPlan(env=env_name, epsilon=epsilon, start=start, policy=policy or env_name, defenses=tuple(defenses),
                     random_gains=TrainingConfig(gains_ppo, scoring), adversarial=adversarial, robustness=robustness,
                     unit_estimates_s=dict(estimates), seed=seed)

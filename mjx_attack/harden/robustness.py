@@ -34,7 +34,7 @@ from mjx_attack.harden.pacing import Pacer
 from mjx_attack.perturb import validate_epsilon
 from mjx_attack.physics import DEFAULT_PHYSICS, resolve_impl
 from mjx_attack.policies import load_policy, resolve_policy_path
-from mjx_attack.defaults import PAPER_POPULATION_SIZE
+from mjx_attack.presets import harden_sizes
 
 EPSILONS = (0.1, 0.2, 0.3, 0.4, 0.5)
 EVAL_STREAM = 0xE7A1  # the fresh attack's key: fold_in(PRNGKey(seed), EVAL_STREAM)
@@ -84,16 +84,12 @@ class RobustnessConfig:
 
 
 def robustness_preset(name: str, env_name: str) -> RobustnessConfig:
-  """'paper': the paper's DE at full size (NP 120 Ant / 255 Humanoid, M = 100, T = 1000, 30
-  generations, 1000 fresh rollouts; a GPU); 'cpu': toy sizes that run the whole path."""
-  if name == "paper":
-    attack = AttackConfig(population=PAPER_POPULATION_SIZE[env_name], rollouts=100, horizon=1000, generations=30,
-                          rescore_rollouts=1000, chunk=1)
-    return RobustnessConfig(attack, mujoco_episodes=100, mujoco_workers=8)
-  if name == "cpu":
-    return RobustnessConfig(AttackConfig(population=4, rollouts=2, horizon=20, generations=2, rescore_rollouts=4,
-                                         chunk=1), mujoco_episodes=2, mujoco_horizon=20)
-  raise ValueError(f"unknown robustness preset {name!r}; choose 'paper' or 'cpu'")
+  """The evaluation of preset ``name`` for robot ``env_name`` (:data:`mjx_attack.presets.PRESETS`' ``harden``):
+  'paper': the paper's DE at full size (its NP, M = 100, T = 1000, 30 generations, 1000 fresh rollouts; a
+  GPU); 'cpu': toy sizes that run the whole path."""
+  sizes = harden_sizes(name, env_name)
+  return RobustnessConfig(AttackConfig.from_sizes(sizes.evaluation), mujoco_episodes=sizes.mujoco_episodes,
+                          mujoco_horizon=sizes.mujoco_horizon, mujoco_workers=sizes.mujoco_workers)
 
 
 def _check_work_dir(work_dir: Path, identity: dict) -> None:

@@ -33,12 +33,16 @@ DEFAULT_OUT = Path("runs/reproduction")  # the committed reproduction is benchma
 
 
 def main(argv: list[str] | None = None) -> int:
+  from mjx_attack.presets import PRESET_NAMES
+  from mjx_attack.robots import robot_names
+
+  robots = list(robot_names("reproduction"))
   parser = cli.parser("python -m mjx_attack.reproduce", __doc__.splitlines()[0])
   commands = parser.add_subparsers(dest="command", required=True)
   run = commands.add_parser("run", help="run the experiments (meant for a GPU)", formatter_class=cli.HelpFormatter)
-  run.add_argument("--env", nargs="+", default=["ant", "humanoid"], choices=["ant", "humanoid"],
+  run.add_argument("--env", nargs="+", default=robots, choices=robots,
                    help="the paper's robots to reproduce")
-  run.add_argument("--preset", default="auto", choices=["auto", "cpu", "paper"],
+  run.add_argument("--preset", default="auto", choices=PRESET_NAMES,
                    help="sizes (see reproduce/scale.py): cpu, paper, or auto (cpu on a CPU backend, else paper)")
   run.add_argument("--deadline-s", type=float, help="stop starting work after this many seconds (resume later)")
   run.add_argument("--policy-seeds", type=int, nargs="+", help="only these policy seeds (default: the scale's)")
@@ -54,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
   report.add_argument("--no-render", action="store_true", help="skip Fig. 8 (no OpenGL)")
   check = commands.add_parser("crosscheck", help="re-score the re-score's δ in MuJoCo C (CPU)",
                                formatter_class=cli.HelpFormatter)
-  check.add_argument("--env", default="ant", choices=["ant", "humanoid"], help="the robot whose units to check")
+  check.add_argument("--env", default=robots[0], choices=robots, help="the robot whose units to check")
   check.add_argument("--policy-seed", type=int, default=0, help="the policy seed whose re-score to check")
   check.add_argument("--episodes", type=int, default=200, help="MuJoCo C episodes per δ (the same for every δ)")
   check.add_argument("--horizon", type=int, default=1000, help="T, env steps per episode")
@@ -75,9 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     return 2
   from mjx_attack.reproduce import report as report_module
   from mjx_attack.reproduce.plan import SCHEMA_VERSION
+  from mjx_attack.reproduce.scale import REPRODUCED_ROBOTS
 
   results = {}
-  for env_name in ("ant", "humanoid"):
+  for env_name in REPRODUCED_ROBOTS:
     path = args.out / f"{env_name}.json"
     if path.is_file():
       results[env_name] = json.loads(path.read_text())
@@ -102,8 +107,8 @@ def _run(parser, args) -> int:
   import dataclasses
 
   from mjx_attack.reproduce.plan import run_robot
+  from mjx_attack.presets import resolve_preset
   from mjx_attack.reproduce.scale import SCALES
-  from mjx_attack.spec import resolve_preset
 
   out = args.out or DEFAULT_OUT
   policies = {}

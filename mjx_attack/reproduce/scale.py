@@ -15,7 +15,8 @@ that the claims F1–F3 (policy seed 0, three search seeds, both robots) take
 the first ~40 GPU-minutes at the best measured rates. That limit binds; the
 whole reproduction (3 policy × 3 search seeds, the attribution and the
 transfer) then takes about two of its three GPU-hours. Every search gets the
-same budget, as in the paper:
+same budget, as in the paper (each robot's record holds it,
+:attr:`mjx_attack.robots.Robot.reproduction`; the sizes are :data:`mjx_attack.presets.PRESETS`'):
 
 * the ε sweep: 5 DE generations in each of the five ε lanes (Ant), 3
   (Humanoid). Its stall rule (every lane's best within 1 % of |unattacked
@@ -47,18 +48,28 @@ measurements: ``make gpu-status`` (``python -m benchmarks.gpu_session --status``
 
 from __future__ import annotations
 
-from mjx_attack.experiments.sizes import COMPARE_METHODS, EPSILONS, RobotScale, paper_sizes
+from mjx_attack.experiments.sizes import COMPARE_METHODS, EPSILONS, RobotScale
+from mjx_attack.presets import PRESETS, reproduction_scale
+from mjx_attack.robots import robot, robot_names
 
 CLAIMS_MINUTES = 40.0  # F1–F3 of both robots, at the best measured rates
 TOTAL_MINUTES = 180.0  # the whole reproduction
+REPRODUCED_ROBOTS = robot_names("reproduction")  # the paper's robots
 
-# The paper's budgets: minutes of one-core MuJoCo C per search, and what those minutes are in env steps at
-# the one-core rates measured here (an estimate: the paper's machine and episode lengths are not ours).
-PAPER = {"ant": {"population": 120, "rollouts": 100, "horizon": 1000, "search_minutes": 1250, "actuators": 8,
-                 "searches": len(EPSILONS) + len(COMPARE_METHODS), "estimated_env_steps_per_search": 750_000_000},
-         "humanoid": {"population": 255, "rollouts": 100, "horizon": 1000, "search_minutes": 2250, "actuators": 17,
-                      "searches": len(EPSILONS) + len(COMPARE_METHODS),
-                      "estimated_env_steps_per_search": 1_200_000_000}}
+
+def _paper_budget(env_name: str) -> dict:
+  """The paper's sizes and budget for one robot (its record's), and the searches it ran per policy."""
+  paper = robot(env_name).paper
+  return {"population": paper.population, "rollouts": paper.rollouts, "horizon": paper.horizon,
+          "search_minutes": paper.search_minutes, "actuators": paper.actuators,
+          "searches": len(EPSILONS) + len(COMPARE_METHODS),
+          "estimated_env_steps_per_search": paper.estimated_env_steps_per_search}
+
+
+# Views of the robots' records and the presets (mjx_attack.robots, mjx_attack.presets), by robot.
+PAPER: dict[str, dict] = {name: _paper_budget(name) for name in REPRODUCED_ROBOTS}
+SCALES: dict[str, dict[str, RobotScale]] = {
+    preset: {name: reproduction_scale(preset, name) for name in REPRODUCED_ROBOTS} for preset in PRESETS}
 
 
 def unit_env_steps(scale: RobotScale, kind: str, actuators: int) -> int:
@@ -80,19 +91,3 @@ def unit_env_steps(scale: RobotScale, kind: str, actuators: int) -> int:
   if kind == "transfer":  # δ = 0 and the other policy seeds' best δ
     return len(scale.policy_seeds) * scale.rescore_rollouts * scale.horizon
   raise ValueError(f"unknown unit kind {kind!r}; choose sweep, compare, rescore, attribution or transfer")
-
-
-def _paper(env_name: str, sweep_generations: int, compare_generations: int) -> RobotScale:
-  return paper_sizes(PAPER[env_name]["population"], sweep_generations, compare_generations, policy_seeds=(0, 1, 2),
-                     search_seeds=(0, 1, 2))
-
-
-SCALES: dict[str, dict[str, RobotScale]] = {
-    # The paper's NP, M and T; budgets in DE generations that fit a GPU (see the module docstring).
-    "paper": {"ant": _paper("ant", 5, 5), "humanoid": _paper("humanoid", 3, 3)},
-    # A smoke test of the whole pipeline: two policy seeds (the transfer needs two), two search seeds.
-    "cpu": {
-        "ant": RobotScale(6, 2, 20, 3, 2, 0.01, 2 * 6 * 2 * 20 * 2, 8, 4, (0, 1), (0, 1), chunk_generations=1),
-        "humanoid": RobotScale(6, 2, 10, 2, 2, 0.01, 2 * 6 * 2 * 10 * 2, 8, 4, (0, 1), (0, 1), chunk_generations=1),
-    },
-}

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from mjx_attack import cli
 from mjx_attack.envs import ENV_PHYSICS_NAMES, NATIVE_PHYSICS
-from mjx_attack.train.recipe import ROBOT_DEFAULTS, TRAINABLE_ENV_NAMES, FineTune, Recipe, default_recipe
+from mjx_attack.robots import ROBOTS, robot_names
+from mjx_attack.train.recipe import FineTune, Recipe, default_recipe
 from mjx_attack.train.selection import ScoringConfig, choose_from_candidates
 
 DEFAULT_OUT = Path("runs/policies")  # a policy to ship goes to policies/<env>/seed<k> (--out)
@@ -18,7 +19,7 @@ DEFAULT_OUT = Path("runs/policies")  # a policy to ship goes to policies/<env>/s
 def build_parser() -> argparse.ArgumentParser:
   p = cli.parser("python -m mjx_attack.train", "Trains a victim policy with Brax PPO and chooses its checkpoint "
                  "honestly (see mjx_attack.train)")
-  p.add_argument("--env", help=f"robot: {', '.join(TRAINABLE_ENV_NAMES)} (required unless --from-metadata)")
+  p.add_argument("--env", help=f"robot: {', '.join(robot_names('training'))} (required unless --from-metadata)")
   p.add_argument("--from-metadata", type=Path, help="retrain the recipe of this metadata.json (other flags override)")
   p.add_argument("--seed", type=int, help="PPO's seed: network init and training rollouts (default: the recipe's, 0)")
   p.add_argument("--steps", type=int, help="environment steps (default: the robot's PPO config)")
@@ -33,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--physics",
                  help=f"training physics: {', '.join(ENV_PHYSICS_NAMES)}; '{NATIVE_PHYSICS}' keeps the Brax env's own "
                       "solver options (default: the robot's: "
-                      f"{', '.join(f'{name} {robot.physics}' for name, robot in ROBOT_DEFAULTS.items())})")
+                      f"{', '.join(f'{name} {ROBOTS[name].training.physics}' for name in robot_names('training'))})")
   p.add_argument("--train-healthy-z", type=float, nargs=2, metavar=("LOW", "HIGH"),
                  help="torso height range that ends a *training* episode (evaluation keeps Gym's)")
   p.add_argument("--train-healthy-reward", type=float, metavar="BONUS",
@@ -92,8 +93,9 @@ def recipe_from_args(args: argparse.Namespace) -> Recipe:
       raise cli.UsageError(f"--from-metadata: {args.from_metadata} is not a policy metadata.json ({error})") from None
   elif args.env is None:
     raise cli.UsageError("give --env or --from-metadata")
-  elif args.env not in TRAINABLE_ENV_NAMES:
-    raise cli.UsageError(f"--env: no training defaults for {args.env!r}; choose one of {', '.join(TRAINABLE_ENV_NAMES)}")
+  elif args.env not in robot_names("training"):
+    raise cli.UsageError(f"--env: no training defaults for {args.env!r}; choose one of "
+                         f"{', '.join(robot_names('training'))}")
   else:
     recipe = default_recipe(args.env)
   for flag, value in (("--physics", args.physics), ("--finetune-physics", args.finetune_physics)):
