@@ -99,7 +99,7 @@ class PhysicsMixin(PipelineMixin):
   physics: PhysicsSetting
 
   def _set_physics(self, physics: str | PhysicsSetting, impl: str | None = None,
-                   external_forces_needed: bool = False) -> None:
+                   external_forces_needed: bool = False, mujoco_c_contact_frames: bool = False) -> None:
     physics = resolve_env_physics(physics)
     impl = resolve_impl(impl)
     if physics == NATIVE_PHYSICS:
@@ -108,7 +108,7 @@ class PhysicsMixin(PipelineMixin):
       physics = physics.for_model(self.sys.opt.disableflags)  # 'converged': the damping the env was built with
       self.sys = physics.apply_mjx(self.sys)
     self.physics = physics.with_impl(impl)
-    self._build_pipeline(impl, external_forces_needed)
+    self._build_pipeline(impl, external_forces_needed, mujoco_c_contact_frames)
 
 
 class RewardTermsMixin:

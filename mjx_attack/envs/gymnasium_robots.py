@@ -62,7 +62,9 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
     if isinstance(physics, PhysicsSetting):
       model = physics.apply_mujoco(model)  # before MJX sees the model (PGS: it cannot put it)
     super().__init__(mjcf.load_model(model), backend="mjx", n_frames=int(self.kw["frame_skip"]))
-    self._set_physics(physics, impl, external_forces_needed=self._needs_external_forces())
+    # Gymnasium's reference is MuJoCo C: its contact frames (mjx_attack.envs.contact_frames).
+    self._set_physics(physics, impl, external_forces_needed=self._needs_external_forces(),
+                      mujoco_c_contact_frames=True)
     if physics == base.NATIVE_PHYSICS:
       self.physics = dataclasses.replace(self.physics, description=f"the solver options of Gymnasium's "
                                          f"{source.kwargs['xml_file']} (its MJCF's), untouched")

@@ -27,10 +27,15 @@ MuJoCo Warp differs from JAX in two ways the rest of the engine sees:
 External (contact) forces for a contact cost come from ``mjx.rne_postconstraint``
 under JAX and from Warp's ``run_rne_postconstraint`` option, which computes the
 same ``cfrc_ext`` at the end of each step's forward pass (:meth:`Pipeline.external_forces`).
+
+A robot whose reference is MuJoCo C (Gymnasium's) asks for MuJoCo C's contact frames
+(``mujoco_c_contact_frames``): under JAX its init and step trace inside
+:func:`mjx_attack.envs.contact_frames.mujoco_c_contact_frames`; MuJoCo Warp makes C's frames already.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import functools
@@ -43,6 +48,8 @@ import numpy as np
 from brax import base as brax_base
 from brax.mjx.base import State
 from mujoco import mjx
+
+from mjx_attack.envs.contact_frames import mujoco_c_contact_frames
 
 
 # --- capacities -------------------------------------------------------------------------------------
@@ -139,6 +146,8 @@ class Pipeline:
       in every step).
     num_worlds: rollouts stepped together that Warp's shared contact buffers hold (JAX: unused); None:
       as many as :data:`DEFAULT_CONTACTS` contacts allow.
+    mujoco_c_contact_frames: contact frames as MuJoCo C makes them (JAX: see
+      :mod:`mjx_attack.envs.contact_frames`); False: MJX's own.
   """
 
   mj_model: mujoco.MjModel
@@ -146,6 +155,7 @@ class Pipeline:
   n_frames: int
   external_forces_needed: bool = False
   num_worlds: int | None = None
+  mujoco_c_contact_frames: bool = False
 
   @functools.cached_property
   def model(self) -> mjx.Model:
@@ -182,7 +192,8 @@ class Pipeline:
       data = data.replace(act=act)
     if ctrl is not None:
       data = data.replace(ctrl=ctrl)
-    return _brax_state(mjx.forward(self.model, data), self.mj_model)
+    with self._collisions():
+      return _brax_state(mjx.forward(self.model, data), self.mj_model)
 
   def step(self, state: State, ctrl: jax.Array) -> State:
     """``n_frames`` physics steps under ``ctrl`` [nu]."""
@@ -190,8 +201,15 @@ class Pipeline:
       return mjx.step(self.model, data), None
 
     data = _mjx_data(state).replace(ctrl=ctrl)
-    data, _ = jax.lax.scan(physics_step, data, (), length=self.n_frames)
+    with self._collisions():
+      data, _ = jax.lax.scan(physics_step, data, (), length=self.n_frames)
     return _brax_state(data, self.mj_model)
+
+  def _collisions(self):
+    """The context that init and step trace in: MuJoCo C's contact frames where asked for (JAX)."""
+    if self.mujoco_c_contact_frames and self.impl == "jax":
+      return mujoco_c_contact_frames()
+    return contextlib.nullcontext()
 
   def external_forces(self, state: State) -> jax.Array:
     """[nbody, 6] ``cfrc_ext`` of the last physics step: the external (contact) force on each body."""
@@ -292,13 +310,16 @@ class PipelineMixin:
   """Mixin for a Brax ``PipelineEnv`` on MJX: its physics steps through :class:`Pipeline` in ``impl``.
 
   Call :meth:`_build_pipeline` once ``self.sys`` has its final solver options. ``external_forces_needed``
-  asks Warp to compute ``cfrc_ext`` in every step (for a contact cost).
+  asks Warp to compute ``cfrc_ext`` in every step (for a contact cost); ``mujoco_c_contact_frames`` asks
+  for MuJoCo C's contact frames (:class:`Pipeline`).
   """
 
   _pipeline: Pipeline
 
-  def _build_pipeline(self, impl: str, external_forces_needed: bool = False) -> None:
-    self._pipeline = Pipeline(mj_model_of(self.sys), impl, int(self._n_frames), external_forces_needed)
+  def _build_pipeline(self, impl: str, external_forces_needed: bool = False,
+                      mujoco_c_contact_frames: bool = False) -> None:
+    self._pipeline = Pipeline(mj_model_of(self.sys), impl, int(self._n_frames), external_forces_needed,
+                              mujoco_c_contact_frames=mujoco_c_contact_frames)
 
   @property
   def impl(self) -> str:
