@@ -1,8 +1,12 @@
 """Gymnasium's MuJoCo v5 robots on MJX against Gymnasium's own step (MuJoCo C), from the same state and action.
 
 Gymnasium's env walks a trajectory under random actions (resetting where it terminates); at every step its
-qpos, qvel and solver warm start are put into the MJX env, which takes the same action. Compared: the
-observation, each reward term of ``info`` and ``terminated``.
+qpos, qvel, solver warm start and body positions are put into the MJX env, which takes the same action.
+Compared: the observation, each reward term of ``info`` and ``terminated``. The body positions are part of
+the state a step starts from: Ant and Humanoid reward the displacement of a body's ``xpos`` / ``xipos``, and
+after a step (MuJoCo C's and MJX's alike) those hold the kinematics of the last integrator stage (RK4: the
+fourth), not of the new qpos; a forward pass from qpos alone would move the starting point by up to ~2 mm
+after an impact.
 
 Tolerances. MJX computes in float32, MuJoCo C in float64: one control step (``frame_skip`` physics steps,
 contacts, a Newton solve to 1e-8) from the same float32-rounded state leaves positions and velocities a few
@@ -34,12 +38,15 @@ def gymnasium_trajectory(env_id, steps: int, seed: int = 0):
   rng = np.random.default_rng(seed)
   env.reset(seed=seed)
   low, high = env.action_space.low, env.action_space.high
-  record = {"qpos": [], "qvel": [], "warm": [], "action": [], "obs": [], "terminated": [], "info": []}
+  record = {"qpos": [], "qvel": [], "warm": [], "xpos": [], "xipos": [], "action": [], "obs": [], "terminated": [],
+            "info": []}
   for _ in range(steps):
     action = rng.uniform(low, high).astype(np.float32)
     record["qpos"].append(env.data.qpos.copy())
     record["qvel"].append(env.data.qvel.copy())
     record["warm"].append(env.data.qacc_warmstart.copy())
+    record["xpos"].append(env.data.xpos.copy())
+    record["xipos"].append(env.data.xipos.copy())
     obs, _, terminated, _, info = env.step(action)
     record["action"].append(action)
     record["obs"].append(obs)
@@ -54,14 +61,14 @@ def mjx_steps(env, record):
   """The MJX env's step from each recorded state under each recorded action (one vmapped, jitted step)."""
   template = env.reset(jax.random.PRNGKey(0))
 
-  def one(qpos, qvel, warm, action):
+  def one(qpos, qvel, warm, xpos, xipos, action):
     data = env.pipeline_init(qpos, qvel)
-    data = data.replace(qacc_warmstart=warm)
+    data = data.replace(qacc_warmstart=warm, xpos=xpos, xipos=xipos)
     return env.step(template.replace(pipeline_state=data), action)
 
   f32 = lambda x: jnp.asarray(x, jnp.float32)
-  return jax.jit(jax.vmap(one))(f32(record["qpos"]), f32(record["qvel"]), f32(record["warm"]),
-                                f32(record["action"]))
+  fields = ("qpos", "qvel", "warm", "xpos", "xipos", "action")
+  return jax.jit(jax.vmap(one))(*(f32(record[name]) for name in fields))
 
 
 def assert_agrees(env, record, stepped):
@@ -93,15 +100,8 @@ def test_hopper_steps_as_gymnasium_does():
   assert_agrees(env, record, mjx_steps(env, record))
 
 
-ANT_DISAGREES = pytest.mark.xfail(strict=True, reason=(
-    "Ant-v5: from the second step on (feet on the floor) MJX's joint velocities differ from MuJoCo C's by up to "
-    "0.85 rad/s (a quarter of the observation entries outside 1e-4), measured with the JAX implementation; not "
-    "yet explained. MuJoCo C against itself from float32-rounded states stays within 2e-6 (not sensitivity); "
-    "halving the geom margins in the MJX copy (MJX adds the two geoms' margins) made it worse"))
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5", pytest.param("Ant-v5", marks=ANT_DISAGREES),
+@pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5", "Ant-v5",
                                     "InvertedPendulum-v5", "InvertedDoublePendulum-v5"])
 def test_robot_steps_as_gymnasium_does(env_id):
   record = gymnasium_trajectory(env_id, 32)
