@@ -14,6 +14,7 @@ t-test of their difference. Writes ``gymnasium_agreement_<id>.json`` and ``.md``
 from __future__ import annotations
 
 import json
+from importlib import metadata
 from pathlib import Path
 
 import jax
@@ -58,6 +59,17 @@ def compare(env_name: str, policy: str, delta: np.ndarray, episodes: int, horizo
           "welch_t": float(welch.statistic), "welch_p": float(welch.pvalue)}
 
 
+def _physics(env) -> dict:
+  """What each side stepped: the MJX copy's physics and the versions of Gymnasium, SB3 and MuJoCo C."""
+  import gymnasium
+  import mujoco
+
+  kwargs = {name: value for name, value in env.source.kwargs.items() if name != "default_camera_config"}
+  return {"mjx": {"impl": env.impl, "physics": env.physics.to_json()},
+          "gymnasium_side": {"gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__,
+                             "stable_baselines3": metadata.version("stable-baselines3"), "kwargs": kwargs}}
+
+
 def main(argv: list[str] | None = None) -> None:
   p = parser(__doc__.splitlines()[0])
   p.add_argument("--env", default="gymnasium:Hopper-v5")
@@ -69,8 +81,8 @@ def main(argv: list[str] | None = None) -> None:
   p.set_defaults(out=OUT)
   args = p.parse_args(argv)
   policy = args.policy or shipped_policy(args.env)
-  action_size = make_env(args.env, impl="jax").action_size
-  deltas = [np.zeros(action_size)] + ([np.asarray(json.loads(args.delta), np.float64)] if args.delta else [])
+  env = make_env(args.env, impl="jax")
+  deltas = [np.zeros(env.action_size)] + ([np.asarray(json.loads(args.delta), np.float64)] if args.delta else [])
   rows, cases = [], []
   for delta in deltas:
     case = compare(args.env, policy, delta, args.episodes, args.horizon, args.seed)
@@ -78,7 +90,8 @@ def main(argv: list[str] | None = None) -> None:
     rows.append([str(np.round(delta, 3).tolist()), _cell(case["mjx"]), _cell(case["gymnasium"]),
                  f"{case['welch_p']:.3g}"])
   name = "gymnasium_agreement_" + args.env.split(":", 1)[1].split("{")[0]
-  payload = {"env": args.env, "policy": policy, "episodes": args.episodes, "horizon": args.horizon, "cases": cases}
+  payload = {"env": args.env, "policy": policy, "episodes": args.episodes, "horizon": args.horizon,
+             "time_limit": env.source.max_episode_steps, "seed": args.seed, **_physics(env), "cases": cases}
   print(write_results(args.out, name, payload, rows, ["δ", "MJX mean return [95 %]", "Gymnasium mean return [95 %]",
                                                      "Welch p"],
                       notes=["MJX: the copy's own reset stream; Gymnasium: seeds 0 … N−1 (unpaired)."]))
