@@ -80,6 +80,30 @@ def check(env, episodes: int, horizon: int) -> None:
                      "so Gymnasium cannot confirm it; give --horizon <= the limit or --confirm-episodes 0")
 
 
+def episodes_for(env_name: str, env, requested: int | None, horizon: int) -> int:
+  """How many Gymnasium episodes confirm an attack on ``env_name`` (``env``, stepped ``horizon`` steps):
+  ``requested`` (None: :data:`DEFAULT_EPISODES` for a ``gymnasium:<id>`` robot), 0 for other robots.
+
+  Raises:
+    ValueError: episodes asked for a robot that is not Gymnasium's, fewer than 2, or a horizon past the time
+      limit (:func:`check`).
+  """
+  if not applies(env_name):
+    if requested is not None:
+      raise ValueError("--confirm-episodes applies with --env gymnasium:<id> only")
+    return 0
+  episodes = DEFAULT_EPISODES if requested is None else requested
+  if episodes:
+    check(env, episodes, horizon)
+  return episodes
+
+
+def add_episodes_flag(parser) -> None:
+  """``--confirm-episodes`` on an argparse parser (or group), as :func:`episodes_for` reads it."""
+  parser.add_argument("--confirm-episodes", type=int, help="episodes of Gymnasium's own env (MuJoCo C) the best δ "
+                      f"and δ = 0 are re-scored on, 0: none (default {DEFAULT_EPISODES} for gymnasium:<id> robots)")
+
+
 def confirm(env, policy, delta, rescore: dict, *, episodes: int, horizon: int, seed: int) -> dict:
   """The ``confirmation`` entry of result.json: Gymnasium's drop of ``delta`` beside MJX's (``rescore``, the
   job's paired re-score).

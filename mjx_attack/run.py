@@ -100,9 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
   video.add_argument("--video-horizon", type=int, help="with --video: env steps shown (default 300)")
   video.add_argument("--video-seed", type=int, help="with --video: the reset key of the shared start (default 0: the "
                      "shipped Ant and Humanoid stand through 300 steps from it unattacked)")
-  confirm = p.add_argument_group("confirmation in Gymnasium (--env gymnasium:<id>)")
-  confirm.add_argument("--confirm-episodes", type=int, help="episodes of Gymnasium's own env (MuJoCo C) the best δ and "
-                       "δ = 0 are re-scored on, 0: none (default 200 for gymnasium:<id> robots)")
+  from mjx_attack.confirm import add_episodes_flag
+
+  add_episodes_flag(p.add_argument_group("confirmation in Gymnasium (--env gymnasium:<id>)"))
   cli.add_output_flags(p, "runs/<env>-<method>-eps<ε>-seed<seed>")
   cli.add_quiet_flag(p)
   cli.add_cache_flag(p)
@@ -253,21 +253,6 @@ def summary_line(result: dict, out: Path) -> str:
   return f"{searched}; {rescored}; {falls}; wrote {out}/result.json"
 
 
-def _confirm_episodes(args: argparse.Namespace, spec, victim) -> int:
-  """How many Gymnasium episodes confirm the attack (0: none, the robot is not Gymnasium's); UsageError if
-  --confirm-episodes cannot apply. Checked before anything is written."""
-  from mjx_attack import confirm
-
-  if not confirm.applies(spec.victim.env):
-    if args.confirm_episodes is not None:
-      raise cli.UsageError("--confirm-episodes applies with --env gymnasium:<id> only")
-    return 0
-  episodes = confirm.DEFAULT_EPISODES if args.confirm_episodes is None else args.confirm_episodes
-  if episodes:
-    confirm.check(victim.env, episodes, spec.evaluator.horizon)
-  return episodes
-
-
 def main(argv: list[str] | None = None, *, policy=None) -> int:
   """The attack CLI (see the module docstring); ``policy``: a JAX ``obs -> action`` function to attack
   instead of ``--policy`` (a robot registered in this process, say). Returns the exit code."""
@@ -288,7 +273,9 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
     from mjx_attack.sharding import is_main_process
 
     victim = job.load_victim(spec.victim, policy)  # a policy that does not fit the robot is refused before --out
-    episodes = _confirm_episodes(args, spec, victim)
+    from mjx_attack.confirm import episodes_for
+
+    episodes = episodes_for(spec.victim.env, victim.env, args.confirm_episodes, spec.evaluator.horizon)
     cli.create_folder(out, overwrite=args.overwrite)
     main_process = is_main_process()
     log = progress.line if main_process else (lambda line: None)
