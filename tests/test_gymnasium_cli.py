@@ -70,3 +70,46 @@ def test_attack_confirmed_in_gymnasium(tmp_path, capsys):
     assert len(confirmation[side]["drop_ci95"]) == 2 and confirmation[side]["num_rollouts"] >= 4
   assert len(confirmation["attacked"]["returns"]) == 6
   assert np.isfinite(confirmation["baseline"]["mean_return"])
+
+
+def test_audit_confirm_episodes_for_a_robot_not_gymnasiums_is_one_line(tmp_path, capsys):
+  from mjx_attack.audit.__main__ import main as audit_main
+
+  assert audit_main(["--env", "ant", "--confirm-episodes", "4", "--out", str(tmp_path / "out")]) == 2
+  assert "--confirm-episodes applies with --env gymnasium:<id> only" in one_error_line(capsys)
+  assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_audit_confirms_its_attributed_delta_in_gymnasium(tmp_path):
+  """A tiny audit of an untrained SB3 PPO: its attributed δ and δ = 0 re-scored in Gymnasium's Hopper-v5. The
+  first attacked episode is replayed with SB3's own predict, the fault applied by hand (an independent loop)."""
+  gymnasium = pytest.importorskip("gymnasium")
+  sb3 = pytest.importorskip("stable_baselines3")
+  from mjx_attack import confirm
+  from mjx_attack.audit.pipeline import load_audit_victim, run_audit
+  from mjx_attack.experiments.sizes import RobotScale
+
+  model = sb3.PPO("MlpPolicy", gymnasium.make("Hopper-v5"), seed=0, device="cpu")
+  model.save(tmp_path / "model.zip")
+  victim = load_audit_victim("gymnasium:Hopper-v5", f"sb3:{tmp_path / 'model.zip'}", "native")
+  scale = RobotScale(population=4, rollouts=2, horizon=30, sweep_max_generations=1, stall_window=1,
+                     stall_tolerance=0.01, compare_env_steps=1, rescore_rollouts=4, attribution_rollouts=2,
+                     policy_seeds=(0,), search_seeds=(0,), chunk_generations=1)
+  audit = run_audit(victim, scale, tmp_path / "audit", video=False, confirm_episodes=3)
+  confirmation = audit["confirmation"]
+  attacked = audit["policies"]["0"]["rescore"]["scores"][audit["strongest"]]
+  assert confirmation["episodes"] == 3 and confirmation["horizon"] == 30
+  assert confirmation["mjx_drop"]["num_rollouts"] == 4 and len(confirmation["gymnasium_drop"]["drop_ci95"]) == 2
+  assert confirmation["mjx_drop"]["attacked_mean"] == pytest.approx(attacked["mean_return"])
+
+  env = gymnasium.make("Hopper-v5")
+  obs, _ = env.reset(seed=confirm.CONFIRM_STREAM + 0)
+  delta, total = np.asarray(attacked["delta"]), 0.0
+  for _ in range(30):
+    action, _ = model.predict(obs, deterministic=True)
+    obs, reward, terminated, truncated, _ = env.step(action + delta * action)
+    total += reward
+    if terminated or truncated:
+      break
+  assert confirmation["attacked"]["returns"][0] == pytest.approx(total, rel=1e-3)

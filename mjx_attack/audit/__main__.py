@@ -3,9 +3,11 @@
     python -m mjx_attack.audit --env hopper --policy hopper/seed0 [--physics native] [--out DIR] [--preset cpu]
 
 Writes ``audit.json``, ``report.md`` and its figures (and, for a robot with a MuJoCo model, ``attack.mp4``)
-into ``--out``. Exit codes (:mod:`mjx_attack.cli`): 0 done, 1 done but the video failed, 2 bad input (one
-line, nothing written), 130 interrupted (Ctrl-C or SIGTERM: the steps done stay under ``--out/checkpoints``,
-the sweep's running chunk included; the same command with ``--resume`` finishes the audit).
+into ``--out``. A ``gymnasium:<id>`` robot's attributed δ and δ = 0 are re-scored in Gymnasium's own env too
+(``--confirm-episodes``, default 200; 0: none), and both drops are printed. Exit codes (:mod:`mjx_attack.cli`):
+0 done, 1 done but the video failed, 2 bad input (one line, nothing written), 130 interrupted (Ctrl-C or
+SIGTERM: the steps done stay under ``--out/checkpoints``, the sweep's running chunk included; the same command
+with ``--resume`` finishes the audit).
 
 A robot you registered (:func:`mjx_attack.envs.register_env`) is audited from Python:
 ``from mjx_attack.audit.__main__ import main; main(["--env", "my_robot", ...])``.
@@ -30,6 +32,9 @@ def build_parser():
   p.add_argument("--seed", type=int, default=0, help="the sweep's search seed")
   cli.add_output_flags(p, "runs/audit-<env>")
   p.add_argument("--no-video", action="store_true", help="skip the video (made for robots with a MuJoCo model)")
+  from mjx_attack.confirm import add_episodes_flag
+
+  add_episodes_flag(p)
   cli.add_quiet_flag(p)
   cli.add_cache_flag(p)
   return p
@@ -58,18 +63,25 @@ def main(argv: list[str] | None = None, *, policy=None) -> int:
                                victim_spec.physics, victim_spec.impl, name=victim_spec.policy)
     scale_name = resolve_preset(args.preset)
     scale = audit_scale(scale_name, args.env, args.seed)
+    from mjx_attack.confirm import episodes_for
+
+    episodes = episodes_for(args.env, victim.env, args.confirm_episodes, scale.horizon)
     cli.create_folder(out, overwrite=args.overwrite)
     from mjx_attack.audit.report import write_report
 
     with cli.StopFlag() as stop:
-      audit = run_audit(victim, scale, out, scale_name=scale_name, video=not args.no_video, log=progress.line,
-                        should_stop=lambda: stop.stopped)
+      audit = run_audit(victim, scale, out, scale_name=scale_name, video=not args.no_video,
+                        confirm_episodes=episodes, log=progress.line, should_stop=lambda: stop.stopped)
       if audit is None:
         return cli.interrupted()
       progress.line("drawing the figures and writing report.md…")
       path = write_report(audit, out)
   except (ValueError, FileNotFoundError) as error:
     return cli.report_error(error)
+  if "confirmation" in audit:
+    from mjx_attack.confirm import summary_line
+
+    print(summary_line(audit["confirmation"]))
   print(f"wrote {out / 'audit.json'} and {path}")
   video = audit["video"]
   if "path" in video:

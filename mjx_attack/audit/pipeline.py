@@ -5,7 +5,9 @@ Steps (each a unit of :mod:`mjx_attack.experiments.units`, at the sizes of a
 :data:`~mjx_attack.experiments.sizes.EPSILONS` as lanes of one search, until every
 lane stalls), the fresh re-score of δ = 0 and every ε's worst δ on shared
 initial states, and the joint attribution of the ε = 0.5 δ that scored lowest
-there (each actuator alone at ±ε, and the δ with each left out); then, for a
+there (each actuator alone at ±ε, and the δ with each left out); for a
+``gymnasium:<id>`` robot, that δ and δ = 0 re-scored in Gymnasium's own env
+(:func:`mjx_attack.confirm.confirm`, as ``run`` confirms its best δ); then, for a
 robot with a MuJoCo model (``env.sys.mj_model``), the video of that δ.
 
 ``audit.json`` (schema version 2) keeps the units in the reproduction's layout,
@@ -24,6 +26,8 @@ mean / unattacked mean, whose sign inverts when returns are negative (and its
                           relative_drop mean_drop / |R0|, direction 'fell' | 'rose' | 'unchanged', t, df, p_value)
 ``first_clear_epsilon``   the smallest ε whose return fell by ≥ 10 % of |R0| with paired p < 0.01, or null
 ``strongest``             the rescore label of the attributed δ
+``confirmation``          ``gymnasium:<id>`` robots only: that δ's drop in Gymnasium (MuJoCo C) beside its drop
+                          on the fresh MJX rollouts, each with its 95 % interval (result.json's ``confirmation``)
 ``video``                 what :func:`mjx_attack.video.write_attack_video` returned, or {``skipped``|``error``: why}
 ``policies``              {'0': {sweeps {seed: sweep unit}, rescore, attribution, policy, physics}}
 ``wall_s``, ``versions``, ``device``, ``commit``, ``host``, ``created``
@@ -40,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_attack import defaults, job, provenance
+from mjx_attack import confirm, defaults, job, provenance
 from mjx_attack.audit import summary
 from mjx_attack.experiments import units
 from mjx_attack.experiments.sizes import COMPARE_EPSILON, EPSILONS, RobotScale, paper_sizes
@@ -75,9 +79,12 @@ def load_audit_victim(env_name: str, policy, physics: str, impl: str = "jax", na
 
 
 def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name: str = "custom",
-              video: bool = True, log: Callable[[str], None] = lambda line: None,
+              video: bool = True, confirm_episodes: int = 0, log: Callable[[str], None] = lambda line: None,
               should_stop: Callable[[], bool] | None = None) -> dict | None:
   """Runs every step into ``out`` and writes ``out/audit.json``; returns its dict (JSON-able).
+
+  ``confirm_episodes`` > 0 (a ``gymnasium:<id>`` robot): the attributed δ and δ = 0 are re-scored on that many
+  episodes of Gymnasium's own env (:func:`mjx_attack.confirm.confirm`).
 
   Each step's result is kept under ``out/checkpoints`` as it ends (the sweep's chunks too); called again it
   continues from there. ``should_stop`` is polled after every sweep chunk, between steps and between the
@@ -122,6 +129,15 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
   attribution = step("attribution", lambda: units.attribution(victim, scale, attacked, should_stop=stop))
   if attribution is None:
     return None
+  confirmation = None
+  if confirm_episodes:
+    log(f"confirming in Gymnasium's own env (MuJoCo C): δ = 0 and the attributed δ, {confirm_episodes} episodes each…")
+    paired = {"baseline": rescore["scores"]["none"], "attacked": rescore["scores"][strongest]}
+    confirmation = step("confirmation", lambda: confirm.confirm(
+        victim.env, victim.loaded.policy, attacked, paired, episodes=confirm_episodes, horizon=scale.horizon,
+        seed=search_seed))
+    if confirmation is None:
+      return None
   audit = {
       "schema_version": SCHEMA_VERSION, "env": victim.env_name, "policy": victim.policy,
       "algorithm": victim.loaded.algorithm, "physics": victim.physics, "scale_name": scale_name,
@@ -130,6 +146,8 @@ def run_audit(victim: units.Victim, scale: RobotScale, out: Path, *, scale_name:
       "policies": {POLICY_KEY: {"sweeps": {str(search_seed): sweep}, "rescore": rescore,
                                 "attribution": attribution, "policy": victim.policy, "physics": victim.physics}},
   }
+  if confirmation is not None:
+    audit["confirmation"] = confirmation
   audit = provenance.to_jsonable(audit)
   rows = summary.epsilon_summary(audit)
   audit.update(unattacked=summary.unattacked(audit), epsilon_summary=rows,

@@ -59,10 +59,15 @@ def _verdict(audit: dict, rows: list[dict]) -> list[str]:
   conclusion = (f"The smallest ε with a clear drop ({condition}): **{clear}**." if clear is not None else
                 f"No ε up to {strongest['epsilon']} gives a clear drop ({condition}) at these sizes; a longer "
                 "search, or more fresh rollouts to tell a drop from noise (--preset paper), may find one.")
-  return [f"At ε = {strongest['epsilon']}, under the worst δ found, the fresh mean return "
-          f"**{describe_change(test, '.1f')}** over {test['num_rollouts']} rollouts, and the share of episodes "
-          f"that end in a fall went from {_percent(none['fall_rate'])} to {_percent(strongest['fall_rate'])}.", "",
-          conclusion, ""]
+  lines = [f"At ε = {strongest['epsilon']}, under the worst δ found, the fresh mean return "
+           f"**{describe_change(test, '.1f')}** over {test['num_rollouts']} rollouts, and the share of episodes "
+           f"that end in a fall went from {_percent(none['fall_rate'])} to {_percent(strongest['fall_rate'])}.", "",
+           conclusion, ""]
+  if "confirmation" in audit:  # a gymnasium:<id> robot: the attributed δ in Gymnasium's own env
+    from mjx_attack.confirm import summary_line
+
+    lines += [f"The ε = {audit['compare_epsilon']} δ attributed below, {summary_line(audit['confirmation'])}.", ""]
+  return lines
 
 
 def _epsilon_table(audit: dict, rows: list[dict]) -> list[str]:
