@@ -107,6 +107,20 @@ def test_report_from_a_hand_made_audit(tmp_path):
   assert "[attack.mp4](attack.mp4)" in text and "unattacked it does not fall, attacked it falls at step 41" in text
 
 
+def test_the_report_gives_a_gymnasium_confirmation_beside_the_verdict(tmp_path):
+  from mjx_attack import confirm
+
+  audit = hand_made_audit()
+  scores = audit["policies"]["0"]["rescore"]["scores"]
+  none, best = scores["none"]["returns"], scores["de_eps_0.5_s0"]["returns"]
+  audit["confirmation"] = {"env_id": "Toy-v5", "episodes": 8, "mjx_drop": confirm.drop(none, best),
+                           "gymnasium_drop": confirm.drop(none, np.asarray(best) + 1.0), "drop_intervals_overlap": True}
+  text = report.write_report(audit, tmp_path).read_text()
+  line = confirm.summary_line(audit["confirmation"])
+  assert line.startswith("confirmed in Gymnasium Toy-v5 (MuJoCo C, 8 episodes): drop ") and line in text
+  assert "95 % intervals overlap" in text
+
+
 @pytest.mark.parametrize("sign,change,direction", [(1.0, -0.4, "fell"), (-1.0, -0.4, "fell"), (-1.0, 0.4, "rose"),
                                                    (1.0, 0.4, "rose")],
                          ids=["positive-fell", "negative-fell", "negative-rose", "positive-rose"])
