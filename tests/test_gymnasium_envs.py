@@ -6,7 +6,9 @@ Compared: the observation, each reward term of ``info`` and ``terminated``. The 
 the state a step starts from: Ant and Humanoid reward the displacement of a body's ``xpos`` / ``xipos``, and
 after a step (MuJoCo C's and MJX's alike) those hold the kinematics of the last integrator stage (RK4: the
 fourth), not of the new qpos; a forward pass from qpos alone would move the starting point by up to ~2 mm
-after an impact.
+after an impact. The MJX copies make MuJoCo C's plane-capsule contact frames (mjx_attack.envs.contact_frames):
+with MJX's own, Ant-v5's steep legs get a rotated friction pyramid and its joint velocities drift by up to
+0.85 rad/s over the 32 steps compared.
 
 Tolerances. MJX computes in float32, MuJoCo C in float64: one control step (``frame_skip`` physics steps,
 contacts, a Newton solve to 1e-8) from the same float32-rounded state leaves positions and velocities a few
