@@ -111,6 +111,8 @@ class PaperFacts:
     search_minutes: minutes of one-core MuJoCo C per search.
     estimated_env_steps_per_search: those minutes in env steps at the one-core rates measured here (an
       estimate: the paper's machine and episode lengths are not ours).
+    gym_env: the paper's Gym environment.
+    ours_beside_gym: how our robot differs from that environment (the reproduction's report says it).
     rollouts, horizon: M and T.
   """
 
@@ -118,6 +120,8 @@ class PaperFacts:
   actuators: int
   search_minutes: int
   estimated_env_steps_per_search: int
+  gym_env: str
+  ours_beside_gym: str
   rollouts: int = PAPER_ROLLOUTS
   horizon: int = PAPER_HORIZON
 
@@ -210,7 +214,9 @@ ROBOTS: dict[str, Robot] = {robot.name: robot for robot in (
               bar=QualityBar(reach_horizon=0.95, speed=1.5, reference=_PAPER_TARGETS),
               source="Brax's MJX Ant settings (brax notebooks/training.ipynb)"),
           paper=PaperFacts(population=120, actuators=8, search_minutes=1250,
-                           estimated_env_steps_per_search=750_000_000),
+                           estimated_env_steps_per_search=750_000_000, gym_env="Ant-v2",
+                           ours_beside_gym="Brax's observation (27 entries, without the contact forces; Gym's "
+                                           "has 111)"),
           mujoco_c_reference=True,
           reproduction={"paper": ExperimentBudget(5, 5), "cpu": ExperimentBudget(3, 2)},
           # Brax's Ant recipe ran 50M steps in 186 s on an H100 (policies/candidates/ant-seed0-v1-brax/metadata.json)
@@ -219,12 +225,14 @@ ROBOTS: dict[str, Robot] = {robot.name: robot for robot in (
           training=TrainingDefaults(
               ppo=PPOConfig(num_timesteps=30_000_000, num_envs=2048, batch_size=1024, unroll_length=10,
                             num_minibatches=32, num_updates_per_batch=8, reward_scaling=0.1, entropy_cost=1e-3,
-                            num_evals=4),  # 30M steps (not Brax's 50M): one GPU call of 10 minutes
+                            num_evals=4),  # 30M steps (Brax's recipe: 50M)
               physics=DEFAULT_PHYSICS, train_reward_overrides=TRAIN_REWARD_OVERRIDES,
               bar=QualityBar(reach_horizon=0.95, speed=1.0, reference=_PAPER_TARGETS),
               source="Brax's MJX Humanoid settings (brax notebooks/training.ipynb), 30M steps"),
           paper=PaperFacts(population=255, actuators=17, search_minutes=2250,
-                           estimated_env_steps_per_search=1_200_000_000),
+                           estimated_env_steps_per_search=1_200_000_000, gym_env="Humanoid-v2",
+                           ours_beside_gym="Brax's observation (244 entries; Gym's has 376) and the paper's "
+                                           "forward weight 3 (Gym's source has 1.25)"),
           mujoco_c_reference=True,
           reproduction={"paper": ExperimentBudget(3, 3), "cpu": ExperimentBudget(2, 2, horizon=10)},
           harden=HardenSteps(from_shipped=10_000_000, from_scratch=30_000_000, per_round=5_000_000)),

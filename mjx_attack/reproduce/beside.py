@@ -10,6 +10,7 @@ from mjx_attack.reproduce.claims import SAME_STRENGTH
 from mjx_attack.reproduce.crosscheck import CROSSCHECK_PHYSICS
 from mjx_attack.experiments.figures import LABELS
 from mjx_attack.reproduce.paper import NOT_STATED, paper_value, table_1_by_actuator
+from mjx_attack.robots import robot
 from mjx_attack.stats import change_words, return_change
 
 
@@ -154,16 +155,14 @@ def beside_section(result: dict, checks: dict[str, dict], matters: dict[str, lis
 def _why(result: dict) -> list[str]:
   env, scale, paper = result["env"], result["scale"], result["paper"]
   share = scale["compare_env_steps"] / paper["estimated_env_steps_per_search"]
-  gym = {"ant": ("Ant-v2", 111), "humanoid": ("Humanoid-v2", 376)}[env]
+  facts = robot(env).paper
   names = sorted({e["physics"] for e in result["policies"].values() if e.get("physics")})
   solve = ", ".join(f"{n} ({get_physics(n).description})" for n in names) + ", " if names else ""
   solve += "the victims' training solve"
   return ["Why ours can differ from the paper's:", "",
-          f"- **The robots.** The paper's {gym[0]} is Gym's (MuJoCo 1.5 through mujoco-py); ours is Brax's MJX "
-          f"variant of the same MJCF with the paper's reward, the same frame skip and timestep, but Brax's "
-          f"observation ({'27 entries, without the contact forces' if env == 'ant' else '244 entries'}; Gym's has "
-          f"{gym[1]})" + (" and the paper's forward weight 3 (Gym's source has 1.25)" if env == "humanoid" else "")
-          + ".",
+          f"- **The robots.** The paper's {facts.gym_env} is Gym's (MuJoCo 1.5 through mujoco-py); ours is Brax's "
+          f"MJX variant of the same MJCF with the paper's reward, the same frame skip and timestep, but "
+          f"{facts.ours_beside_gym}.",
           "- **The victims.** Ours are Brax PPO policies trained here in MJX, the checkpoint chosen "
           "by how often it reaches T; the paper's are PPO policies of unstated recipe and return. A different "
           "gait has different weak joints, so δ and the spared leg need not match.",
