@@ -341,9 +341,10 @@ def test_the_reproduction_stage_resumes_unit_by_unit_and_its_result_says_what_is
   monkeypatch.setattr(plan, "LANE_BATCH", 0)  # one unit a step: lanes are tested in test_reproduce.py
   monkeypatch.setattr(units, "sweep", sweep)
   monkeypatch.setattr(units, "compare", lambda v, sc, s, m, ck, dl, **stop: search(f"compare-{m}-p{v.seed}-s{s}", [0.5, 0.5]))
-  monkeypatch.setattr(units, "rescore", lambda v, sc, deltas, **stop: scored(  # the transfer scores on the re-score's rollouts
-      f"{'transfer' if any(k.startswith('transfer_from') for k in deltas) else 'rescore'}-p{v.seed}", deltas,
-      unit="rescore"))
+  monkeypatch.setattr(units, "rescore", lambda v, sc, deltas, **stop: scored(f"rescore-p{v.seed}", deltas,
+                                                                              unit="rescore"))
+  monkeypatch.setattr(units, "transfer", lambda v, sc, deltas, **stop: scored(f"transfer-p{v.seed}", deltas,
+                                                                                unit="transfer"))
   monkeypatch.setattr(units, "attribution", lambda v, sc, delta, **stop: scored(
       f"attribution-p{v.seed}", {"best": delta}, unit="attribution", actuators=["a", "b"]))
 
