@@ -59,6 +59,12 @@ class Victim:
   def actuators(self) -> list[str]:
     return list(actuator_names(self.env))
 
+  def identity(self) -> dict:
+    """What a search against this victim belongs to besides its own sizes and seed: the policy's name and
+    weights, and the physics and implementation it steps in (a checkpoint of another refuses to resume)."""
+    return {"policy": self.spec.policy, "policy_sha256": self.loaded.fingerprint, "physics": self.spec.physics,
+            "impl": self.spec.impl}
+
 
 def load_victim(spec: VictimSpec, policy=None) -> Victim:
   """The robot of ``spec`` in its physics and implementation, and the policy loaded onto it.

@@ -44,6 +44,15 @@ class AttackSizes:
   chunk: int
   rescore_rollouts: int
 
+  def __post_init__(self):
+    for name in ("rollouts", "horizon", "generations", "chunk", "rescore_rollouts"):
+      value = getattr(self, name)
+      if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"AttackSizes.{name} must be an integer >= 1, got {value!r}")
+    if self.population is not None and (isinstance(self.population, bool) or not isinstance(self.population, int)
+                                        or self.population < 3):
+      raise ValueError(f"AttackSizes.population (DE's NP) must be an integer >= 3 or None, got {self.population!r}")
+
   def for_robot(self, env_name: str) -> AttackSizes:
     """These sizes with the population resolved for robot ``env_name``."""
     if self.population is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -152,14 +153,14 @@ def _round(unattacked: float, attacked: float) -> dict:
 
 
 def _adversarial_config(**changes):
-  from mjx_attack.harden import AdversarialConfig, AttackConfig, TrainingConfig
-  from mjx_attack.presets import PRESETS
+  from mjx_attack.harden import AdversarialConfig, TrainingConfig
+  from mjx_attack.presets import PRESETS, AttackSizes
   from mjx_attack.train import ScoringConfig
 
   tiny = PRESETS["cpu"].harden
   return AdversarialConfig(**{"epsilon": 0.3, "max_rounds": 3,
                               "training": TrainingConfig(tiny.ppo, ScoringConfig(**tiny.scoring)),
-                              "attack": AttackConfig(4, 2, 5, 2, 2), **changes})
+                              "attack": AttackSizes(4, 2, 5, 2, 1, 2), **changes})
 
 
 def test_loop_trains_while_the_attack_weakens_and_stops_on_a_plateau_or_the_budget():
@@ -194,10 +195,13 @@ def test_adversarial_config_rejects_bad_values():
     _adversarial_config(attack_fraction=2.0)
   with pytest.raises(ValueError, match="max_return_drop"):
     _adversarial_config(max_return_drop=1.0)
-  from mjx_attack.harden import AttackConfig, make_plan
+  from mjx_attack.harden import make_plan
+  from mjx_attack.presets import AttackSizes
 
   with pytest.raises(ValueError, match="NP"):
-    AttackConfig(population=2, rollouts=2, horizon=5, generations=2, rescore_rollouts=2)
+    AttackSizes(population=2, rollouts=2, horizon=5, generations=2, chunk=1, rescore_rollouts=2)
+  with pytest.raises(ValueError, match="resolved population"):
+    _adversarial_config(attack=AttackSizes(None, 2, 5, 2, 1, 2))
   with pytest.raises(ValueError, match="keep 'random'"):
     make_plan("cpu", "ant", 0.3, start="scratch", defenses=("adversarial",))
   with pytest.raises(ValueError, match="scale"):
@@ -226,6 +230,42 @@ def test_pacer_starts_the_first_unit_always_and_later_ones_only_if_they_fit():
   assert not pacer.may_start("attack") and pacer.search_should_stop()()
 
 
+# --- the attack is the experiments' ε sweep ----------------------------------------------------------------------
+
+
+def test_the_hardening_attack_is_the_reproductions_sweep_on_the_same_key_and_sizes(tmp_path):
+  """harden's attack and the reproduction's sweep unit are one search (experiments.searches.sweep_search): on
+  the same victim, key and sizes (a stall window the 3 generations cannot fill) the same δ, fitness, history
+  and final populations. Its checkpoint names the policy's weights and the implementation: a resume under
+  the other implementation is refused."""
+  from mjx_attack.experiments import units
+  from mjx_attack.experiments.sizes import EPSILONS
+  from mjx_attack.harden import attack_sweep
+  from mjx_attack.presets import AttackSizes, reproduction_scale
+
+  scale = dataclasses.replace(reproduction_scale("cpu", "ant"), rollouts=2, horizon=10, chunk_generations=1,
+                              sweep_max_generations=3, stall_window=3)
+  victim = units.load_victim("ant", 0, impl="jax")
+  unit = units.sweep(victim, scale, 0)
+  assert unit["stopped_by"] == "generations"
+  key = jax.random.fold_in(jax.random.PRNGKey(0), units.STREAMS["sweep"])
+  sizes = AttackSizes(scale.population, scale.rollouts, scale.horizon, scale.sweep_max_generations,
+                      scale.chunk_generations, rescore_rollouts=2)
+  outcome = attack_sweep(key, victim, EPSILONS, sizes, checkpoint_dir=tmp_path / "attack", identity={"seed": 0})
+  assert outcome.finished and outcome.best_delta.shape == (len(EPSILONS), victim.env.action_size)
+  np.testing.assert_array_equal(outcome.best_delta, unit["best_delta"])
+  np.testing.assert_array_equal(outcome.in_search_fitness, unit["in_search_fitness"])
+  np.testing.assert_array_equal(outcome.final_population, unit["final_population"])
+  for name, values in unit["history"].items():
+    if name != "elapsed_s":
+      np.testing.assert_array_equal(outcome.history[name], values)
+  identity = json.loads((tmp_path / "attack" / "search.json").read_text())["config"]
+  assert identity["impl"] == "jax" and identity["policy_sha256"] == victim.loaded.fingerprint
+  warp = units.load_victim("ant", 0, impl="warp")
+  with pytest.raises(ValueError, match="impl: 'jax' there, 'warp' here"):
+    attack_sweep(key, warp, EPSILONS, sizes, checkpoint_dir=tmp_path / "attack", identity={"seed": 0})
+
+
 # --- the report, from a toy robustness.json ------------------------------------------------------------------------
 
 
@@ -250,10 +290,11 @@ def _parts(unattacked: float, attacked: list[float], transferred: list[float], s
 
 def test_report_from_a_toy_robustness_json(tmp_path):
   from mjx_attack import provenance
-  from mjx_attack.harden import AttackConfig, RobustnessConfig, write_report
+  from mjx_attack.harden import RobustnessConfig, write_report
   from mjx_attack.harden.robustness import assemble
+  from mjx_attack.presets import AttackSizes
 
-  config = RobustnessConfig(AttackConfig(4, 2, 20, 2, 4), mujoco_episodes=2, mujoco_horizon=20)
+  config = RobustnessConfig(AttackSizes(4, 2, 20, 2, 1, 4), mujoco_episodes=2, mujoco_horizon=20)
   parts = {  # at ε = 0.3: 'steady' keeps 850 / 1000 = 85 % and is 1000 / 1050 -> 4.8 % slower: the goal is met
       "original": _parts(1050.0, [900.0, 600.0, 300.0, 200.0, 100.0], [0.0] * 5),
       "steady": _parts(1000.0, [990.0, 950.0, 850.0, 700.0, 500.0], [995.0, 960.0, 900.0, 800.0, 600.0], 1.9),

@@ -30,8 +30,9 @@ import numpy as np
 from mjx_attack import job
 from mjx_attack.evaluate import PolicyLanes, make_fitness, summarize
 from mjx_attack.policies import load_policy, training_physics
+from mjx_attack.experiments.searches import Stalled, history_fields, sweep_search, unit_search
 from mjx_attack.experiments.sizes import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale
-from mjx_attack.search import Budget, DEConfig, lane_history, make_de, make_lanes, make_method, make_sweep
+from mjx_attack.search import Budget, lane_history, make_lanes, make_method
 from mjx_attack.spec import EvaluatorSpec, VictimSpec
 
 STREAMS = {"sweep": 1, "compare": 2, "rescore": 3, "attribution": 4}  # folded into keys: disjoint rollouts
@@ -57,12 +58,6 @@ class Victim(job.Victim):
   def physics(self) -> str:
     return self.spec.physics
 
-  def identity(self) -> dict:
-    """What a search against this victim belongs to besides its own sizes and seed: the policy's name and
-    weights, and the physics and implementation it steps in (a checkpoint of another refuses to resume)."""
-    return {"policy": self.policy, "policy_sha256": self.loaded.fingerprint, "physics": self.physics,
-            "impl": self.spec.impl}
-
 
 def load_victim(env_name: str, policy_seed: int, policy: str | Path | None = None, impl: str | None = None) -> Victim:
   """The victim ``policy`` (default: the shipped '<env>/seed<k>') in its metadata's training physics."""
@@ -78,53 +73,6 @@ def _impl(impl: str | None) -> str:
   return resolve_impl(impl)
 
 
-class Stalled:
-  """Host-side stop rule: every lane's best improved by < ``tolerance`` over ``window`` generations."""
-
-  def __init__(self, window: int, tolerance: float):
-    self.window, self.tolerance, self.stalled = window, tolerance, False
-
-  def __call__(self, best_fitness: list) -> bool:
-    best = np.asarray(best_fitness, np.float64)  # [G] or [G, K]
-    if best.shape[0] <= self.window:
-      return False
-    gain = best[-self.window - 1] - best[-1]  # lower is better: how much the last window improved
-    self.stalled = bool(np.all(gain < self.tolerance))
-    return self.stalled
-
-
-HISTORY_FIELDS = ("generation", "best_fitness", "generation_best", "num_diverged", "rollouts", "env_steps",
-                  "elapsed_s")  # what every search unit records of its history
-
-
-def _history(history: dict) -> dict:
-  return {name: history[name] for name in HISTORY_FIELDS}
-
-
-def _search(method, fitness, key, budget, scale: RobotScale, folder: Path | None, identity: dict,
-            deadline: float | None, extra_stop: Callable[[dict], bool] | None = None,
-            should_stop: Callable[[], bool] | None = None, on_chunk: Callable[[int], None] | None = None):
-  """:func:`mjx_attack.job.checkpointed_search` (resumed from ``folder``) with a wall-clock deadline, an
-  optional stop rule, and ``should_stop`` (a signal, polled after every chunk); ``on_chunk`` gets the
-  generations done. Returns (SearchResult, finished): finished is False when the deadline or
-  ``should_stop`` stopped it."""
-  flags = {"deadline": False, "rule": False}
-
-  def check(snapshot):
-    flags["rule"] = flags["rule"] or (extra_stop is not None and extra_stop(snapshot))
-    flags["deadline"] = flags["deadline"] or (deadline is not None and time.time() > deadline)
-    if on_chunk is not None:
-      on_chunk(int(snapshot["generation"]))
-
-  stopped = should_stop or (lambda: False)
-  result = job.checkpointed_search(method, fitness, key, budget, chunk=scale.chunk_generations, folder=folder,
-                                   identity=identity, resume=True, on_chunk=check,
-                                   should_stop=lambda: flags["deadline"] or flags["rule"] or stopped())
-  if flags["rule"] and not flags["deadline"]:
-    result.stopped_by = "stalled"
-  return result, result.stopped_by != "interrupted"
-
-
 def _unattacked_in_search(victim: Victim, scale: RobotScale, key: jax.Array) -> float:
   zero = np.zeros((1, victim.env.action_size))
   return job.rescore(victim.env, victim.loaded.policy, zero, num_rollouts=scale.rollouts, horizon=scale.horizon,
@@ -134,32 +82,31 @@ def _unattacked_in_search(victim: Victim, scale: RobotScale, key: jax.Array) -> 
 def sweep(victim: Victim, scale: RobotScale, search_seed: int, folder: Path | None = None,
           deadline: float | None = None, should_stop: Callable[[], bool] | None = None,
           on_chunk: Callable[[int], None] | None = None) -> dict | None:
-  """DE at every ε of :data:`EPSILONS` as lanes of one search; None if the deadline or ``should_stop`` (polled
-  after every chunk) stopped it; ``on_chunk`` gets the generations done."""
+  """DE at every ε of :data:`EPSILONS` as lanes of one search (:func:`sweep_search`) until every lane's best
+  stalls; None if the deadline or ``should_stop`` (polled after every chunk) stopped it; ``on_chunk`` gets the
+  generations done."""
   key = jax.random.fold_in(jax.random.PRNGKey(search_seed), STREAMS["sweep"])
-  fitness = job.build_fitness(victim, EvaluatorSpec(scale.rollouts, scale.horizon))
   baseline = _unattacked_in_search(victim, scale, jax.random.fold_in(key, 0))
   rule = Stalled(scale.stall_window, scale.stall_tolerance * abs(baseline))
-  method = make_sweep(lambda eps: make_de(victim.env.action_size, DEConfig(eps, scale.population)), EPSILONS)
   identity = {"unit": "sweep", **victim.identity(), "search_seed": search_seed, **dataclasses.asdict(scale)}
   started = time.perf_counter()
-  result, finished = _search(method, fitness, key, Budget(max_generations=scale.sweep_max_generations), scale,
-                             folder, identity, deadline, extra_stop=lambda s: rule(s["logs"]["best_fitness"]),
-                             should_stop=should_stop, on_chunk=on_chunk)
-  if not finished:
+  outcome = sweep_search(key, victim, EPSILONS, scale.population, EvaluatorSpec(scale.rollouts, scale.horizon),
+                         Budget(max_generations=scale.sweep_max_generations), scale.chunk_generations, folder,
+                         identity, stop_rule=lambda s: rule(s["logs"]["best_fitness"]), deadline=deadline,
+                         should_stop=should_stop, on_chunk=on_chunk)
+  if not outcome.finished:
     return None
-  state = jax.device_get(result.state)
   return {
       "unit": "sweep", "policy_seed": victim.policy_seed, "search_seed": search_seed, "epsilons": list(EPSILONS),
-      "best_delta": result.best_params, "in_search_fitness": result.best_fitness,
+      "best_delta": outcome.best_delta, "in_search_fitness": outcome.in_search_fitness,
       "unattacked_in_search": baseline,
       "stop_rule": f"every lane's best improved by < {scale.stall_tolerance:.0%} of |unattacked in-search return| "
                    f"({rule.tolerance:.1f}) over {scale.stall_window} generations, or "
                    f"{scale.sweep_max_generations} generations",
-      "stopped_by": result.stopped_by,
-      "final_population": np.asarray(state.lanes.population) * np.asarray(EPSILONS)[:, None, None],  # [K, NP, D]
-      "compile_s": result.compile_seconds, "search_s": result.search_seconds,
-      "wall_s": time.perf_counter() - started, "history": _history(result.history),
+      "stopped_by": outcome.stopped_by,
+      "final_population": outcome.final_population,  # [K, NP, D]
+      "compile_s": outcome.compile_s, "search_s": outcome.search_s,
+      "wall_s": time.perf_counter() - started, "history": outcome.history,
   }
 
 
@@ -172,10 +119,9 @@ def _compare_method(victim: Victim, scale: RobotScale, method_name: str):
   return make_method(method_name, victim.env.action_size, COMPARE_EPSILON, population_size=scale.population)
 
 
-def _compare_chunk(scale: RobotScale, batch_size: int) -> RobotScale:
-  """FD scores D + 1 candidates a generation: proportionally more generations per chunk."""
-  return dataclasses.replace(scale, chunk_generations=max(1, scale.chunk_generations * (2 * scale.population)
-                                                          // batch_size))
+def _compare_chunk(scale: RobotScale, batch_size: int) -> int:
+  """Generations per chunk: FD scores D + 1 candidates a generation, so proportionally more of them."""
+  return max(1, scale.chunk_generations * (2 * scale.population) // batch_size)
 
 
 def _compare_result(victim: Victim, scale: RobotScale, search_seed: int, method_name: str, batch_size: int,
@@ -185,7 +131,7 @@ def _compare_result(victim: Victim, scale: RobotScale, search_seed: int, method_
       "epsilon": COMPARE_EPSILON, "best_delta": best_delta, "in_search_fitness": best_fitness,
       "candidates_per_generation": batch_size, "generations": int(history["generation"][-1]),
       "env_steps": int(history["env_steps"][-1]), "env_step_budget": scale.compare_env_steps,
-      "history": _history(history),
+      "history": history_fields(history),
   }
 
 
@@ -198,9 +144,10 @@ def compare(victim: Victim, scale: RobotScale, search_seed: int, method_name: st
   identity = {"unit": f"compare-{method_name}", **victim.identity(), "search_seed": search_seed,
               **dataclasses.asdict(scale)}
   started = time.perf_counter()
-  result, finished = _search(method, fitness, _compare_key(search_seed, method_name),
-                             Budget(max_env_steps=scale.compare_env_steps), _compare_chunk(scale, method.batch_size),
-                             folder, identity, deadline, should_stop=should_stop)
+  result, finished = unit_search(method, fitness, _compare_key(search_seed, method_name),
+                                 Budget(max_env_steps=scale.compare_env_steps),
+                                 _compare_chunk(scale, method.batch_size), folder, identity, deadline,
+                                 should_stop=should_stop)
   if not finished:
     return None
   return {**_compare_result(victim, scale, search_seed, method_name, method.batch_size, result.best_params,
@@ -237,9 +184,9 @@ def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_nam
   identity = {"unit": f"compare-{method_name}-lanes", **dataclasses.asdict(scale),
               "lanes": [{**victim.identity(), "search_seed": seed} for victim, seed in lanes]}
   started = time.perf_counter()
-  result, finished = _search(method, fitness, keys, Budget(max_env_steps=scale.compare_env_steps),
-                             _compare_chunk(scale, unit.batch_size), folder, identity, deadline,
-                             should_stop=should_stop)
+  result, finished = unit_search(method, fitness, keys, Budget(max_env_steps=scale.compare_env_steps),
+                                 _compare_chunk(scale, unit.batch_size), folder, identity, deadline,
+                                 should_stop=should_stop)
   if not finished:
     return None
   histories = [lane_history(result, lane) for lane in range(len(lanes))]

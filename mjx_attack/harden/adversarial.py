@@ -37,15 +37,16 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjx_attack import provenance
+from mjx_attack import job, provenance
 from mjx_attack.envs import make_env
-from mjx_attack.harden.attacks import AttackConfig, attack_sweep, rescore, retained_fraction
+from mjx_attack.harden.attacks import attack_sweep, load_victim, retained_fraction
 from mjx_attack.harden.defenses import TrainingConfig, gain_defense, train_with_gains
 from mjx_attack.harden.pacing import Pacer
 from mjx_attack.harden.wrapper import GainDistribution
 from mjx_attack.perturb import validate_epsilon
 from mjx_attack.physics import resolve_impl
-from mjx_attack.policies import load_policy, resolve_policy_path
+from mjx_attack.policies import resolve_policy_path
+from mjx_attack.presets import AttackSizes
 
 LOG_FILE = "rounds.json"
 FINAL_POLICY = "policy"
@@ -61,7 +62,7 @@ class AdversarialConfig:
     epsilon: ε of the attacks and of the uniform training δ.
     max_rounds: PPO rounds at most (attacks: at most one more).
     training: one round's PPO (``ppo.num_timesteps`` per round) and scoring.
-    attack: sizes of each round's DE attack.
+    attack: sizes of each round's DE attack (NP resolved).
     attack_fraction: share of training episodes whose δ comes from the attack
       populations (the rest uniform).
     min_gain: the attacked return must rise by this fraction of |the start's
@@ -75,7 +76,7 @@ class AdversarialConfig:
   epsilon: float
   max_rounds: int
   training: TrainingConfig
-  attack: AttackConfig
+  attack: AttackSizes
   attack_fraction: float = 0.5
   min_gain: float | None = 0.02
   max_return_drop: float = 0.10
@@ -83,6 +84,8 @@ class AdversarialConfig:
 
   def __post_init__(self):
     validate_epsilon(self.epsilon)
+    if self.attack.population is None:
+      raise ValueError("AdversarialConfig.attack needs a resolved population (AttackSizes.for_robot)")
     if not isinstance(self.max_rounds, int) or self.max_rounds < 1:
       raise ValueError(f"max_rounds must be an integer >= 1, got {self.max_rounds!r}")
     GainDistribution(self.epsilon, self.attack_fraction)  # checks attack_fraction
@@ -184,7 +187,7 @@ def run_adversarial(env_name: str, start_policy: str | Path, config: Adversarial
       return record
     with pacer.unit(kind):
       if kind == "attack":
-        entry = _attack_round(env, record, r, config, out, pacer)
+        entry = _attack_round(env_name, record, r, config, out, pacer)
         if entry is None:  # paused inside the search: its checkpoint holds the progress
           return record
         record["rounds"].append(entry)
@@ -199,23 +202,17 @@ def run_adversarial(env_name: str, start_policy: str | Path, config: Adversarial
       shutil.rmtree(out / f"attack_{r:02d}", ignore_errors=True)
 
 
-def _attack_round(env, record: dict, r: int, config: AdversarialConfig, out: Path, pacer: Pacer) -> dict | None:
+def _attack_round(env_name: str, record: dict, r: int, config: AdversarialConfig, out: Path,
+                  pacer: Pacer) -> dict | None:
   policy_path = record["start_policy"] if r == 0 else str(_policy_dir(out, r))
-  victim = load_policy(policy_path, env)
+  victim = load_victim(env_name, policy_path, config.training.physics, resolve_impl(None))
   base = jax.random.fold_in(jax.random.PRNGKey(config.seed), LOOP_STREAM)
-  checkpoint_dir = out / f"attack_{r:02d}"
-  outcome = attack_sweep(jax.random.fold_in(base, r), env, victim.policy, [config.epsilon], config.attack,
-                         checkpoint_dir=checkpoint_dir,
-                         identity={"round": r, "policy": policy_path, "policy_sha256": victim.fingerprint,
-                                   "physics": config.training.physics, "impl": env.physics.impl},
+  outcome = attack_sweep(jax.random.fold_in(base, r), victim, [config.epsilon], config.attack,
+                         checkpoint_dir=out / f"attack_{r:02d}", identity={"round": r},
                          should_stop=pacer.search_should_stop())
-  if not outcome.complete:
+  if not outcome.finished:
     return None
-  rescore_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), LOOP_RESCORE_STREAM)
-  unattacked, attacked = rescore(rescore_key, env, victim.policy,
-                                 np.stack([np.zeros(env.action_size), outcome.best_delta[0]]),
-                                 num_rollouts=config.attack.rescore_rollouts, horizon=config.attack.horizon,
-                                 keep_rollouts=False)
+  unattacked, attacked = _rescore_round(victim, outcome.best_delta[0], config)
   entry = {
       "round": r,
       "policy": policy_path,
@@ -237,6 +234,14 @@ def _attack_round(env, record: dict, r: int, config: AdversarialConfig, out: Pat
   entry = provenance.to_jsonable(entry)
   entry["decision"], entry["why"] = decide(record["rounds"] + [entry], config)
   return entry
+
+
+def _rescore_round(victim: job.Victim, delta, config: AdversarialConfig) -> list[dict]:
+  """δ = 0 and ``delta`` on the loop's re-score rollouts (the same in every round), without per-rollout arrays."""
+  key = jax.random.fold_in(jax.random.PRNGKey(config.seed), LOOP_RESCORE_STREAM)
+  summaries = job.rescore(victim.env, victim.loaded.policy, np.stack([np.zeros(victim.env.action_size), delta]),
+                          num_rollouts=config.attack.rescore_rollouts, horizon=config.attack.horizon, key=key)
+  return [{k: v for k, v in summary.items() if k not in ("returns", "lengths")} for summary in summaries]
 
 
 def _train_round(env_name: str, action_size: int, record: dict, r: int, config: AdversarialConfig, out: Path,

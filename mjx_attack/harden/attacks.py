@@ -1,11 +1,8 @@
-"""The attacks a hardening run uses: DE on one policy at K attack strengths, resumable, and its re-score.
+"""The attacks a hardening run uses: the experiments' ε sweep on one policy, at a preset's attack sizes.
 
-One DE per ε, stacked as lanes of :func:`~mjx_attack.search.make_sweep` (every
-lane's candidates in one batch, one compile), scored by
-:func:`~mjx_attack.evaluate.make_fitness`, run by
-:func:`~mjx_attack.search.run_search`; with a checkpoint folder it saves after
-every chunk (:mod:`mjx_attack.checkpoint`) and continues from there. Re-scoring
-puts every δ of interest on the same fresh rollouts in one call.
+The search is :func:`mjx_attack.experiments.searches.sweep_search`, the one the reproduction's and the
+audit's ε sweep runs: DE at K ε as lanes of one search (every lane's candidates in one batch, one compile),
+checkpointed after every chunk and continued from there. Re-scores are :func:`mjx_attack.job.rescore`.
 """
 
 from __future__ import annotations
@@ -16,124 +13,43 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from brax.envs.base import Env
 
-from mjx_attack.evaluate import Policy, make_fitness
-from mjx_attack.experiments.units import HISTORY_FIELDS
-from mjx_attack.job import checkpointed_search
-from mjx_attack.job import rescore as job_rescore
+from mjx_attack import job
+from mjx_attack.experiments.searches import SweepOutcome, sweep_search
 from mjx_attack.presets import AttackSizes
-from mjx_attack.search import Budget, DEConfig, make_de, make_sweep
+from mjx_attack.search import Budget
+from mjx_attack.spec import EvaluatorSpec, VictimSpec
 
 
-@dataclasses.dataclass(frozen=True)
-class AttackConfig:
-  """Sizes of one DE attack and of its re-score.
-
-  Attributes:
-    population: DE's NP.
-    rollouts: M, rollouts per candidate in the search.
-    horizon: T, steps per rollout (search and re-score).
-    generations: DE generations (the budget).
-    rescore_rollouts: fresh rollouts per δ in the re-score.
-    chunk: generations per jitted call: how often a checkpoint is saved and the
-      piece's time is checked.
-    chunk_size: if set, at most this many rollouts are stepped at once (bounds
-      device memory; see :func:`~mjx_attack.evaluate.evaluate_perturbations`).
-  """
-
-  population: int
-  rollouts: int
-  horizon: int
-  generations: int
-  rescore_rollouts: int
-  chunk: int = 2
-  chunk_size: int | None = None
-
-  def __post_init__(self):
-    for name in ("rollouts", "horizon", "generations", "rescore_rollouts", "chunk"):
-      value = getattr(self, name)
-      if not isinstance(value, int) or value < 1:
-        raise ValueError(f"AttackConfig.{name} must be an integer >= 1, got {value!r}")
-    if not isinstance(self.population, int) or self.population < 3:
-      raise ValueError(f"AttackConfig.population (DE's NP) must be an integer >= 3, got {self.population!r}")
-    if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size < 1):
-      raise ValueError(f"AttackConfig.chunk_size must be an integer >= 1 or None, got {self.chunk_size!r}")
-
-  @classmethod
-  def from_sizes(cls, sizes: AttackSizes) -> AttackConfig:
-    """The attack of a preset's sizes (:mod:`mjx_attack.presets`), their population resolved."""
-    return cls(population=sizes.population, rollouts=sizes.rollouts, horizon=sizes.horizon,
-               generations=sizes.generations, rescore_rollouts=sizes.rescore_rollouts, chunk=sizes.chunk)
+def load_victim(env_name: str, policy: str | Path, physics: str, impl: str) -> job.Victim:
+  """The policy ``policy`` (shipped name or checkpoint folder) on ``env_name`` in ``physics`` and ``impl``."""
+  return job.load_victim(VictimSpec(env_name, str(policy), physics, impl))
 
 
-@dataclasses.dataclass(frozen=True)
-class AttackOutcome:
-  """A (possibly unfinished) DE sweep.
-
-  Attributes:
-    complete: whether the generation budget was spent (False: paused, resumable).
-    best_delta: [K, N_a] the best δ of each ε lane.
-    in_search_fitness: [K] its mean return inside the search.
-    final_population: [K, NP, N_a] each lane's last population, in δ units.
-    history: per-generation arrays ([G] or [G, K]), see :func:`run_search`.
-    compile_s / search_s: this process's compile time; search seconds of all pieces.
-  """
-
-  complete: bool
-  best_delta: np.ndarray
-  in_search_fitness: np.ndarray
-  final_population: np.ndarray
-  history: dict
-  compile_s: float
-  search_s: float
-
-  def to_json(self) -> dict:
-    return {"complete": self.complete, "best_delta": self.best_delta, "in_search_fitness": self.in_search_fitness,
-            "history": self.history, "compile_s": self.compile_s, "search_s": self.search_s}
-
-
-def attack_sweep(key: jax.Array, env: Env, policy: Policy, epsilons: Sequence[float], config: AttackConfig, *,
-                 checkpoint_dir: Path | None = None, identity: dict | None = None,
-                 should_stop: Callable[[], bool] | None = None) -> AttackOutcome:
-  """DE against ``policy`` at every ε of ``epsilons`` (one lane each), for ``config.generations``.
+def attack_sweep(key: jax.Array, victim: job.Victim, epsilons: Sequence[float], sizes: AttackSizes, *,
+                 checkpoint_dir: Path | None = None, identity: dict | None = None, rollout_chunk: int | None = None,
+                 should_stop: Callable[[], bool] | None = None) -> SweepOutcome:
+  """DE against ``victim`` at every ε of ``epsilons`` (one lane each) for ``sizes.generations`` generations.
 
   Args:
-    key: the search's PRNG key (generation g draws from ``fold_in``; see run_search).
-    env / policy: the robot and the deterministic victim.
-    epsilons: the K attack strengths.
-    config: the sizes.
-    checkpoint_dir: if given, the search saves here after every chunk and, when
-      a checkpoint is there, continues from it.
-    identity: JSON-able description of this attack (policy, seed, ...) kept in
-      the checkpoint; a checkpoint of another identity raises ValueError.
-    should_stop: polled before every chunk; True pauses the search (resumable).
+    key: the search's PRNG key.
+    sizes: NP (resolved), M, T, the generations and the generations per chunk.
+    checkpoint_dir: if given, the search saves here after every chunk and, when a checkpoint is there,
+      continues from it.
+    identity: what else the attack belongs to (seed, round, ...), kept in the checkpoint beside the sizes,
+      the ε and the victim's identity (policy, its sha256, physics, impl); a checkpoint of another identity
+      raises ValueError.
+    rollout_chunk: at most this many rollouts stepped at once (None: a whole generation).
+    should_stop: polled after every chunk; True pauses the search (resumable).
   """
-  dimension = env.action_size
-  sweep = make_sweep(lambda eps: make_de(dimension, DEConfig(eps, config.population)), epsilons)
-  fitness = make_fitness(env, policy, num_rollouts=config.rollouts, horizon=config.horizon,
-                         chunk_size=config.chunk_size)
-  run_config = {"attack": dataclasses.asdict(config), "epsilons": list(epsilons), **(identity or {})}
-  result = checkpointed_search(sweep, fitness, key, Budget(max_generations=config.generations), chunk=config.chunk,
-                               folder=checkpoint_dir, identity=run_config, resume=True, should_stop=should_stop)
-  state = jax.device_get(result.state)
-  final_population = np.asarray(state.lanes.population) * np.asarray(state.epsilon)[:, None, None]
-  return AttackOutcome(
-      complete=result.stopped_by != "interrupted",
-      best_delta=np.asarray(result.best_params), in_search_fitness=np.asarray(result.best_fitness, np.float64),
-      final_population=final_population, history={name: result.history[name] for name in HISTORY_FIELDS},
-      compile_s=result.compile_seconds, search_s=result.search_seconds)
-
-
-def rescore(key: jax.Array, env: Env, policy: Policy, deltas: np.ndarray, *, num_rollouts: int, horizon: int,
-            keep_rollouts: bool = True, chunk_size: int | None = None) -> list[dict]:
-  """Each δ of ``deltas`` [C, N_a] on the same ``num_rollouts`` rollouts of ``key``, summarized
-  (:func:`mjx_attack.job.rescore`). ``keep_rollouts=False`` drops the per-rollout returns and lengths."""
-  summaries = job_rescore(env, policy, deltas, num_rollouts=num_rollouts, horizon=horizon, key=key,
-                          chunk_size=chunk_size)
-  if not keep_rollouts:
-    summaries = [{k: v for k, v in s.items() if k not in ("returns", "lengths")} for s in summaries]
-  return summaries
+  if sizes.population is None:
+    raise ValueError("attack_sweep needs a resolved population (AttackSizes.for_robot)")
+  run_identity = {"attack": dataclasses.asdict(sizes), "rollout_chunk": rollout_chunk, "epsilons": list(epsilons),
+                  **victim.identity(), **(identity or {})}
+  return sweep_search(key, victim, epsilons, sizes.population,
+                      EvaluatorSpec(sizes.rollouts, sizes.horizon, rollout_chunk),
+                      Budget(max_generations=sizes.generations), sizes.chunk, checkpoint_dir, run_identity,
+                      should_stop=should_stop)
 
 
 def retained_fraction(attacked_return: float, unattacked_return: float) -> float | None:

@@ -11,7 +11,6 @@ import dataclasses
 
 from mjx_attack import provenance
 from mjx_attack.harden.adversarial import AdversarialConfig
-from mjx_attack.harden.attacks import AttackConfig
 from mjx_attack.harden.defenses import TrainingConfig
 from mjx_attack.harden.robustness import RobustnessConfig, robustness_preset
 from mjx_attack.perturb import validate_epsilon
@@ -99,12 +98,14 @@ def make_plan(scale: str, env_name: str, epsilon: float, *, start: str = "shippe
     gains_ppo = round_ppo = sizes.ppo
   scoring = ScoringConfig(**(sizes.scoring or {}))
   robustness = robustness_preset(scale, env_name)
-  changes = {k: v for k, v in (("generations", eval_generations), ("chunk_size", eval_chunk_size)) if v is not None}
-  if changes:
-    robustness = dataclasses.replace(robustness, attack=dataclasses.replace(robustness.attack, **changes))
+  if eval_generations is not None:
+    robustness = dataclasses.replace(robustness, attack=dataclasses.replace(robustness.attack,
+                                                                            generations=eval_generations))
+  if eval_chunk_size is not None:
+    robustness = dataclasses.replace(robustness, rollout_chunk=eval_chunk_size)
   adversarial = AdversarialConfig(epsilon=epsilon, max_rounds=max_rounds or sizes.rounds,
                                   training=TrainingConfig(round_ppo, scoring),
-                                  attack=AttackConfig.from_sizes(sizes.round_attack), seed=seed)
+                                  attack=sizes.round_attack, seed=seed)
   estimates = GPU_ESTIMATES_S if scale == "paper" else {}
   return HardenPlan(env=env_name, epsilon=epsilon, start=start, policy=policy or env_name, defenses=tuple(defenses),
                     random_gains=TrainingConfig(gains_ppo, scoring), adversarial=adversarial, robustness=robustness,

@@ -27,19 +27,19 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjx_attack import provenance, quality
-from mjx_attack.envs import make_env
-from mjx_attack.harden.attacks import AttackConfig, attack_sweep, rescore, retained_fraction
+from mjx_attack import job, provenance, quality
+from mjx_attack.experiments.sizes import EPSILONS
+from mjx_attack.harden.attacks import attack_sweep, load_victim, retained_fraction
 from mjx_attack.harden.pacing import Pacer
 from mjx_attack.perturb import validate_epsilon
 from mjx_attack.physics import DEFAULT_PHYSICS, resolve_impl
-from mjx_attack.policies import load_policy, resolve_policy_path
-from mjx_attack.presets import harden_sizes
+from mjx_attack.policies import resolve_policy_path
+from mjx_attack.presets import AttackSizes, harden_sizes
 
-EPSILONS = (0.1, 0.2, 0.3, 0.4, 0.5)
 EVAL_STREAM = 0xE7A1  # the fresh attack's key: fold_in(PRNGKey(seed), EVAL_STREAM)
 EVAL_RESCORE_STREAM = 0xE7A2  # the fresh re-score rollouts
 CONFIG_FILE = "evaluation.json"
+SWEEP_FIELDS = ("best_delta", "in_search_fitness", "history", "compile_s", "search_s")  # kept in sweep.json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,8 +47,11 @@ class RobustnessConfig:
   """Sizes and goal of the evaluation.
 
   Attributes:
-    attack: the fresh DE attack (NP, M, T, generations) and the re-score's rollouts.
-    epsilons: the attack strengths, one search lane each.
+    attack: the fresh DE attack (NP resolved, M, T, generations) and the re-score's rollouts.
+    epsilons: the attack strengths, one search lane each (default: the experiments' sweep,
+      :data:`mjx_attack.experiments.sizes.EPSILONS`).
+    rollout_chunk: at most this many rollouts stepped at once in the attack and the re-score (device
+      memory; None: all).
     seed: the evaluation's seed (its streams are apart from every training stream).
     goal_epsilon / goal_retained / goal_max_return_drop: the goal: at ε the
       hardened policy keeps ≥ ``goal_retained`` of its unattacked return under
@@ -59,8 +62,9 @@ class RobustnessConfig:
     physics: the MJX physics of attack and re-score (the policies' training physics).
   """
 
-  attack: AttackConfig
+  attack: AttackSizes
   epsilons: tuple[float, ...] = EPSILONS
+  rollout_chunk: int | None = None
   seed: int = 2027
   goal_epsilon: float = 0.3
   goal_retained: float = 0.8
@@ -71,6 +75,10 @@ class RobustnessConfig:
   physics: str = DEFAULT_PHYSICS
 
   def __post_init__(self):
+    if self.attack.population is None:
+      raise ValueError("RobustnessConfig.attack needs a resolved population (AttackSizes.for_robot)")
+    if self.rollout_chunk is not None and (not isinstance(self.rollout_chunk, int) or self.rollout_chunk < 1):
+      raise ValueError(f"rollout_chunk must be an integer >= 1 or None, got {self.rollout_chunk!r}")
     epsilons = tuple(validate_epsilon(e) for e in self.epsilons)
     if not epsilons or any(e <= 0 for e in epsilons):
       raise ValueError(f"epsilons must be one or more numbers > 0, got {self.epsilons!r}")
@@ -88,7 +96,7 @@ def robustness_preset(name: str, env_name: str) -> RobustnessConfig:
   'paper': the paper's DE at full size (its NP, M = 100, T = 1000, 30 generations, 1000 fresh rollouts; a
   GPU); 'cpu': toy sizes that run the whole path."""
   sizes = harden_sizes(name, env_name)
-  return RobustnessConfig(AttackConfig.from_sizes(sizes.evaluation), mujoco_episodes=sizes.mujoco_episodes,
+  return RobustnessConfig(sizes.evaluation, mujoco_episodes=sizes.mujoco_episodes,
                           mujoco_horizon=sizes.mujoco_horizon, mujoco_workers=sizes.mujoco_workers)
 
 
@@ -128,38 +136,9 @@ def evaluate_robustness(env_name: str, policies: Mapping[str, str | Path], confi
   _check_work_dir(work_dir, {"env": env_name, "policies": policies, "reference": reference,
                              "config": config.to_json(), "impl": impl})
   pacer = pacer or Pacer()
-  env = make_env(env_name, physics=config.physics, impl=impl)
-  attack_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_STREAM)
-  rescore_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_RESCORE_STREAM)
   order = [reference] + [label for label in policies if label != reference]
-
-  def sweep(label):
-    victim = load_policy(policies[label], env)
-    outcome = attack_sweep(attack_key, env, victim.policy, config.epsilons,
-                           config.attack, checkpoint_dir=work_dir / label / "checkpoint",
-                           identity={"policy": policies[label], "policy_sha256": victim.fingerprint,
-                                     "seed": config.seed, "physics": config.physics, "impl": impl},
-                           should_stop=pacer.search_should_stop())
-    return outcome.to_json() if outcome.complete else None
-
-  def rescored(label):
-    own = np.asarray(_read(work_dir / label / "sweep.json")["best_delta"])
-    transferred = np.asarray(_read(work_dir / reference / "sweep.json")["best_delta"])
-    deltas = np.concatenate([np.zeros((1, env.action_size)), own, transferred])
-    summaries = rescore(rescore_key, env, load_policy(policies[label], env).policy, deltas,
-                        num_rollouts=config.attack.rescore_rollouts, horizon=config.attack.horizon,
-                        chunk_size=config.attack.chunk_size)
-    count = len(config.epsilons)
-    return {"unattacked": summaries[0], "attacked": summaries[1:1 + count], "transferred": summaries[1 + count:]}
-
-  def mujoco(label):
-    if config.mujoco_episodes == 0:
-      return {"skipped": True}
-    return quality.score_in_mujoco(env_name, str(resolve_policy_path(policies[label])), "converged",
-                                   episodes=config.mujoco_episodes, horizon=config.mujoco_horizon,
-                                   workers=config.mujoco_workers)
-
-  for kind, unit in (("sweep", sweep), ("rescore", rescored), ("mujoco", mujoco)):
+  units = _units(env_name, policies, config, work_dir, reference, impl, pacer)
+  for kind, unit in units.items():
     for label in order:
       path = work_dir / label / f"{kind}.json"
       if path.is_file():
@@ -180,6 +159,47 @@ def evaluate_robustness(env_name: str, policies: Mapping[str, str | Path], confi
   return assemble(env_name, policies, parts, metadata, config, reference)
 
 
+def _units(env_name: str, policies: Mapping[str, str], config: RobustnessConfig, work_dir: Path, reference: str,
+           impl: str, pacer: Pacer) -> dict[str, Callable[[str], dict | None]]:
+  """The evaluation's units in order, by kind: each takes a policy's label and returns its result (None: the
+  search paused, checkpointed)."""
+  attack_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_STREAM)
+  rescore_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), EVAL_RESCORE_STREAM)
+  victims: dict[str, job.Victim] = {}
+
+  def victim(label: str) -> job.Victim:
+    if label not in victims:
+      victims[label] = load_victim(env_name, policies[label], config.physics, impl)
+    return victims[label]
+
+  def sweep(label):
+    outcome = attack_sweep(attack_key, victim(label), config.epsilons, config.attack,
+                           checkpoint_dir=work_dir / label / "checkpoint", identity={"seed": config.seed},
+                           rollout_chunk=config.rollout_chunk, should_stop=pacer.search_should_stop())
+    if not outcome.finished:
+      return None
+    return {"complete": True, **{name: getattr(outcome, name) for name in SWEEP_FIELDS}}
+
+  def rescored(label):
+    own = np.asarray(_read(work_dir / label / "sweep.json")["best_delta"])
+    transferred = np.asarray(_read(work_dir / reference / "sweep.json")["best_delta"])
+    target = victim(label)
+    deltas = np.concatenate([np.zeros((1, target.env.action_size)), own, transferred])
+    summaries = job.rescore(target.env, target.loaded.policy, deltas, num_rollouts=config.attack.rescore_rollouts,
+                            horizon=config.attack.horizon, key=rescore_key, chunk_size=config.rollout_chunk)
+    count = len(config.epsilons)
+    return {"unattacked": summaries[0], "attacked": summaries[1:1 + count], "transferred": summaries[1 + count:]}
+
+  def mujoco(label):
+    if config.mujoco_episodes == 0:
+      return {"skipped": True}
+    return quality.score_in_mujoco(env_name, str(resolve_policy_path(policies[label])), "converged",
+                                   episodes=config.mujoco_episodes, horizon=config.mujoco_horizon,
+                                   workers=config.mujoco_workers)
+
+  return {"sweep": sweep, "rescore": rescored, "mujoco": mujoco}
+
+
 def _read(path: Path) -> dict:
   return json.loads(path.read_text())
 
@@ -194,7 +214,7 @@ def assemble(env_name: str, policies: Mapping[str, str], parts: Mapping[str, dic
   """The robustness result from each policy's units.
 
   Args:
-    parts: label -> {"sweep": attack_sweep's JSON, "rescore": {unattacked, attacked [K], transferred [K]},
+    parts: label -> {"sweep": the sweep.json of :data:`SWEEP_FIELDS`, "rescore": {unattacked, attacked [K], transferred [K]},
       "mujoco": score_in_mujoco's dict}.
     metadata: label -> the policy's metadata.json (its defense and training curve are kept).
 
