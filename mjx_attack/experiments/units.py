@@ -224,20 +224,24 @@ def best_at_compare_epsilon(rescored: dict, search_seeds) -> str:
   return min(labels, key=lambda label: rescored["scores"][label]["mean_return"])
 
 
-def _score(victim: Victim, deltas: np.ndarray, scale: RobotScale, rollouts: int, key: jax.Array,
-           should_stop: Callable[[], bool] | None = None,
-           policy_index: np.ndarray | None = None) -> tuple[list[dict], dict] | None:
-  """Every row of ``deltas`` on the same ``rollouts`` fresh initial states of ``key`` (or row c on those of
-  ``key[c]``, acting with policy ``policy_index[c]`` of the victim's lanes): summaries with reward terms,
-  and the timing (``compile_s``, ``score_s``, ``wall_s``, ``env_steps``). In pieces of about one sweep
-  generation's env rollouts, ``should_stop`` polled before each (True: None)."""
+def score_deltas(victim: job.Victim, deltas: np.ndarray, *, num_rollouts: int, horizon: int, key: jax.Array,
+                 rollouts_per_piece: int, chunk_size: int | None = None, should_stop: Callable[[], bool] | None = None,
+                 policy_index: np.ndarray | None = None) -> tuple[list[dict], dict] | None:
+  """Every row of ``deltas`` [C, N_a] on the same ``num_rollouts`` fresh rollouts of ``key`` (common random
+  numbers; or row c on those of ``key[c]``, acting with policy ``policy_index[c]`` of the victim's lanes), in
+  pieces of ``rollouts_per_piece`` rollouts a row (:func:`mjx_attack.job.rescore_in_chunks`), ``should_stop``
+  polled before each (True: None); ``chunk_size`` bounds the rollouts stepped at once.
+
+  Returns:
+    (rows, timing): each row's δ and :func:`~mjx_attack.evaluate.summarize` (with reward terms and
+    ``mean_return_applied_ctrl``, the return with the control cost of the applied torque), and the timing
+    (``env_steps``, ``compile_s``, ``score_s``, ``wall_s``).
+  """
   started = time.perf_counter()
   compile_s = []
-  chunk = MAX_BATCH if deltas.shape[0] * rollouts > MAX_BATCH else None
-  per_piece = max(1, scale.population * scale.rollouts * len(EPSILONS) // deltas.shape[0])
-  evaluation = job.rescore_in_chunks(victim, deltas, num_rollouts=rollouts, horizon=scale.horizon, key=key,
-                                     rollouts_per_chunk=per_piece, chunk_size=chunk, should_stop=should_stop,
-                                     on_compile=compile_s.append, policy_index=policy_index)
+  evaluation = job.rescore_in_chunks(victim, deltas, num_rollouts=num_rollouts, horizon=horizon, key=key,
+                                     rollouts_per_chunk=rollouts_per_piece, chunk_size=chunk_size,
+                                     should_stop=should_stop, on_compile=compile_s.append, policy_index=policy_index)
   if evaluation is None:
     return None
   rows = []
@@ -247,9 +251,21 @@ def _score(victim: Victim, deltas: np.ndarray, scale: RobotScale, rollouts: int,
                                        + terms.get("reward_ctrl_applied", 0.0))
     rows.append({"delta": delta, **row})
   wall = time.perf_counter() - started
-  timing = {"env_steps": int(deltas.shape[0]) * rollouts * scale.horizon, "compile_s": sum(compile_s),
+  timing = {"env_steps": int(deltas.shape[0]) * num_rollouts * horizon, "compile_s": sum(compile_s),
             "score_s": wall - sum(compile_s), "wall_s": wall}
   return rows, timing
+
+
+def _score(victim: Victim, deltas: np.ndarray, scale: RobotScale, rollouts: int, key: jax.Array,
+           should_stop: Callable[[], bool] | None = None,
+           policy_index: np.ndarray | None = None) -> tuple[list[dict], dict] | None:
+  """:func:`score_deltas` at ``scale``'s horizon, in pieces of about one sweep generation's env rollouts, at most
+  :data:`MAX_BATCH` rollouts stepped at once."""
+  chunk = MAX_BATCH if deltas.shape[0] * rollouts > MAX_BATCH else None
+  per_piece = max(1, scale.population * scale.rollouts * len(EPSILONS) // deltas.shape[0])
+  return score_deltas(victim, deltas, num_rollouts=rollouts, horizon=scale.horizon, key=key,
+                      rollouts_per_piece=per_piece, chunk_size=chunk, should_stop=should_stop,
+                      policy_index=policy_index)
 
 
 def _rescore_key(policy_seed: int) -> jax.Array:

@@ -7,7 +7,7 @@ runs it all in one folder (``python -m mjx_attack.harden``).
 """
 
 from mjx_attack.harden.adversarial import AdversarialConfig, choose_round, decide, run_adversarial
-from mjx_attack.harden.attacks import attack_sweep
+from mjx_attack.harden.attacks import attack_sweep, rescore
 from mjx_attack.harden.defenses import TrainingConfig, gain_defense, train_randomized_gains, train_with_gains
 from mjx_attack.harden.pacing import Pacer
 from mjx_attack.harden.pipeline import run_pipeline
@@ -19,6 +19,6 @@ from mjx_attack.harden.wrapper import GainDistribution, TorqueGainWrapper, make_
 __all__ = [
     "AdversarialConfig", "GainDistribution", "HardenPlan", "Pacer", "RobustnessConfig",
     "TorqueGainWrapper", "TrainingConfig", "attack_sweep", "choose_round", "decide", "evaluate_robustness",
-    "gain_defense", "make_plan", "make_sampler", "robustness_preset", "run_adversarial",
+    "gain_defense", "make_plan", "make_sampler", "rescore", "robustness_preset", "run_adversarial",
     "run_pipeline", "train_randomized_gains", "train_with_gains", "write_report",
 ]

@@ -39,7 +39,7 @@ import numpy as np
 
 from mjx_attack import job, provenance
 from mjx_attack.envs import make_env
-from mjx_attack.harden.attacks import attack_sweep, load_victim, retained_fraction
+from mjx_attack.harden.attacks import attack_sweep, load_victim, rescore, retained_fraction
 from mjx_attack.harden.defenses import TrainingConfig, gain_defense, train_with_gains
 from mjx_attack.harden.pacing import Pacer
 from mjx_attack.harden.wrapper import GainDistribution
@@ -239,9 +239,10 @@ def _attack_round(env_name: str, record: dict, r: int, config: AdversarialConfig
 def _rescore_round(victim: job.Victim, delta, config: AdversarialConfig) -> list[dict]:
   """δ = 0 and ``delta`` on the loop's re-score rollouts (the same in every round), without per-rollout arrays."""
   key = jax.random.fold_in(jax.random.PRNGKey(config.seed), LOOP_RESCORE_STREAM)
-  summaries = job.rescore(victim.env, victim.loaded.policy, np.stack([np.zeros(victim.env.action_size), delta]),
-                          num_rollouts=config.attack.rescore_rollouts, horizon=config.attack.horizon, key=key)
-  return [{k: v for k, v in summary.items() if k not in ("returns", "lengths")} for summary in summaries]
+  summaries, _ = rescore(victim, np.stack([np.zeros(victim.env.action_size), delta]),
+                         num_rollouts=config.attack.rescore_rollouts, horizon=config.attack.horizon, key=key,
+                         keep_rollouts=False)
+  return summaries
 
 
 def _train_round(env_name: str, action_size: int, record: dict, r: int, config: AdversarialConfig, out: Path,

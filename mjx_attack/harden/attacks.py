@@ -2,7 +2,8 @@
 
 The search is :func:`mjx_attack.experiments.searches.sweep_search`, the one the reproduction's and the
 audit's ε sweep runs: DE at K ε as lanes of one search (every lane's candidates in one batch, one compile),
-checkpointed after every chunk and continued from there. Re-scores are :func:`mjx_attack.job.rescore`.
+checkpointed after every chunk and continued from there. The re-score is the experiments' too
+(:func:`mjx_attack.experiments.units.score_deltas`): every δ on the same fresh rollouts.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from mjx_attack import job
 from mjx_attack.experiments.searches import SweepOutcome, sweep_search
+from mjx_attack.experiments.units import score_deltas
 from mjx_attack.presets import AttackSizes
 from mjx_attack.search import Budget
 from mjx_attack.spec import EvaluatorSpec, VictimSpec
@@ -50,6 +52,18 @@ def attack_sweep(key: jax.Array, victim: job.Victim, epsilons: Sequence[float], 
                       EvaluatorSpec(sizes.rollouts, sizes.horizon, rollout_chunk),
                       Budget(max_generations=sizes.generations), sizes.chunk, checkpoint_dir, run_identity,
                       should_stop=should_stop)
+
+
+def rescore(victim: job.Victim, deltas: np.ndarray, *, num_rollouts: int, horizon: int, key: jax.Array,
+            rollout_chunk: int | None = None, keep_rollouts: bool = True) -> tuple[list[dict], dict]:
+  """Each δ of ``deltas`` [C, N_a] on the same ``num_rollouts`` fresh rollouts of ``key``, in one batch
+  (:func:`~mjx_attack.experiments.units.score_deltas`): its summary (without the δ itself;
+  ``keep_rollouts=False`` drops the per-rollout returns and lengths too), and the timing (env steps, compile
+  and scoring seconds)."""
+  rows, timing = score_deltas(victim, np.asarray(deltas), num_rollouts=num_rollouts, horizon=horizon, key=key,
+                              rollouts_per_piece=num_rollouts, chunk_size=rollout_chunk)
+  dropped = {"delta"} if keep_rollouts else {"delta", "returns", "lengths"}
+  return [{name: value for name, value in row.items() if name not in dropped} for row in rows], timing
 
 
 def retained_fraction(attacked_return: float, unattacked_return: float) -> float | None:

@@ -29,7 +29,7 @@ import numpy as np
 
 from mjx_attack import job, provenance, quality
 from mjx_attack.experiments.sizes import EPSILONS
-from mjx_attack.harden.attacks import attack_sweep, load_victim, retained_fraction
+from mjx_attack.harden.attacks import attack_sweep, load_victim, rescore, retained_fraction
 from mjx_attack.harden.pacing import Pacer
 from mjx_attack.perturb import validate_epsilon
 from mjx_attack.physics import DEFAULT_PHYSICS, resolve_impl
@@ -185,10 +185,11 @@ def _units(env_name: str, policies: Mapping[str, str], config: RobustnessConfig,
     transferred = np.asarray(_read(work_dir / reference / "sweep.json")["best_delta"])
     target = victim(label)
     deltas = np.concatenate([np.zeros((1, target.env.action_size)), own, transferred])
-    summaries = job.rescore(target.env, target.loaded.policy, deltas, num_rollouts=config.attack.rescore_rollouts,
-                            horizon=config.attack.horizon, key=rescore_key, chunk_size=config.rollout_chunk)
+    summaries, timing = rescore(target, deltas, num_rollouts=config.attack.rescore_rollouts,
+                                horizon=config.attack.horizon, key=rescore_key, rollout_chunk=config.rollout_chunk)
     count = len(config.epsilons)
-    return {"unattacked": summaries[0], "attacked": summaries[1:1 + count], "transferred": summaries[1 + count:]}
+    return {"unattacked": summaries[0], "attacked": summaries[1:1 + count], "transferred": summaries[1 + count:],
+            **timing}
 
   def mujoco(label):
     if config.mujoco_episodes == 0:
