@@ -60,8 +60,7 @@ class Victim:
     return list(actuator_names(self.env))
 
   def identity(self) -> dict:
-    """What a search against this victim belongs to besides its own sizes and seed: the policy's name and
-    weights, and the physics and implementation it steps in (a checkpoint of another refuses to resume)."""
+    """The policy's name and weights, its physics and implementation: part of every search's checkpoint identity."""
     return {"policy": self.spec.policy, "policy_sha256": self.loaded.fingerprint, "physics": self.spec.physics,
             "impl": self.spec.impl}
 

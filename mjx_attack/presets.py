@@ -27,7 +27,8 @@ FRESH_ROLLOUTS = 1000  # fresh rollouts per δ in the paper preset's re-scores
 
 @dataclasses.dataclass(frozen=True)
 class AttackSizes:
-  """One DE attack's sizes and its re-score's.
+  """One DE attack's sizes and its re-score's: the attack job's (:func:`mjx_attack.spec.attack_spec`) and the
+  hardening's attacks' (:func:`mjx_attack.harden.attacks.attack_sweep`).
 
   Attributes:
     population: DE's NP (None: the robot's paper NP, :func:`mjx_attack.robots.paper_population`).
