@@ -59,6 +59,11 @@ class Victim:
   def actuators(self) -> list[str]:
     return list(actuator_names(self.env))
 
+  def identity(self) -> dict:
+    """The policy's name and weights, its physics and implementation: part of every search's checkpoint identity."""
+    return {"policy": self.spec.policy, "policy_sha256": self.loaded.fingerprint, "physics": self.spec.physics,
+            "impl": self.spec.impl}
+
 
 def load_victim(spec: VictimSpec, policy=None) -> Victim:
   """The robot of ``spec`` in its physics and implementation, and the policy loaded onto it.

@@ -27,7 +27,8 @@ FRESH_ROLLOUTS = 1000  # fresh rollouts per δ in the paper preset's re-scores
 
 @dataclasses.dataclass(frozen=True)
 class AttackSizes:
-  """One DE attack's sizes and its re-score's.
+  """One DE attack's sizes and its re-score's: the attack job's (:func:`mjx_attack.spec.attack_spec`) and the
+  hardening's attacks' (:func:`mjx_attack.harden.attacks.attack_sweep`).
 
   Attributes:
     population: DE's NP (None: the robot's paper NP, :func:`mjx_attack.robots.paper_population`).
@@ -43,6 +44,15 @@ class AttackSizes:
   generations: int
   chunk: int
   rescore_rollouts: int
+
+  def __post_init__(self):
+    for name in ("rollouts", "horizon", "generations", "chunk", "rescore_rollouts"):
+      value = getattr(self, name)
+      if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"AttackSizes.{name} must be an integer >= 1, got {value!r}")
+    if self.population is not None and (isinstance(self.population, bool) or not isinstance(self.population, int)
+                                        or self.population < 3):
+      raise ValueError(f"AttackSizes.population (DE's NP) must be an integer >= 3 or None, got {self.population!r}")
 
   def for_robot(self, env_name: str) -> AttackSizes:
     """These sizes with the population resolved for robot ``env_name``."""
