@@ -117,6 +117,7 @@ def test_a_victim_is_benchmarked_in_its_training_physics_unless_told_otherwise()
   assert env.physics.to_json() == get_physics("newton4").to_json() and description.startswith("untrained")
 
 
+@pytest.mark.slow  # every contestant compiles its own search: `make race-quick` runs the same at toy sizes
 def test_search_race_quick(tmp_path):
   from benchmarks import search_race
 

@@ -334,6 +334,7 @@ def test_failed_video_keeps_the_result_and_exits_1(tmp_path, capsys, monkeypatch
   assert result["spec"]["video"] == {"seed": 0, "horizon": 300}
 
 
+@pytest.mark.slow  # the video itself: tests/test_video.py; the flag's failure path: test_failed_video_keeps_the_result…
 def test_video_flag_writes_the_attack_video(tmp_path, capsys):
   from mjx_attack import rendering
 
