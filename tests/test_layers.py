@@ -106,16 +106,17 @@ def test_the_search_package_imports_no_robot_and_names_none():
 
 
 
-def test_the_experiment_layer_imports_no_workflow_and_the_hardening_composes_it():
-  """The experiment units import none of the workflows that compose them; the hardening imports neither the
-  reproduction nor the audit, and its attack is the experiments' sweep search."""
+def test_the_experiment_layer_imports_no_workflow_and_the_workflows_are_siblings():
+  """The experiment units import none of the workflows that compose them; reproduce, audit and harden import
+  none of each other, and the hardening's attack is the experiments' sweep search."""
   graph = _graph()
   workflows = ("mjx_attack.reproduce", "mjx_attack.audit", "mjx_attack.harden")
   layer = [name for name in graph if name.startswith("mjx_attack.experiments")]
   above = sorted({m for name in layer for m in _closure(graph, name) if m.startswith(workflows)})
   assert not above, f"the experiment layer imports the workflows {above}"
-  harden = [name for name in graph if name.startswith("mjx_attack.harden")]
-  siblings = sorted({m for name in harden for m in _closure(graph, name)
-                     if m.startswith(("mjx_attack.reproduce", "mjx_attack.audit"))})
-  assert not siblings, f"mjx_attack.harden imports {siblings}"
+  for workflow in workflows:
+    own = [name for name in graph if name.startswith(workflow)]
+    others = tuple(w for w in workflows if w != workflow)
+    siblings = sorted({m for name in own for m in _closure(graph, name) if m.startswith(others)})
+    assert not siblings, f"{workflow} imports {siblings}"
   assert "mjx_attack.experiments.searches" in graph["mjx_attack.harden.attacks"]

@@ -17,7 +17,7 @@ from mjx_attack import provenance
 from mjx_attack.audit.summary import (CLEAR_DROP, SIGNIFICANCE_LEVEL, audited, epsilon_summary, first_clear_epsilon,
                                       unattacked)
 from mjx_attack.experiments import figures
-from mjx_attack.reproduce import report as reproduction_report
+from mjx_attack.experiments import tables
 from mjx_attack.stats import T_TEST, change_words, describe_change, format_p
 
 
@@ -98,7 +98,7 @@ def _decomposition(audit: dict) -> list[str]:
   none = audited(audit)["rescore"]["scores"]["none"]
   reported = none["reward_terms"]
   total = sum(reported.get(name, 0.0) for name in RETURN_TERMS)
-  absent = [name for name in reproduction_report.TERMS if name not in reported]
+  absent = [name for name in tables.TERMS if name not in reported]
   if abs(total - none["mean_return"]) > 1e-3 * max(1.0, abs(none["mean_return"])):
     return [f"Not split: the reward terms {audit['env']} reports ({', '.join(sorted(reported)) or 'none'}) do not "
             "add up to its return."]
@@ -107,9 +107,9 @@ def _decomposition(audit: dict) -> list[str]:
             "(reward_ctrl_applied)."]
   filled = json.loads(json.dumps(audit))  # a copy whose absent terms are 0
   for row in audited(filled)["rescore"]["scores"].values():
-    row["reward_terms"] = {name: row["reward_terms"].get(name, 0.0) for name in reproduction_report.TERMS}
+    row["reward_terms"] = {name: row["reward_terms"].get(name, 0.0) for name in tables.TERMS}
   note = [f"{audit['env']} has no {', '.join(absent)} term: 0 in these tables.", ""] if absent else []
-  return [*note, *reproduction_report._decomposition(filled)]
+  return [*note, *tables.decomposition(filled)]
 
 
 def _video(audit: dict) -> list[str]:
@@ -134,7 +134,7 @@ def write_report(audit: dict, out: Path) -> Path:
   boxes = figures.boxplots(audit, out)
   population = figures.population(audit, out)
   deltas = {f"ε = {row['epsilon']}": np.asarray(list(row["delta"].values())) for row in rows}
-  attribution_lines, _ = reproduction_report._attribution(audit)
+  attribution_lines, _ = tables.attribution(audit)
   lines = [*_header(audit), "## Verdict", "", *_verdict(audit, rows),
            "## ε sweep: fresh returns", "", f"![]({boxes.name})", "", *_epsilon_table(audit, rows), "",
            f"![]({sweep.name})", "",

@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 
 from mjx_attack.experiments import figures
+from mjx_attack.experiments.tables import JOINT_MATTERS, labels_with, rescored_scores
 from mjx_attack.stats import change_words, is_clear_drop, paired_wilcoxon, return_change
 
 SIGNIFICANT_DROP = 0.20  # a "significant" reduction: ≥ 20 % of the unattacked mean, paired p < 0.01
 ROBUST_DROP = 0.10  # "robust": the strongest attack costs < 10 % of the unattacked mean
 SAME_STRENGTH = 0.05  # "comparable": two methods' fresh means within 5 % of the unattacked mean
-JOINT_MATTERS = 0.05  # leaving a joint out changes the attacked return by ≥ 5 % of the unattacked mean
 def _has(entry: dict, need: str) -> bool:
   """Whether a policy seed's units that ``need`` names ('rescore', 'attribution', 'sweeps') all exist."""
   if need == "sweeps":
@@ -23,14 +23,6 @@ def _has(entry: dict, need: str) -> bool:
 def with_units(result: dict, *needs: str) -> dict:
   """``result`` restricted to the policy seeds whose ``needs`` exist (figures and verdicts read only these)."""
   return {**result, "policies": {p: e for p, e in result["policies"].items() if all(_has(e, n) for n in needs)}}
-
-
-def rescored_scores(entry: dict) -> dict:
-  return entry["rescore"]["scores"]
-
-
-def labels_with(entry: dict, prefix: str) -> list[str]:
-  return [label for label in rescored_scores(entry) if label.startswith(prefix)]
 
 
 def fresh_means(entry: dict, prefix: str) -> list[float]:

@@ -18,20 +18,17 @@ from pathlib import Path
 import numpy as np
 
 from mjx_attack import provenance
-from mjx_attack.experiments import figures
+from mjx_attack.experiments import figures, tables
 from mjx_attack.reproduce.agreement import crosscheck_section
 from mjx_attack.reproduce.beside import beside_section
 from mjx_attack.reproduce.paper import table_1_by_actuator
-from mjx_attack.reproduce.claims import (JOINT_MATTERS, change_vs_unattacked, claim_joints, claim_methods,
-                                         claim_vulnerability, fresh_means, labels_with, mujoco_c_claim_lines,
-                                         paired_drops, rescored_scores, strongest_label, with_units)
+from mjx_attack.experiments.tables import labels_with, rescored_scores
+from mjx_attack.reproduce.claims import (change_vs_unattacked, claim_joints, claim_methods, claim_vulnerability,
+                                         fresh_means, mujoco_c_claim_lines, paired_drops, strongest_label, with_units)
 from mjx_attack.stats import change_words, format_ci, return_change
 
-__all__ = ["TERMS", "claim_joints", "claim_methods", "claim_vulnerability", "units_status", "with_units",
+__all__ = ["claim_joints", "claim_methods", "claim_vulnerability", "units_status", "with_units",
            "write_report"]  # the claims live in claims.py; callers of report.claim_* keep working
-
-TERMS = ("reward_forward", "reward_ctrl", "reward_ctrl_applied", "reward_contact", "reward_survive")
-
 
 def units_status(result: dict) -> list[str]:
   """Which units exist and which are still to run, by tier (a result assembled before units were
@@ -111,65 +108,6 @@ def _epsilon_table(result: dict) -> list[str]:
   return lines
 
 
-def _mean_terms(entry: dict, prefix: str) -> dict:
-  rows = [rescored_scores(entry)[label] for label in labels_with(entry, prefix)] if prefix != "none" else [rescored_scores(entry)["none"]]
-  mean = {name: float(np.mean([r["reward_terms"].get(name, np.nan) for r in rows])) for name in TERMS}
-  mean.update(fall_rate=float(np.mean([r["fall_rate"] for r in rows])),
-              mean_return=float(np.mean([r["mean_return"] for r in rows])),
-              mean_return_applied_ctrl=float(np.mean([r["mean_return_applied_ctrl"] for r in rows])))
-  return mean
-
-
-def _decomposition(result: dict) -> list[str]:
-  rows = [("none", "no attack")] + [(f"de_eps_{e}_s", f"DE ε = {e}") for e in result["epsilons"]]
-  rows += [(f"compare_{m}_s", f"{figures.LABELS[m]} ε = {result['compare_epsilon']}") for m in result["methods"]]
-  lines = ["| policy seed | δ | forward | ctrl (commanded) | ctrl (applied) | contact | healthy bonus | falls | "
-           "return (paper) | return (applied torque) |", "|---|---|---|---|---|---|---|---|---|---|"]
-  split = ["| policy seed | δ | drop (paper scoring) | of which accounting | physics: fewer healthy steps | "
-           "physics: forward progress | physics: applied ctrl + contact |", "|---|---|---|---|---|---|---|"]
-  for p, entry in result["policies"].items():
-    base = _mean_terms(entry, "none")
-    for prefix, name in rows:
-      t = _mean_terms(entry, prefix)
-      lines.append(f"| {p} | {name} | {t['reward_forward']:.1f} | {t['reward_ctrl']:.1f} | "
-                   f"{t['reward_ctrl_applied']:.1f} | {t['reward_contact']:.1f} | {t['reward_survive']:.1f} | "
-                   f"{t['fall_rate']:.0%} | {t['mean_return']:.1f} | {t['mean_return_applied_ctrl']:.1f} |")
-      if prefix == "none":
-        continue
-      drop = base["mean_return"] - t["mean_return"]
-      accounting = (t["mean_return_applied_ctrl"] - t["mean_return"]) - (base["mean_return_applied_ctrl"]
-                                                                           - base["mean_return"])
-      survive = base["reward_survive"] - t["reward_survive"]
-      forward = base["reward_forward"] - t["reward_forward"]
-      other = (base["reward_ctrl_applied"] + base["reward_contact"]) - (t["reward_ctrl_applied"] + t["reward_contact"])
-      split.append(f"| {p} | {name} | {drop:.1f} | {accounting:.1f} | {survive:.1f} | {forward:.1f} | {other:.1f} |")
-  return lines + ["", "Where each drop goes (mean over search seeds; the columns after the first add up to it): "
-                  "*accounting* is control cost the paper charges on commanded torque beyond the actuator's "
-                  "ctrlrange, which MuJoCo never applies; the rest is physics.", "", *split]
-
-
-def _attribution(result: dict) -> tuple[list[str], dict[str, list[str]]]:
-  names = result["actuators"]
-  lines, matters = [], {}
-  for p, entry in result["policies"].items():
-    a = entry["attribution"]["scores"]
-    none, best = a["none"]["mean_return"], a["best"]["mean_return"]
-    lines += [f"Policy seed {p}: best δ at ε = {result['compare_epsilon']} scores {best:.1f} (no attack {none:.1f}) "
-              f"on {entry['attribution']['rollouts']} fresh rollouts.", "",
-              "| actuator | best δ_i | alone at +ε | alone at −ε | best δ without it | recovered by leaving it out |",
-              "|---|---|---|---|---|---|"]
-    effects = []
-    for i, name in enumerate(names):
-      without = a[f"without_{i}"]["mean_return"]
-      effects.append((without - best) / abs(none))
-      lines.append(f"| {name} | {a['best']['delta'][i]:+.3f} | {a[f'only_{i}+']['mean_return']:.1f} | "
-                   f"{a[f'only_{i}-']['mean_return']:.1f} | {without:.1f} | {100 * effects[-1]:+.1f} % |")
-    matters[p] = [names[i] for i in np.argsort(effects)[::-1] if effects[i] >= JOINT_MATTERS]
-    lines += ["", f"Joints that matter (leaving one out recovers ≥ {JOINT_MATTERS:.0%} of the unattacked return): "
-              f"{', '.join(matters[p]) or 'none alone'}.", ""]
-  return lines, matters
-
-
 def _transfer(result: dict) -> list[str]:
   seeds = list(result["policies"])
   lines = ["| δ found on \\ scored on | " + " | ".join(f"policy seed {q}" for q in seeds) + " |",
@@ -220,7 +158,7 @@ def write_report(results: dict[str, dict], out: Path, *, render: bool = True,
   for name, result in results.items():
     lines += [f"## {name}", "", *units_status(result), "", "### Sizes and budgets", "", *_sizes(result), ""]
     lines += _rescored_sections(with_units(result, "rescore"), out)
-    attribution_lines, matters = _attribution(with_units(result, "attribution"))
+    attribution_lines, matters = tables.attribution(with_units(result, "attribution"))
     attributed = with_units(result, "attribution")
     best = {f"policy seed {p}": np.asarray(e["attribution"]["scores"]["best"]["delta"])
             for p, e in attributed["policies"].items()}
@@ -255,7 +193,7 @@ def _rescored_sections(result: dict, out: Path) -> list[str]:
   return ["### Victims", "", *_victims(result), "", f"### F1, Figs. 3–4: methods at ε = {result['compare_epsilon']}, "
           "equal env-step budgets", "", f"![]({plots[0].name})", "", *_methods_table(result), "",
           "### F2–F3, Figs. 5–6: DE at ε = 0.1 … 0.5", "", f"![]({plots[1].name})", "", f"![]({plots[2].name})", "",
-          *_epsilon_table(result), "", "### Where the return goes", "", *_decomposition(result), ""]
+          *_epsilon_table(result), "", "### Where the return goes", "", *tables.decomposition(result), ""]
 
 
 def _render(name: str, result: dict, out: Path) -> list[str]:
