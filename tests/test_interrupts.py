@@ -215,7 +215,9 @@ cli.exit_process(main(["run", "--env", "ant", "--preset", "cpu", "--out", sys.ar
 
 @pytest.mark.parametrize("script,marker", [(HARDEN, "training…"), (REPRODUCE, "sweep-p0-s0: running")],
                          ids=["harden", "reproduce"])
-@pytest.mark.parametrize("signals", [(signal.SIGINT,), (signal.SIGTERM, signal.SIGINT)], ids=["single", "double"])
+# A second signal's exit at once is run's (test_run_double_signal_…); the same handler serves every CLI.
+@pytest.mark.parametrize("signals", [(signal.SIGINT,), pytest.param((signal.SIGTERM, signal.SIGINT), marks=pytest.mark.slow)],
+                         ids=["single", "double"])
 def test_harden_and_reproduce_stop_on_a_signal_with_one_line(tmp_path, script, marker, signals):
   out = tmp_path / "out"
   code, _, err, seconds = _interrupt(_start(["-c", script, str(out)]), marker, signals)

@@ -17,7 +17,7 @@ HORIZON = 8
     ("ant", "newton4"),
     pytest.param("humanoid", "brax", marks=pytest.mark.slow),  # ~3 min on CI; its quality is scored in MuJoCo C
     ("hopper", "native"),  # Brax's robots: the MJCF's own solve, observations without x, Brax's health rules
-    ("halfcheetah", "native"),
+    pytest.param("halfcheetah", "native", marks=pytest.mark.slow),  # Brax's robots' path: the Hopper's
     pytest.param("walker2d", "native", marks=pytest.mark.slow),
 ])
 def test_reference_episode_matches_the_engine(env_name, physics):

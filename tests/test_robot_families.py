@@ -16,9 +16,9 @@ from mjx_attack.spec import VideoSpec, attack_spec
 TINY_AUDIT = RobotScale(population=4, rollouts=2, horizon=20, sweep_max_generations=2, stall_window=2,
                         stall_tolerance=0.01, compare_env_steps=1, rescore_rollouts=6, attribution_rollouts=2,
                         policy_seeds=(0,), search_seeds=(0,), chunk_generations=1)
-FAMILIES = [pytest.param("ant", marks=pytest.mark.slow), "hopper"]  # the Ant's paths are tested elsewhere too
-# The audit's steps are tested on the Ant in tests/test_audit.py; a whole audit of a second family is slow.
-AUDITED = [pytest.param(name, marks=pytest.mark.slow) for name in ("ant", "hopper")]
+# Slow: each family end to end. Their parts run in CI on the Ant (tests/test_audit.py, tests/test_reliability.py)
+# and the Hopper's engine against MuJoCo C (tests/test_reference.py).
+FAMILIES = [pytest.param(name, marks=pytest.mark.slow) for name in ("ant", "hopper")]
 
 
 def _victim(env_name: str):
@@ -29,7 +29,7 @@ def _victim(env_name: str):
                      chunk=1, rescore_rollouts=4, impl="jax")
 
 
-@pytest.mark.parametrize("env_name", AUDITED)
+@pytest.mark.parametrize("env_name", FAMILIES)
 def test_audit_verdict_has_the_sign_of_the_drop_and_a_frame_renders(env_name, tmp_path):
   from mjx_attack import rendering
   from mjx_attack.audit.pipeline import load_audit_victim, run_audit

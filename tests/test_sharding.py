@@ -105,6 +105,7 @@ def test_only_process_zero_writes_checkpoints(tmp_path, monkeypatch):
 # --- several devices, in a subprocess -----------------------------------------------------------------
 
 
+@pytest.mark.slow  # a one-device mesh runs the unsharded code everywhere else; several devices compile anew
 def test_four_devices_evaluator_and_search(tmp_path):
   found = run_helper(4, "toy", "evaluator", "search", "--out", str(tmp_path / "checkpoint"), "--resume-on")
   assert found["device_count"] == 4
