@@ -373,6 +373,7 @@ def _evaluate_episodes(env: Env, policy, flat_deltas: jax.Array, reset_keys: jax
                        mesh: Mesh | None) -> Evaluation:
   """The :class:`Evaluation` of P candidates' P·M episodes (candidate-major rows: flat δ, reset keys), each
   candidate acting with policy ``policy_index`` [P]."""
+  _check_compaction(policy, compaction)
   num_candidates = flat_deltas.shape[0] // num_rollouts
   rows = (flat_deltas, reset_keys, jnp.repeat(policy_index, num_rollouts))
   tracing = any(isinstance(x, jax.core.Tracer) for x in rows)
@@ -396,7 +397,6 @@ def evaluate_from_starts(env: Env, policy: Policy | PolicyLanes, deltas: jax.Arr
 
   ``reset_keys`` is [R] (every candidate's) or [P, R] (row p: candidate p's own R episodes, e.g. the
   re-score rollouts of the policy ``policy_index`` [P] names in a :class:`PolicyLanes`)."""
-  _check_compaction(policy, compaction)
   per_candidate = len(key_batch_shape(reset_keys)) == 2
   num_rollouts = int(reset_keys.shape[1 if per_candidate else 0])
   _validate_sizes(num_rollouts, horizon, chunk_size)

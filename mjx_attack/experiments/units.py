@@ -173,8 +173,7 @@ def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_nam
     if not any(victim is seen for seen in victims):
       victims.append(victim)
   first = victims[0]
-  _check_one_robot(victims)
-  fitness = make_fitness(first.env, PolicyLanes(tuple(v.loaded.policy for v in victims)),
+  fitness = make_fitness(first.env, _lanes_policy(victims),
                          num_rollouts=scale.rollouts, horizon=scale.horizon,
                          lane_policies=tuple(next(i for i, seen in enumerate(victims) if seen is victim)
                                              for victim, _ in lanes))
@@ -204,13 +203,16 @@ def compare_lanes(lanes: list[tuple[Victim, int]], scale: RobotScale, method_nam
   return out
 
 
-def _check_one_robot(victims: list[Victim]) -> None:
+def _lanes_policy(victims: list[Victim]) -> PolicyLanes:
+  """The victims' policies as one :class:`~mjx_attack.evaluate.PolicyLanes` (index i: victim i), once they
+  are checked to share one robot, physics and implementation."""
   first = victims[0]
   for victim in victims[1:]:
     if (victim.env_name, victim.physics, victim.spec.impl) != (first.env_name, first.physics, first.spec.impl):
       raise ValueError("lanes share one robot, physics and implementation; got "
                        f"{(victim.env_name, victim.physics, victim.spec.impl)} beside "
                        f"{(first.env_name, first.physics, first.spec.impl)}")
+  return PolicyLanes(tuple(victim.loaded.policy for victim in victims))
 
 
 def sweep_labels(search_seeds) -> dict[str, tuple[int, int]]:
@@ -306,13 +308,12 @@ def transfer_lanes(lanes: list[tuple[Victim, dict[str, np.ndarray]]], scale: Rob
   re-score rollouts, so each result is the one it would be alone, up to the batch layout's floating-point
   noise. A result's timing is its share of the batch's, by rows; ``lanes`` records the batch's."""
   victims = [victim for victim, _ in lanes]
-  _check_one_robot(victims)
   rows_of = [_rescore_rows(victim, deltas) for victim, deltas in lanes]
   matrix = np.concatenate([rows for _, rows in rows_of])
   index = np.concatenate([np.full(len(rows), lane) for lane, (_, rows) in enumerate(rows_of)])
   keys = jax.numpy.stack([_rescore_key(victim.policy_seed) for victim in victims])[index]
-  batch_victim = dataclasses.replace(victims[0], loaded=dataclasses.replace(
-      victims[0].loaded, policy=PolicyLanes(tuple(victim.loaded.policy for victim in victims))))
+  batch_victim = dataclasses.replace(victims[0], loaded=dataclasses.replace(victims[0].loaded,
+                                                                          policy=_lanes_policy(victims)))
   scored = _score(batch_victim, matrix, scale, scale.rescore_rollouts, keys, should_stop, index)
   if scored is None:
     return None
