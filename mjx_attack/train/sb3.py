@@ -1,10 +1,13 @@
-"""Train a Stable-Baselines3 PPO victim in Gymnasium's own MuJoCo env (MuJoCo C, CPU), with RL Zoo's
-hyperparameters, so the attack has a policy trained where users train theirs.
+"""Train a Stable-Baselines3 victim in Gymnasium's own MuJoCo env (MuJoCo C, CPU), with RL Zoo's
+hyperparameters for it (:data:`RECIPES`: PPO on Hopper, SAC on HalfCheetah), so the attack has policies
+trained where users train theirs.
 
-    python -m mjx_attack.train.sb3 --env Hopper-v5 --steps 1000000 --out policies/sb3-hopper-ppo
+    python -m mjx_attack.train.sb3 --env Hopper-v5 --out policies/sb3-hopper-ppo
+    python -m mjx_attack.train.sb3 --env HalfCheetah-v5 --out policies/sb3-halfcheetah-sac
     python -m mjx_attack.train.sb3 --evaluate policies/sb3-hopper-ppo --episodes 1000   # quality.json
 
-Every ``--checkpoint-every`` steps it writes ``model.zip`` and ``vecnormalize.pkl`` (atomically) and
+Every ``--checkpoint-every`` steps it writes ``model.zip``, ``vecnormalize.pkl`` where the recipe
+normalizes (atomically) and
 ``training.json`` (steps reached, wall time, the hyperparameters), so a run stopped early still ships
 a consistent policy of a stated number of steps. Needs the ``gymnasium`` extra.
 """
@@ -12,6 +15,7 @@ a consistent policy of a stated number of steps. Needs the ``gymnasium`` extra.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -19,25 +23,57 @@ import time
 from pathlib import Path
 from typing import Any
 
-# RL Zoo's hyperparams/ppo.yml entry for the MuJoCo Hopper (v4 there; v5 has the same robot).
-RL_ZOO_HOPPER_PPO: dict[str, Any] = {
-    "normalize": True,
-    "n_envs": 1,
-    "policy": "MlpPolicy",
-    "n_timesteps": 1_000_000,
-    "batch_size": 32,
-    "n_steps": 512,
-    "gamma": 0.999,
-    "learning_rate": 9.80828e-05,
-    "ent_coef": 0.00229519,
-    "clip_range": 0.2,
-    "n_epochs": 5,
-    "gae_lambda": 0.99,
-    "max_grad_norm": 0.7,
-    "vf_coef": 0.835671,
-    "policy_kwargs": {"log_std_init": -2, "ortho_init": False, "activation_fn": "ReLU",
-                      "net_arch": {"pi": [256, 256], "vf": [256, 256]}},
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+  """One victim's training: SB3 algorithm, RL Zoo's hyperparameters for it and the score RL Zoo published."""
+
+  algorithm: str  # an SB3 class name
+  hyperparameters: dict[str, Any]
+  source: str
+  published: dict[str, Any]
+
+
+# RL Zoo's tuned entries (rl-baselines3-zoo hyperparams/<algo>.yml; v3 names there, v5 has the same robots)
+# and its benchmark.md rows for the agents those entries trained: deterministic policy, 150,000 evaluation steps.
+RECIPES: dict[str, Recipe] = {
+    "Hopper-v5": Recipe(
+        "PPO",
+        {"normalize": True, "n_envs": 1, "policy": "MlpPolicy", "n_timesteps": 1_000_000, "batch_size": 32,
+         "n_steps": 512, "gamma": 0.999, "learning_rate": 9.80828e-05, "ent_coef": 0.00229519, "clip_range": 0.2,
+         "n_epochs": 5, "gae_lambda": 0.99, "max_grad_norm": 0.7, "vf_coef": 0.835671,
+         "policy_kwargs": {"log_std_init": -2, "ortho_init": False, "activation_fn": "ReLU",
+                           "net_arch": {"pi": [256, 256], "vf": [256, 256]}}},
+        "rl-baselines3-zoo hyperparams/ppo.yml (Hopper)",
+        {"source": "rl-baselines3-zoo benchmark.md, row 'ppo Hopper-v3'", "env": "Hopper-v3",
+         "mean_reward": 2410.435, "std_reward": 10.026, "n_timesteps": "1M", "eval_episodes": 150,
+         "eval_timesteps": 150000}),
+    # SAC's MuJoCo defaults there: SB3's own SAC defaults (lr 3e-4, batch 256, buffer 1e6, τ 0.005, γ 0.99,
+    # one gradient step an env step, entropy auto, [256, 256] ReLU) and 10,000 random steps first.
+    "HalfCheetah-v5": Recipe(
+        "SAC",
+        {"normalize": False, "n_envs": 1, "policy": "MlpPolicy", "n_timesteps": 1_000_000,
+         "learning_starts": 10_000},
+        "rl-baselines3-zoo hyperparams/sac.yml (HalfCheetah, the MuJoCo defaults)",
+        {"source": "rl-baselines3-zoo benchmark.md, row 'sac HalfCheetah-v3'", "env": "HalfCheetah-v3",
+         "mean_reward": 9535.451, "std_reward": 100.470, "n_timesteps": "1M", "eval_episodes": 150,
+         "eval_timesteps": 150000}),
 }
+
+# The keyword arguments of each algorithm's constructor that a recipe may set.
+_ALGORITHM_KEYS = {
+    "PPO": ("batch_size", "n_steps", "gamma", "learning_rate", "ent_coef", "clip_range", "n_epochs", "gae_lambda",
+            "max_grad_norm", "vf_coef"),
+    "SAC": ("learning_starts", "learning_rate", "batch_size", "buffer_size", "gamma", "tau", "train_freq",
+            "gradient_steps", "ent_coef"),
+}
+
+
+def recipe_for(env_id: str) -> Recipe:
+  """The recipe of ``env_id``; one line naming the known ones otherwise."""
+  if env_id not in RECIPES:
+    raise SystemExit(f"no training recipe for {env_id!r}; known: {', '.join(RECIPES)}")
+  return RECIPES[env_id]
 
 
 def _atomic_save(save, path: Path) -> None:
@@ -58,34 +94,39 @@ def _write_json(path: Path, payload: dict) -> None:
 
 
 def train(env_id: str, steps: int, out: Path, seed: int, checkpoint_every: int) -> None:
-    """Train PPO with :data:`RL_ZOO_HOPPER_PPO` on ``env_id``; checkpoint into ``out``."""
+    """Train ``env_id``'s :data:`RECIPES` entry; checkpoint into ``out``."""
     import gymnasium
+    import stable_baselines3
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+    recipe = recipe_for(env_id)
+    hp = recipe.hyperparameters
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
-    hp = RL_ZOO_HOPPER_PPO
-    venv = VecNormalize(DummyVecEnv([lambda: gymnasium.make(env_id)]), gamma=hp["gamma"])
-    kwargs = dict(hp["policy_kwargs"], activation_fn=getattr(torch.nn, hp["policy_kwargs"]["activation_fn"]))
-    model = PPO(hp["policy"], venv, seed=seed, device="cpu", policy_kwargs=kwargs,
-                **{k: hp[k] for k in ("batch_size", "n_steps", "gamma", "learning_rate", "ent_coef",
-                                      "clip_range", "n_epochs", "gae_lambda", "max_grad_norm", "vf_coef")})
+    venv = DummyVecEnv([lambda: gymnasium.make(env_id)])
+    if hp["normalize"]:
+        venv = VecNormalize(venv, gamma=hp["gamma"])
+    kwargs = {}
+    if "policy_kwargs" in hp:
+        kwargs["policy_kwargs"] = dict(hp["policy_kwargs"],
+                                       activation_fn=getattr(torch.nn, hp["policy_kwargs"]["activation_fn"]))
+    kwargs.update({k: hp[k] for k in _ALGORITHM_KEYS[recipe.algorithm] if k in hp})
+    model = getattr(stable_baselines3, recipe.algorithm)(hp["policy"], venv, seed=seed, device="cpu", **kwargs)
     start = time.time()
     versions = {"gymnasium": gymnasium.__version__, "torch": torch.__version__,
-                "stable_baselines3": __import__("stable_baselines3").__version__,
+                "stable_baselines3": stable_baselines3.__version__,
                 "mujoco": __import__("mujoco").__version__}
 
     def checkpoint(reached: int, done: bool) -> None:
         _atomic_save(lambda tmp: model.save(tmp), out / "model.zip")
-        _atomic_save(lambda tmp: venv.save(tmp), out / "vecnormalize.pkl")
+        if hp["normalize"]:
+            _atomic_save(lambda tmp: venv.save(tmp), out / "vecnormalize.pkl")
         _write_json(out / "training.json", {
-            "env_id": env_id, "algorithm": "PPO", "seed": seed, "timesteps_requested": steps,
+            "env_id": env_id, "algorithm": recipe.algorithm, "seed": seed, "timesteps_requested": steps,
             "timesteps_reached": reached, "finished": done, "wall_seconds": round(time.time() - start, 1),
-            "hyperparameters": hp, "hyperparameters_source": "rl-baselines3-zoo hyperparams/ppo.yml (Hopper)",
-            "versions": versions})
+            "hyperparameters": hp, "hyperparameters_source": recipe.source, "versions": versions})
 
     class Checkpoint(BaseCallback):
         def _on_step(self) -> bool:
@@ -95,13 +136,6 @@ def train(env_id: str, steps: int, out: Path, seed: int, checkpoint_every: int) 
 
     model.learn(total_timesteps=steps, callback=Checkpoint())
     checkpoint(model.num_timesteps, True)
-
-
-# RL Zoo's benchmark.md (rl-baselines3-zoo) for its PPO Hopper agent, the same hyperparameters and 1e6 steps:
-# deterministic policy, 150 evaluation episodes (150,000 steps: every one ran the full 1000 steps).
-PUBLISHED_SCORE = {"source": "rl-baselines3-zoo benchmark.md, row 'ppo Hopper-v3'", "env": "Hopper-v3",
-                   "mean_reward": 2410.435, "std_reward": 10.026, "n_timesteps": "1M", "eval_episodes": 150,
-                   "eval_timesteps": 150000}
 
 
 def _episodes(task: tuple[str, str, int, int]) -> dict:
@@ -151,7 +185,7 @@ def evaluate(folder: Path, episodes: int, seed: int = 0, workers: int = 1) -> di
       "timesteps_trained": training["timesteps_reached"],
       "reach_T_fraction": reached / episodes, "reach_T_ci95": list(wilson_interval(reached, episodes)),
       "mean_return": mean, "mean_return_ci95": [low, high], "std_return": float(np.std(run["returns"])),
-      "mean_episode_length": float(np.mean(run["lengths"])), "published": PUBLISHED_SCORE,
+      "mean_episode_length": float(np.mean(run["lengths"])), "published": recipe_for(training["env_id"]).published,
       "wall_seconds": round(time.time() - start, 1), "workers": len(tasks), "versions": training["versions"],
   }
   _write_json(folder / "quality.json", quality)
@@ -161,20 +195,23 @@ def evaluate(folder: Path, episodes: int, seed: int = 0, workers: int = 1) -> di
 def main(argv: list[str] | None = None) -> None:
     """CLI entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env", default="Hopper-v5")
-    parser.add_argument("--steps", type=int, default=RL_ZOO_HOPPER_PPO["n_timesteps"])
-    parser.add_argument("--out", type=Path, default=Path("policies/sb3-hopper-ppo"))
+    parser.add_argument("--env", default="Hopper-v5", choices=sorted(RECIPES))
+    parser.add_argument("--steps", type=int, help="env steps (default: the recipe's)")
+    parser.add_argument("--out", type=Path, help="the victim's folder (training)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint-every", type=int, default=50_000)
     parser.add_argument("--evaluate", type=Path, help="score the policy in this folder instead of training (quality.json)")
     parser.add_argument("--episodes", type=int, default=1000, help="with --evaluate: Gymnasium episodes")
     parser.add_argument("--workers", type=int, default=1, help="with --evaluate: processes the episodes are split over")
     args = parser.parse_args(argv)
+    if args.evaluate is None and args.out is None:
+      parser.error("--out is required to train")
     if args.evaluate is not None:
       scores = evaluate(args.evaluate, args.episodes, workers=args.workers)
       print(json.dumps({k: v for k, v in scores.items() if k != "versions"}, indent=1))
     else:
-      train(args.env, args.steps, args.out, args.seed, args.checkpoint_every)
+      steps = args.steps or recipe_for(args.env).hyperparameters["n_timesteps"]
+      train(args.env, steps, args.out, args.seed, args.checkpoint_every)
 
 
 if __name__ == "__main__":
