@@ -9,6 +9,11 @@ The policy (default: the env's shipped SB3 victim) runs ``--episodes`` episodes 
 (two random streams), so the two means are compared unpaired: each with its 95 % interval, and Welch's
 t-test of their difference. Writes ``gymnasium_agreement_<id>.json`` and ``.md`` under
 ``benchmarks/results/gymnasium/``.
+
+``--paired`` starts MJX's episodes from the very states Gymnasium's seeds reset to (``reset_to``), stepped by
+a plain loop here (``lax.scan``, not the evaluator), so each episode has a twin: the per-start return
+differences, their 95 % interval, and how often the two worlds agree on whether the robot fell. Writes
+``gymnasium_paired_<id>.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from importlib import metadata
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
@@ -59,6 +65,68 @@ def compare(env_name: str, policy: str, delta: np.ndarray, episodes: int, horizo
           "welch_t": float(welch.statistic), "welch_p": float(welch.pvalue)}
 
 
+def gymnasium_starts(source, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+  """The (qpos [E, nq], qvel [E, nv]) that ``reset(seed=seed + i)`` of Gymnasium's own env puts the robot in."""
+  env = source.make()
+  starts = []
+  for i in range(episodes):
+    env.reset(seed=seed + i)
+    starts.append((env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()))
+  env.close()
+  return np.stack([q for q, _ in starts]), np.stack([qd for _, qd in starts])
+
+
+def mjx_from_starts(env, policy, delta: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, horizon: int) -> dict:
+  """MJX episodes from the given starts under ``delta`` (a' = a + δ⊙a), stepped to the first termination or
+  the horizon by a plain scan: per-episode ``returns``, ``lengths``, ``fell``."""
+  delta = jnp.asarray(delta, jnp.float32)
+
+  def episode(q, qd):
+    def step(carry, _):
+      state, alive, total, length, fell = carry
+      action = policy(state.obs)
+      state = env.step(state, action + delta * action)
+      total = total + jnp.where(alive, state.reward, 0.0)
+      length = length + alive.astype(jnp.int32)
+      fell = fell | (alive & (state.done != 0))
+      return (state, alive & (state.done == 0), total, length, fell), None
+
+    first = env.reset_to(q, qd)
+    carry = (first, jnp.bool_(True), jnp.float32(0), jnp.int32(0), jnp.bool_(False))
+    (_, _, total, length, fell), _ = jax.lax.scan(step, carry, None, length=horizon)
+    return total, length, fell
+
+  total, length, fell = jax.jit(jax.vmap(episode))(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
+  return {"returns": np.asarray(total, np.float64), "lengths": np.asarray(length), "fell": np.asarray(fell)}
+
+
+def compare_paired(env, policy, delta: np.ndarray, episodes: int, horizon: int, seed: int) -> dict:
+  """Each of ``episodes`` Gymnasium starts (seeds ``seed`` …) in both worlds under ``delta``: per-start
+  return differences (MJX − Gymnasium) and the agreement on falls."""
+  qpos, qvel = gymnasium_starts(env.source, episodes, seed)
+  mjx = mjx_from_starts(env, policy, delta, qpos, qvel, horizon)
+  gym = run_episodes(env.source, policy, delta, episodes, horizon, seed)
+  difference = mjx["returns"] - gym["returns"]
+  mean, low, high = mean_ci(difference)
+  mjx_fell, gym_fell = np.asarray(mjx["fell"], bool), np.asarray(gym["fell"], bool)
+  return {"delta": np.asarray(delta).tolist(),
+          "mjx": _side(mjx["returns"], mjx["lengths"], mjx_fell, horizon),
+          "gymnasium": _side(gym["returns"], gym["lengths"], gym_fell, horizon),
+          "difference": {"mean": mean, "ci95": [low, high], "median": float(np.median(difference)),
+                         "paired_t_p": float(stats.ttest_rel(mjx["returns"], gym["returns"]).pvalue),
+                         "values": difference.tolist()},
+          "falls": {"both": int(np.sum(mjx_fell & gym_fell)), "neither": int(np.sum(~mjx_fell & ~gym_fell)),
+                    "mjx_only": int(np.sum(mjx_fell & ~gym_fell)), "gymnasium_only": int(np.sum(~mjx_fell & gym_fell)),
+                    "agreement": float(np.mean(mjx_fell == gym_fell)),
+                    "mcnemar_p": _mcnemar(int(np.sum(mjx_fell & ~gym_fell)), int(np.sum(~mjx_fell & gym_fell)))},
+          "first_fall_step": {"mjx": mjx["lengths"].tolist(), "gymnasium": np.asarray(gym["lengths"]).tolist()}}
+
+
+def _mcnemar(b: int, c: int) -> float:
+  """Exact McNemar p of ``b`` falls only MJX saw against ``c`` only Gymnasium saw (1.0 when there are none)."""
+  return float(stats.binomtest(b, b + c, 0.5).pvalue) if b + c else 1.0
+
+
 def _physics(env) -> dict:
   """What each side stepped: the MJX copy's physics and the versions of Gymnasium, SB3 and MuJoCo C."""
   import gymnasium
@@ -78,24 +146,36 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("--horizon", type=int, default=1000)
   p.add_argument("--delta", help="a JSON list: a joint-torque fault to compare under, besides δ = 0")
   p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--paired", action="store_true", help="both worlds from Gymnasium's own starts, episode by episode")
   p.set_defaults(out=OUT)
   args = p.parse_args(argv)
   policy = args.policy or shipped_policy(args.env)
   env = make_env(args.env, impl="jax")
   deltas = [np.zeros(env.action_size)] + ([np.asarray(json.loads(args.delta), np.float64)] if args.delta else [])
-  rows, cases = [], []
-  for delta in deltas:
-    case = compare(args.env, policy, delta, args.episodes, args.horizon, args.seed)
-    cases.append(case)
-    rows.append([str(np.round(delta, 3).tolist()), _cell(case["mjx"]), _cell(case["gymnasium"]),
-                 f"{case['welch_p']:.3g}"])
-  name = "gymnasium_agreement_" + args.env.split(":", 1)[1].split("{")[0]
+  if args.paired:
+    loaded = load_policy(policy, env)
+    cases = [compare_paired(env, loaded.policy, delta, args.episodes, args.horizon, args.seed) for delta in deltas]
+    rows = [[str(np.round(case["delta"], 3).tolist()), _cell(case["mjx"]), _cell(case["gymnasium"]),
+             "{:.1f} [{:.1f}, {:.1f}]".format(case["difference"]["mean"], *case["difference"]["ci95"]),
+             f"{case['falls']['agreement']:.3f} ({case['falls']['mjx_only']} / {case['falls']['gymnasium_only']})"]
+            for case in cases]
+    header = ["δ", "MJX mean return [95 %]", "Gymnasium mean return [95 %]", "MJX − Gymnasium, paired [95 %]",
+              "falls agree (MJX only / Gymnasium only)"]
+    notes = [f"Both worlds from the starts of Gymnasium's seeds {args.seed} … {args.seed + args.episodes - 1}; "
+             "MJX stepped by a plain scan from `reset_to`."]
+    kind = "paired"
+  else:
+    cases = [compare(args.env, policy, delta, args.episodes, args.horizon, args.seed) for delta in deltas]
+    rows = [[str(np.round(case["delta"], 3).tolist()), _cell(case["mjx"]), _cell(case["gymnasium"]),
+             f"{case['welch_p']:.3g}"] for case in cases]
+    header = ["δ", "MJX mean return [95 %]", "Gymnasium mean return [95 %]", "Welch p"]
+    notes = ["MJX: the copy's own reset stream; Gymnasium: seeds 0 … N−1 (unpaired)."]
+    kind = "agreement"
+  name = f"gymnasium_{kind}_" + args.env.split(":", 1)[1].split("{")[0]
   payload = {"env": args.env, "policy": policy, "episodes": args.episodes, "horizon": args.horizon,
-             "time_limit": env.source.max_episode_steps, "seed": args.seed, **_physics(env), "cases": cases}
-  print(write_results(args.out, name, payload, rows, ["δ", "MJX mean return [95 %]", "Gymnasium mean return [95 %]",
-                                                     "Welch p"],
-                      notes=["MJX: the copy's own reset stream; Gymnasium: seeds 0 … N−1 (unpaired)."]))
-
+             "time_limit": env.source.max_episode_steps, "seed": args.seed, "paired": args.paired, **_physics(env),
+             "cases": cases}
+  print(write_results(args.out, name, payload, rows, header, notes=notes))
 
 if __name__ == "__main__":
   main()

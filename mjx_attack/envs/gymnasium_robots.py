@@ -117,6 +117,11 @@ class GymnasiumRobot(base.PhysicsMixin, base.AbstractObservationSize, PipelineEn
       qd = scale * jax.random.normal(key_v, (nv,))
     else:
       qd = jax.random.uniform(key_v, (nv,), minval=-scale, maxval=scale)
+    return self.reset_to(q, qd)
+
+  def reset_to(self, q: jax.Array, qd: jax.Array) -> State:
+    """The episode's first state at ``q`` [nq], ``qd`` [nv], as Gymnasium's ``set_state`` then observation: an
+    episode from the very start a Gymnasium env was reset to."""
     data = self.pipeline_init(q, qd)
     zero = jnp.zeros(())
     metrics = {name: zero for name in (*self.TERMS, *(("x_velocity", "x_position") if self.LOCOMOTION else ()))}
