@@ -76,12 +76,11 @@ def gymnasium_starts(source, episodes: int, seed: int) -> tuple[np.ndarray, np.n
   return np.stack([q for q, _ in starts]), np.stack([qd for _, qd in starts])
 
 
-def mjx_from_starts(env, policy, delta: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, horizon: int) -> dict:
-  """MJX episodes from the given starts under ``delta`` (a' = a + δ⊙a), stepped to the first termination or
-  the horizon by a plain scan: per-episode ``returns``, ``lengths``, ``fell``."""
-  delta = jnp.asarray(delta, jnp.float32)
+def mjx_from_starts(env, policy, deltas: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, horizon: int) -> dict:
+  """MJX episodes from the given starts under each row of ``deltas`` [D, N_a] (a' = a + δ⊙a), stepped to the
+  first termination or the horizon by a plain scan: per-episode ``returns``, ``lengths``, ``fell``, each [D, E]."""
 
-  def episode(q, qd):
+  def episode(q, qd, delta):
     def step(carry, _):
       state, alive, total, length, fell = carry
       action = policy(state.obs)
@@ -96,30 +95,38 @@ def mjx_from_starts(env, policy, delta: np.ndarray, qpos: np.ndarray, qvel: np.n
     (_, _, total, length, fell), _ = jax.lax.scan(step, carry, None, length=horizon)
     return total, length, fell
 
-  total, length, fell = jax.jit(jax.vmap(episode))(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
+  over_starts = jax.vmap(episode, in_axes=(0, 0, None))
+  total, length, fell = jax.jit(jax.vmap(over_starts, in_axes=(None, None, 0)))(
+      jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), jnp.asarray(deltas, jnp.float32))
   return {"returns": np.asarray(total, np.float64), "lengths": np.asarray(length), "fell": np.asarray(fell)}
 
 
-def compare_paired(env, policy, delta: np.ndarray, episodes: int, horizon: int, seed: int) -> dict:
-  """Each of ``episodes`` Gymnasium starts (seeds ``seed`` …) in both worlds under ``delta``: per-start
-  return differences (MJX − Gymnasium) and the agreement on falls."""
+def compare_paired(env, policy, deltas: list[np.ndarray], episodes: int, horizon: int, seed: int) -> list[dict]:
+  """Each of ``episodes`` Gymnasium starts (seeds ``seed`` …) in both worlds under each δ of ``deltas``: per-start
+  return differences (MJX − Gymnasium) and the agreement on falls, one dict per δ."""
   qpos, qvel = gymnasium_starts(env.source, episodes, seed)
-  mjx = mjx_from_starts(env, policy, delta, qpos, qvel, horizon)
-  gym = run_episodes(env.source, policy, delta, episodes, horizon, seed)
-  difference = mjx["returns"] - gym["returns"]
-  mean, low, high = mean_ci(difference)
-  mjx_fell, gym_fell = np.asarray(mjx["fell"], bool), np.asarray(gym["fell"], bool)
-  return {"delta": np.asarray(delta).tolist(),
-          "mjx": _side(mjx["returns"], mjx["lengths"], mjx_fell, horizon),
-          "gymnasium": _side(gym["returns"], gym["lengths"], gym_fell, horizon),
-          "difference": {"mean": mean, "ci95": [low, high], "median": float(np.median(difference)),
-                         "paired_t_p": float(stats.ttest_rel(mjx["returns"], gym["returns"]).pvalue),
-                         "values": difference.tolist()},
-          "falls": {"both": int(np.sum(mjx_fell & gym_fell)), "neither": int(np.sum(~mjx_fell & ~gym_fell)),
-                    "mjx_only": int(np.sum(mjx_fell & ~gym_fell)), "gymnasium_only": int(np.sum(~mjx_fell & gym_fell)),
-                    "agreement": float(np.mean(mjx_fell == gym_fell)),
-                    "mcnemar_p": _mcnemar(int(np.sum(mjx_fell & ~gym_fell)), int(np.sum(~mjx_fell & gym_fell)))},
-          "first_fall_step": {"mjx": mjx["lengths"].tolist(), "gymnasium": np.asarray(gym["lengths"]).tolist()}}
+  mjx_all = mjx_from_starts(env, policy, np.stack(deltas), qpos, qvel, horizon)
+  cases = []
+  for row, delta in enumerate(deltas):
+    mjx = {name: values[row] for name, values in mjx_all.items()}
+    gym = run_episodes(env.source, policy, delta, episodes, horizon, seed)
+    difference = mjx["returns"] - gym["returns"]
+    mean, low, high = mean_ci(difference)
+    mjx_fell, gym_fell = np.asarray(mjx["fell"], bool), np.asarray(gym["fell"], bool)
+    only_mjx, only_gym = int(np.sum(mjx_fell & ~gym_fell)), int(np.sum(~mjx_fell & gym_fell))
+    cases.append({
+        "delta": np.asarray(delta).tolist(),
+        "mjx": _side(mjx["returns"], mjx["lengths"], mjx_fell, horizon),
+        "gymnasium": _side(gym["returns"], gym["lengths"], gym_fell, horizon),
+        "difference": {"mean": mean, "ci95": [low, high], "median": float(np.median(difference)),
+                       "max_abs": float(np.max(np.abs(difference))),
+                       "paired_t_p": float(stats.ttest_rel(mjx["returns"], gym["returns"]).pvalue),
+                       "values": difference.tolist()},
+        "falls": {"both": int(np.sum(mjx_fell & gym_fell)), "neither": int(np.sum(~mjx_fell & ~gym_fell)),
+                  "mjx_only": only_mjx, "gymnasium_only": only_gym, "agreement": float(np.mean(mjx_fell == gym_fell)),
+                  "mcnemar_p": _mcnemar(only_mjx, only_gym)},
+        "lengths": {"mjx": mjx["lengths"].tolist(), "gymnasium": np.asarray(gym["lengths"]).tolist()}})
+  return cases
 
 
 def _mcnemar(b: int, c: int) -> float:
@@ -154,7 +161,7 @@ def main(argv: list[str] | None = None) -> None:
   deltas = [np.zeros(env.action_size)] + ([np.asarray(json.loads(args.delta), np.float64)] if args.delta else [])
   if args.paired:
     loaded = load_policy(policy, env)
-    cases = [compare_paired(env, loaded.policy, delta, args.episodes, args.horizon, args.seed) for delta in deltas]
+    cases = compare_paired(env, loaded.policy, deltas, args.episodes, args.horizon, args.seed)
     rows = [[str(np.round(case["delta"], 3).tolist()), _cell(case["mjx"]), _cell(case["gymnasium"]),
              "{:.1f} [{:.1f}, {:.1f}]".format(case["difference"]["mean"], *case["difference"]["ci95"]),
              f"{case['falls']['agreement']:.3f} ({case['falls']['mjx_only']} / {case['falls']['gymnasium_only']})"]

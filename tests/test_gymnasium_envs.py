@@ -103,6 +103,25 @@ def test_hopper_steps_as_gymnasium_does():
 
 
 @pytest.mark.slow
+def test_hopper_episodes_from_gymnasium_starts_are_gymnasium_episodes():
+  """Whole episodes, not single steps: MJX from the starts Gymnasium's seeds reset to (``reset_to``), the shipped
+  SB3 Hopper acting, unattacked and under a δ that fells it from some starts. Each episode falls (or not) at
+  the same step in both worlds, and its return is Gymnasium's up to float32's drift over 40 steps."""
+  from benchmarks.gymnasium_agreement import compare_paired
+  from mjx_attack.policies import load_policy
+  from mjx_attack.robots import shipped_policy
+
+  env = make_env("gymnasium:Hopper-v5", impl="jax")
+  policy = load_policy(shipped_policy("gymnasium:Hopper-v5"), env).policy
+  deltas = [np.zeros(3), np.array([-0.393, 0.5, -0.5])]
+  unattacked, attacked = compare_paired(env, policy, deltas, episodes=6, horizon=40, seed=0)
+  assert unattacked["falls"]["both"] == 0 and 0 < attacked["falls"]["both"] < 6  # both outcomes are compared
+  for case in (unattacked, attacked):
+    assert case["lengths"]["mjx"] == case["lengths"]["gymnasium"]
+    np.testing.assert_allclose(case["mjx"]["returns"], case["gymnasium"]["returns"], rtol=1e-2, atol=0.05)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5", "Ant-v5",
                                     "InvertedPendulum-v5", "InvertedDoublePendulum-v5"])
 def test_robot_steps_as_gymnasium_does(env_id):
