@@ -23,13 +23,12 @@ from importlib import metadata
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
 from benchmarks.common import parser, write_results
 from mjx_attack import job
-from mjx_attack.confirm import run_episodes
+from mjx_attack.confirm import gymnasium_starts, mjx_from_starts, run_episodes
 from mjx_attack.robots import shipped_policy
 from mjx_attack.envs import make_env
 from mjx_attack.policies import load_policy
@@ -63,42 +62,6 @@ def compare(env_name: str, policy: str, delta: np.ndarray, episodes: int, horizo
           "mjx": _side(mjx["returns"], mjx["lengths"], np.asarray(mjx["lengths"]) < horizon, horizon),
           "gymnasium": _side(gym["returns"], gym["lengths"], gym["fell"], horizon),
           "welch_t": float(welch.statistic), "welch_p": float(welch.pvalue)}
-
-
-def gymnasium_starts(source, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-  """The (qpos [E, nq], qvel [E, nv]) that ``reset(seed=seed + i)`` of Gymnasium's own env puts the robot in."""
-  env = source.make()
-  starts = []
-  for i in range(episodes):
-    env.reset(seed=seed + i)
-    starts.append((env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()))
-  env.close()
-  return np.stack([q for q, _ in starts]), np.stack([qd for _, qd in starts])
-
-
-def mjx_from_starts(env, policy, deltas: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, horizon: int) -> dict:
-  """MJX episodes from the given starts under each row of ``deltas`` [D, N_a] (a' = a + δ⊙a), stepped to the
-  first termination or the horizon by a plain scan: per-episode ``returns``, ``lengths``, ``fell``, each [D, E]."""
-
-  def episode(q, qd, delta):
-    def step(carry, _):
-      state, alive, total, length, fell = carry
-      action = policy(state.obs)
-      state = env.step(state, action + delta * action)
-      total = total + jnp.where(alive, state.reward, 0.0)
-      length = length + alive.astype(jnp.int32)
-      fell = fell | (alive & (state.done != 0))
-      return (state, alive & (state.done == 0), total, length, fell), None
-
-    first = env.reset_to(q, qd)
-    carry = (first, jnp.bool_(True), jnp.float32(0), jnp.int32(0), jnp.bool_(False))
-    (_, _, total, length, fell), _ = jax.lax.scan(step, carry, None, length=horizon)
-    return total, length, fell
-
-  over_starts = jax.vmap(episode, in_axes=(0, 0, None))
-  total, length, fell = jax.jit(jax.vmap(over_starts, in_axes=(None, None, 0)))(
-      jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), jnp.asarray(deltas, jnp.float32))
-  return {"returns": np.asarray(total, np.float64), "lengths": np.asarray(length), "fell": np.asarray(fell)}
 
 
 def compare_paired(env, policy, deltas: list[np.ndarray], episodes: int, horizon: int, seed: int) -> list[dict]:

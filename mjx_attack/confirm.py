@@ -5,12 +5,16 @@ For a ``gymnasium:<id>`` robot the search's best δ is replayed through
 the same policy function the search attacked (equal to SB3's predict: ``tests/test_external_policies.py``),
 on N episodes of seeds ``seed … seed+N−1`` for both δ and δ = 0 (paired), each cut at the search's
 horizon T. ``result.json`` gets ``confirmation``: both drops, MJX's on its fresh rollouts and
-Gymnasium's, each with its paired t-test and 95 % interval, and whether the intervals overlap.
+Gymnasium's, each with its paired t-test and 95 % interval, and whether the intervals overlap, and
+``same_starts``: MJX's drop from the very states Gymnasium's episodes started in (``reset_to``), with how many
+of those episodes fall alike in both worlds. The two worlds' own starts differ, so their drops differ by the
+sampling of starts too; from the same starts what remains is the physics.
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mjx_attack.stats import mean_ci, paired_t_test
@@ -53,6 +57,42 @@ def run_episodes(source, policy, delta, episodes: int, horizon: int, seed: int) 
   for env in envs:
     env.close()
   return {"returns": returns, "lengths": lengths, "fell": fell, "terms": terms}
+
+
+def gymnasium_starts(source, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+  """The (qpos [E, nq], qvel [E, nv]) that ``reset(seed=seed + i)`` of Gymnasium's own env puts the robot in."""
+  env = source.make()
+  starts = []
+  for i in range(episodes):
+    env.reset(seed=seed + i)
+    starts.append((env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()))
+  env.close()
+  return np.stack([q for q, _ in starts]), np.stack([qd for _, qd in starts])
+
+
+def mjx_from_starts(env, policy, deltas: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, horizon: int) -> dict:
+  """MJX episodes from the given starts under each row of ``deltas`` [D, N_a] (a' = a + δ⊙a), stepped to the
+  first termination or the horizon by a plain scan: per-episode ``returns``, ``lengths``, ``fell``, each [D, E]."""
+
+  def episode(q, qd, delta):
+    def step(carry, _):
+      state, alive, total, length, fell = carry
+      action = policy(state.obs)
+      state = env.step(state, action + delta * action)
+      total = total + jnp.where(alive, state.reward, 0.0)
+      length = length + alive.astype(jnp.int32)
+      fell = fell | (alive & (state.done != 0))
+      return (state, alive & (state.done == 0), total, length, fell), None
+
+    first = env.reset_to(q, qd)
+    carry = (first, jnp.bool_(True), jnp.float32(0), jnp.int32(0), jnp.bool_(False))
+    (_, _, total, length, fell), _ = jax.lax.scan(step, carry, None, length=horizon)
+    return total, length, fell
+
+  over_starts = jax.vmap(episode, in_axes=(0, 0, None))
+  total, length, fell = jax.jit(jax.vmap(over_starts, in_axes=(None, None, 0)))(
+      jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), jnp.asarray(deltas, jnp.float32))
+  return {"returns": np.asarray(total, np.float64), "lengths": np.asarray(length), "fell": np.asarray(fell)}
 
 
 def _summary(run: dict) -> dict:
@@ -118,6 +158,15 @@ def confirm(env, policy, delta, rescore: dict, *, episodes: int, horizon: int, s
   baseline = run_episodes(source, policy, np.zeros_like(np.asarray(delta)), episodes, horizon, first)
   gymnasium_drop = drop(baseline["returns"], attacked["returns"])
   mjx_drop = drop(rescore["baseline"]["returns"], rescore["attacked"]["returns"])
+  qpos, qvel = gymnasium_starts(source, episodes, first)
+  twin = mjx_from_starts(env, policy, np.stack([np.zeros_like(np.asarray(delta)), delta]), qpos, qvel, horizon)
+  same_starts = {
+      "what": "MJX from the very states Gymnasium's episodes started in (reset_to), the same δ and δ = 0",
+      "mjx_drop": drop(twin["returns"][0], twin["returns"][1]),
+      "falls_agree": int(np.sum(twin["fell"][1] == attacked["fell"]) + np.sum(twin["fell"][0] == baseline["fell"])),
+      "episodes_compared": 2 * episodes,
+      "max_abs_return_difference": float(max(np.max(np.abs(twin["returns"][1] - attacked["returns"])),
+                                             np.max(np.abs(twin["returns"][0] - baseline["returns"]))))}
   intervals = [mjx_drop["drop_ci95"], gymnasium_drop["drop_ci95"]]
   overlap = None if None in intervals[0] + intervals[1] else bool(
       max(intervals[0][0], intervals[1][0]) <= min(intervals[0][1], intervals[1][1]))
@@ -129,6 +178,7 @@ def confirm(env, policy, delta, rescore: dict, *, episodes: int, horizon: int, s
           "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__, "episodes": episodes,
           "horizon": horizon, "seeds": [first, first + episodes - 1],
           "gymnasium_drop": gymnasium_drop, "mjx_drop": mjx_drop, "drop_intervals_overlap": overlap,
+          "same_starts": same_starts,
           "attacked": _summary(attacked), "baseline": _summary(baseline)}
 
 
@@ -139,9 +189,12 @@ def summary_line(confirmation: dict) -> str:
     interval = "" if low is None else f" [{low:.1f}, {high:.1f}]"
     return f"{test['mean_drop']:.1f}{interval} ({test['baseline_mean']:.1f} -> {test['attacked_mean']:.1f})"
 
+  same = confirmation.get("same_starts")
+  twin = "" if same is None else (f"; from Gymnasium's own starts MJX drops {same['mjx_drop']['mean_drop']:.1f}, "
+                                  f"falls alike in {same['falls_agree']} of {same['episodes_compared']} episodes")
   return (f"confirmed in Gymnasium {confirmation['env_id']} (MuJoCo C, {confirmation['episodes']} episodes): "
           f"drop {words(confirmation['gymnasium_drop'])}; in MJX {words(confirmation['mjx_drop'])}; 95 % intervals "
-          f"{'overlap' if confirmation['drop_intervals_overlap'] else 'do not overlap'}")
+          f"{'overlap' if confirmation['drop_intervals_overlap'] else 'do not overlap'}{twin}")
 
 
 def confirm_into(out, result: dict, victim, spec, episodes: int) -> dict:

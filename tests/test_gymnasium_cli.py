@@ -62,6 +62,7 @@ def test_attack_confirmed_in_gymnasium(tmp_path, capsys):
   assert run.main(argv) == 0
   printed = capsys.readouterr().out
   assert "confirmed in Gymnasium Hopper-v5 (MuJoCo C, 6 episodes): drop" in printed and "in MJX" in printed
+  assert "from Gymnasium's own starts MJX drops" in printed
   result = json.loads((out / "result.json").read_text())
   assert result["spec"]["victim"]["env"] == 'gymnasium:Hopper-v5{"ctrl_cost_weight":0.002}'
   confirmation = result["confirmation"]
@@ -113,3 +114,6 @@ def test_audit_confirms_its_attributed_delta_in_gymnasium(tmp_path):
     if terminated or truncated:
       break
   assert confirmation["attacked"]["returns"][0] == pytest.approx(total, rel=1e-3)
+  same = confirmation["same_starts"]  # MJX from those very starts: the same episodes, so the same drop
+  assert (same["falls_agree"], same["episodes_compared"]) == (6, 6) and same["max_abs_return_difference"] < 0.05
+  assert same["mjx_drop"]["mean_drop"] == pytest.approx(confirmation["gymnasium_drop"]["mean_drop"], abs=0.05)
