@@ -45,9 +45,19 @@ def test_reproduce_and_train_write_under_runs_by_default():
 
 
 def _shipped_files() -> set[str]:
-  """Every file of a shipped policy, relative to policies/ (candidates/ is not shipped)."""
-  return {str(p.relative_to(ROOT / "policies")) for p in (ROOT / "policies").glob("*/seed*/**/*")
-          if p.is_file() and "__pycache__" not in p.parts}
+  """Every file of a shipped policy, relative to policies/: the Brax victims' seed folders and the SB3 victims'
+  folders (candidates/ is not shipped)."""
+  files = [*(ROOT / "policies").glob("*/seed*/**/*"), *(ROOT / "policies").glob("sb3-*/*")]
+  return {str(p.relative_to(ROOT / "policies")) for p in files if p.is_file() and "__pycache__" not in p.parts}
+
+
+def test_the_gymnasium_robots_victims_are_shipped_files():
+  from mjx_attack.external_policies import SHIPPED_GYMNASIUM
+
+  shipped = _shipped_files()
+  for env, model in SHIPPED_GYMNASIUM.items():
+    folder = Path(model).parent
+    assert {str(folder / name) for name in ("model.zip", "training.json", "quality.json")} <= shipped, env
 
 
 def _build_wheel(tmp_path: Path) -> Path:
