@@ -183,3 +183,18 @@ def test_names_round_trip():
   assert name == 'gymnasium:Hopper-v5{"a":[0.1,2],"b":1}'
   assert gymnasium_source.split_name(name) == ("Hopper-v5", {"a": [0.1, 2], "b": 1})
   assert gymnasium_source.join_name("Hopper-v5") == "gymnasium:Hopper-v5"
+
+
+def test_gymnasium_make_turns_mujocos_printed_warnings_into_one_python_warning(capfd):
+  """Gymnasium's HalfCheetah XML sets the deprecated ``settotalmass``: MuJoCo C would print its warning at every
+  ``gymnasium.make``; the source's ``make`` raises it as a UserWarning instead and prints nothing."""
+  import warnings
+
+  source = gymnasium_source.read_source("HalfCheetah-v5", {}, gymnasium_robots.KNOWN_PARAMETERS)
+  with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    for _ in range(2):
+      source.make().close()
+  assert [str(w.message).count("settotalmass") for w in caught if w.category is UserWarning] == [1, 1]
+  printed = capfd.readouterr()
+  assert "settotalmass" not in printed.out + printed.err

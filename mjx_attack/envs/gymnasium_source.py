@@ -20,6 +20,7 @@ import importlib
 import importlib.util
 import inspect
 import json
+import warnings
 from typing import Any
 
 PREFIX = "gymnasium:"
@@ -113,11 +114,21 @@ class GymnasiumSource:
   version: str
 
   def make(self, **extra):
-    """Gymnasium's own env (MuJoCo C), ``gymnasium.make(env_id, **kwargs)``, with its time limit."""
+    """Gymnasium's own env (MuJoCo C), ``gymnasium.make(env_id, **kwargs)``, with its time limit.
+
+    MuJoCo C prints its compiler's warnings (HalfCheetah's deprecated ``settotalmass``, for one) at every
+    compile, so a confirmation of 200 episodes would print one 400 times: here each is a Python
+    ``UserWarning``, which Python shows once."""
     import gymnasium
+    import mujoco
 
     given = {name: value for name, value in self.kwargs.items() if name != "default_camera_config"}
-    return gymnasium.make(self.env_id, **given, **extra)
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda text: warnings.warn(f"MuJoCo, compiling {self.env_id}: {text}", stacklevel=2))
+    try:
+      return gymnasium.make(self.env_id, **given, **extra)
+    finally:
+      mujoco.set_mju_user_warning(previous)
 
   def mj_model(self):
     """The MuJoCo model of ``xml_path``, compiled as Gymnasium compiles it (``MjModel.from_xml_path``;
