@@ -230,16 +230,22 @@ def reproduction_estimates(state: Path | None, env_names=("ant", "humanoid")) ->
 def reproduction_left_s(state: Path | None, env_names: tuple[str, ...], tiers: tuple[str, ...]) -> float:
   """GPU seconds of the units of ``tiers`` not yet in the state, run as the plan runs them (small compare
   units as lanes): from the rates of the units already run (:mod:`benchmarks.unit_rates`), else, for a
-  robot with none, from the benchmarks' rates."""
-  from benchmarks.unit_rates import measured_units, models, pick_model
+  robot with none, from the benchmarks' rates.
+
+  From the units' rates, each robot with units left also pays one first launch (MuJoCo Warp's kernel build,
+  :func:`benchmarks.unit_rates.launch_estimate`): this is the estimate of one stage, and a stage is assumed to
+  start on a fresh call whose kernel cache is empty. A stage that spans several fresh calls pays a launch
+  in each, which is not counted here."""
+  from benchmarks.unit_rates import launch_estimate, measured_units, models, pick_key
   from mjx_attack.reproduce.plan import generation_rollouts, lane_groups, planned_units
   from mjx_attack.reproduce.scale import PAPER, SCALES, unit_env_steps
 
-  fitted = models(measured_units(_unit_folders(state, env_names)))
+  units = measured_units(_unit_folders(state, env_names))
+  fitted = models(units)
   total = 0.0
   for env_name in env_names:
-    model = pick_model(fitted, env_name, None)
-    if model is None:
+    key = pick_key(fitted, env_name, None)
+    if key is None:
       _, _, estimates = reproduction_estimates(state, (env_name,))[env_name]
       done = _done_units(state, env_name)
       total += sum(e.seconds for e in estimates if e.unit.tier in tiers and e.unit.name not in done)
@@ -247,9 +253,12 @@ def reproduction_left_s(state: Path | None, env_names: tuple[str, ...], tiers: t
     scale, actuators = SCALES["paper"][env_name], PAPER[env_name]["actuators"]
     done = _done_units(state, env_name)
     pending = [unit for unit in planned_units(scale) if unit.tier in tiers and unit.name not in done]
+    model = fitted[key]
     for step in lane_groups(pending, scale, actuators):
       steps = sum(unit_env_steps(scale, unit.kind, actuators) for unit in step)
       total += model.seconds(steps, sum(generation_rollouts(unit, scale, actuators) for unit in step))
+    if pending:
+      total += launch_estimate(units, *key)[0]
   return total
 
 
@@ -265,18 +274,25 @@ def _done_units(state: Path | None, env_name: str) -> set[str]:
 
 
 def estimate_check_lines(state: Path | None, env_names=("ant", "humanoid")) -> list[str]:
-  """How well the unit-rate model predicts the units already run, each from the others."""
-  from benchmarks.unit_rates import leave_one_out, measured_units
+  """How well the unit-rate model predicts the units already run, each from the others, and the first-launch
+  seconds (MuJoCo Warp's kernel build) found per robot and device kind."""
+  from benchmarks.unit_rates import leave_one_out, measured_units, models
 
-  checked = leave_one_out(measured_units(_unit_folders(state, env_names)))
+  units = measured_units(_unit_folders(state, env_names))
+  checked = leave_one_out(units)
   if not checked:
     return ["Estimates: no measured units yet; the reproduction is estimated at the benchmarks' rates."]
-  errors = [predicted / actual - 1 for _, predicted, actual in checked]
-  worst = max(zip(errors, checked), key=lambda pair: abs(pair[0]))
+  errors = [check.predicted / check.actual - 1 for check in checked]
+  worst = max(zip(errors, checked), key=lambda pair: abs(pair[0]))[1]
+  launched = [check for check in checked if check.launch_from]
+  found = [f"{env} {device} {model.launch_s:.0f} s" for (env, device), model in models(units).items() if model.launch_s]
   return [f"Estimates from the units' own rates (rate against batch, per robot and device kind): each of "
           f"{len(checked)} units run, predicted from the others, within {100 * max(abs(e) for e in errors):.0f} % "
           f"(median |error| {100 * float(sorted(abs(e) for e in errors)[len(errors) // 2]):.0f} %; worst "
-          f"{worst[1][0]}: {worst[1][1]:.0f} s predicted, {worst[1][2]:.0f} s run)."]
+          f"{worst.name}: {worst.predicted:.0f} s predicted, {worst.actual:.0f} s run; {len(launched)} that paid a "
+          "first launch predicted with the others' launch).",
+          "First launch (Warp kernel build, in a fresh call's first chunk; out of the rates, once a stage and "
+          "robot in what is left): " + ("; ".join(found) if found else "none found") + "."]
 
 
 def harden_estimate_s(state: Path | None) -> float:

@@ -6,6 +6,7 @@ import dataclasses
 import importlib
 import json
 import random
+import statistics
 import sys
 from pathlib import Path
 
@@ -413,5 +414,77 @@ def test_unit_rates_follow_the_batch_and_predict_the_units_run(tmp_path):
   assert sorted(u.batch for u in measured) == [900, 24_000, 24_000, 120_000]
   model = unit_rates.fit(measured)
   assert model.top == pytest.approx(top, rel=0.02) and model.half == pytest.approx(half, rel=0.05)
-  for _, predicted, actual in unit_rates.leave_one_out(measured):
-    assert predicted == pytest.approx(actual, rel=0.05)
+  for check in unit_rates.leave_one_out(measured):
+    assert check.predicted == pytest.approx(check.actual, rel=0.05) and check.launch_s == 0
+
+
+def _unit_with_durations(folder: Path, name: str, batch: int, durations: list[float], device: str = "GPU X") -> None:
+  """A compare unit of ``batch`` rollouts a generation, T 1000, whose generations took ``durations``."""
+  generations = len(durations)
+  history = {"generation": list(range(1, generations + 1)),
+             "env_steps": [batch * 1000 * g for g in range(1, generations + 1)],
+             "rollouts": [batch * g for g in range(1, generations + 1)],
+             "elapsed_s": [float(sum(durations[:g])) for g in range(1, generations + 1)]}
+  unit = {"unit": "compare", "history": history, "device": {"kind": device}, "compile_s": 6.0,
+          "search_s": float(sum(durations))}
+  (folder / f"{name}.json").write_text(json.dumps(unit))
+
+
+def test_a_first_launch_is_out_of_the_rate_and_predicted_once_from_the_others(tmp_path):
+  from benchmarks import unit_rates
+
+  folder = tmp_path / "humanoid"
+  folder.mkdir()
+  steady = [16.4, 16.5, 16.3, 16.45, 16.4]  # s/generation at 24 000 rollouts: 1.46M env-steps/s
+  launches = {"compare-de-p0-s1": 80.0, "compare-de-p0-s3": 82.0}  # two units that started a fresh call
+  for seed in range(5):
+    name = f"compare-de-p0-s{seed}"
+    durations = [steady[0] + launches.get(name, 0.0)] + steady[1:]
+    _unit_with_durations(folder, name, 24_000, durations)
+  measured = {u.name: u for u in unit_rates.measured_units([folder])}
+  steady_s = statistics.median(steady[1:])
+  for name, unit in measured.items():
+    paid = launches.get(name, 0.0)
+    assert unit.launches == (1 if paid else 0)
+    assert unit.launch_s == pytest.approx(paid + steady[0] - steady_s if paid else 0.0, abs=1e-9)
+  rates = [u.env_steps / (u.search_s - u.launch_s) for u in measured.values()]
+  assert max(rates) / min(rates) == pytest.approx(1.0, abs=0.005)  # the slow first generations are out of it
+  model = unit_rates.fit(list(measured.values()))
+  assert model.launch_s == pytest.approx(81.0 + steady[0] - steady_s, abs=1e-9)  # the median of the two
+  assert model.seconds(1e6, 24_000) == pytest.approx(6.0 + 1e6 / model.rate(24_000))  # the steady cost only
+  for check in unit_rates.leave_one_out(list(measured.values())):
+    assert check.predicted == pytest.approx(check.actual, rel=0.03)
+    paid = check.name.split("/")[1] in launches
+    assert (check.launch_from == "measured") == paid and (check.launch_s > 0) == paid
+  # Without the launch the slow units would be predicted some 50 % short.
+  slow = measured["compare-de-p0-s1"]
+  assert model.seconds(slow.env_steps, slow.batch) < 0.6 * (slow.search_s + slow.compile_s)
+
+
+def test_launch_excess_reads_chunks_and_separates_nothing_it_cannot_tell():
+  from benchmarks.unit_rates import launch_excess
+
+  def elapsed(durations):
+    return [float(sum(durations[:g])) for g in range(1, len(durations) + 1)]
+
+  assert launch_excess(elapsed([98.4, 16.4, 16.3])) == (pytest.approx(82.05), 1)
+  assert launch_excess(elapsed([16.4, 16.5, 16.3, 16.4])) == (0.0, 0)  # no slow first generation
+  assert launch_excess(elapsed([22.0, 16.4, 16.6])) == (0.0, 0)  # 1.3 × steady: noise, not a launch
+  assert launch_excess(elapsed([98.4, 16.4])) == (0.0, 0)  # < 3 generations: no separation
+  assert launch_excess([]) == (0.0, 0)
+  # FD-like chunks of 26 generations (their durations interpolated), a resume in a fresh call paying 60 s
+  # at its first chunk of 4 generations, and a last chunk of one generation with a second of fixed overhead.
+  chunks = [2.35] * 26 + [2.36] * 26 + [(4 * 2.36 + 60.0) / 4] * 4 + [2.355] * 26 + [3.36]
+  seconds, count = launch_excess(elapsed(chunks))
+  assert count == 1 and seconds == pytest.approx(60.0, abs=0.05)
+  assert launch_excess(elapsed([2.35 + 3.0 / 26] * 26 + [2.36] * 26 + [2.355] * 26)) == (0.0, 0)  # 3 s in a 61 s chunk
+
+
+def test_what_is_left_pays_one_launch_per_robot_a_stage_runs(monkeypatch):
+  from benchmarks import unit_rates
+
+  without = {}
+  for launch_s in (0.0, 100.0):
+    monkeypatch.setattr(unit_rates, "launch_estimate", lambda units, env, device, s=launch_s: (s, "measured"))
+    without[launch_s] = gpu_status.reproduction_left_s(None, ("ant", "humanoid"), ("seeds",))
+  assert without[100.0] - without[0.0] == pytest.approx(200.0)  # both robots have units of that tier left
