@@ -24,7 +24,8 @@ from mjx_attack.envs.gymnasium_source import EXTRA
 PREFIXES = {"sb3:": ("torch", "stable-baselines3 zip"), "onnx:": ("onnx", "ONNX file")}
 NORMALIZE = ";normalize="
 TRAINED_IN = "native"
-SHIPPED_GYMNASIUM = {"gymnasium:Hopper-v5": "sb3-hopper-ppo/model.zip"}  # env -> its victim under policies/
+SHIPPED_GYMNASIUM = {"gymnasium:Hopper-v5": "sb3-hopper-ppo/model.zip",  # env -> its victim under policies/
+                     "gymnasium:HalfCheetah-v5": "sb3-halfcheetah-sac/model.zip"}
 
 
 def is_external(policy) -> bool:

@@ -13,6 +13,7 @@ import json
 import os
 import pickle
 import zipfile
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -77,6 +78,38 @@ def test_sb3_policy_equals_predict(tmp_path, algorithm, policy_kwargs):
   np.testing.assert_allclose(got, expected, rtol=0, atol=TOLERANCE)
   assert np.any(np.abs(expected) > 1.0)  # the [−2, 2] rescale or clip is in play
   assert (loaded.observation_size, loaded.action_size) == (3, 1)
+
+
+@pytest.mark.parametrize("env", sorted(__import__("mjx_attack.external_policies").external_policies.SHIPPED_GYMNASIUM))
+def test_each_shipped_sb3_victim_equals_its_predict(env):
+  """The shipped victims themselves (PPO with VecNormalize, SAC without) as the attack loads them, against SB3's
+  own ``predict`` of the same files, on the 1000 observations of an episode in their robot's Gymnasium env.
+
+  Their robot's observations, not N(0, 3²) noise: on such noise the trained SAC's 256-wide layers sum to
+  pre-activations where float32's rounding order alone matters; there torch's own float32 answer lies 1.2e-5
+  from its float64 one, and this float32 function 1.6e-5 from torch's."""
+  from mjx_attack.policy_sb3 import read_normalization
+  from mjx_attack.robots import shipped_policy
+
+  policy = shipped_policy(env)
+  loaded = load_external(policy)
+  path = policy.removeprefix("sb3:")
+  algorithm = json.loads((Path(path).parent / "training.json").read_text())["algorithm"]
+  model = getattr(sb3, algorithm).load(path, device="cpu")
+  normalize = loaded.metadata["policy_file"]["normalize"]
+  normalization = None if normalize is None else read_normalization(normalize)
+  robot = gymnasium.make(env.removeprefix("gymnasium:"))
+  obs, raw = [], robot.reset(seed=0)[0]
+  for _ in range(N_OBS):
+    obs.append(raw)
+    seen = raw if normalization is None else np.asarray(normalization.apply(raw.astype(np.float32)))
+    raw, _, terminated, truncated, _ = robot.step(model.predict(seen, deterministic=True)[0])
+    if terminated or truncated:
+      raw = robot.reset()[0]
+  obs = np.asarray(obs, np.float32)
+  expected, _ = model.predict(obs if normalization is None else np.asarray(normalization.apply(obs)),
+                              deterministic=True)
+  np.testing.assert_allclose(jax_actions(loaded, obs), expected, rtol=0, atol=TOLERANCE)
 
 
 def test_sb3_normalization_file_named_elsewhere(tmp_path):
