@@ -110,6 +110,15 @@ def drop(baseline_returns, attacked_returns) -> dict:
   return {**test, "drop_ci95": [low, high]}
 
 
+def _difference_of_drops(twin_returns, baseline_returns, attacked_returns) -> dict:
+  """MJX's drop minus Gymnasium's, start by start (``twin_returns`` [2, E]: MJX's δ = 0 and δ rows from Gymnasium's
+  starts): its mean and 95 % interval."""
+  twin = np.asarray(twin_returns, np.float64)
+  gym = np.asarray(baseline_returns, np.float64) - np.asarray(attacked_returns, np.float64)
+  mean, low, high = mean_ci((twin[0] - twin[1]) - gym)
+  return {"mean": mean, "ci95": [low, high]}
+
+
 def check(env, episodes: int, horizon: int) -> None:
   """ValueError unless ``episodes`` (>= 2) episodes of ``horizon`` steps can confirm an attack on ``env``."""
   if episodes < 2:
@@ -163,6 +172,7 @@ def confirm(env, policy, delta, rescore: dict, *, episodes: int, horizon: int, s
   same_starts = {
       "what": "MJX from the very states Gymnasium's episodes started in (reset_to), the same δ and δ = 0",
       "mjx_drop": drop(twin["returns"][0], twin["returns"][1]),
+      "drop_difference": _difference_of_drops(twin["returns"], baseline["returns"], attacked["returns"]),
       "falls_agree": int(np.sum(twin["fell"][1] == attacked["fell"]) + np.sum(twin["fell"][0] == baseline["fell"])),
       "episodes_compared": 2 * episodes,
       "max_abs_return_difference": float(max(np.max(np.abs(twin["returns"][1] - attacked["returns"])),
@@ -190,8 +200,13 @@ def summary_line(confirmation: dict) -> str:
     return f"{test['mean_drop']:.1f}{interval} ({test['baseline_mean']:.1f} -> {test['attacked_mean']:.1f})"
 
   same = confirmation.get("same_starts")
-  twin = "" if same is None else (f"; from Gymnasium's own starts MJX drops {same['mjx_drop']['mean_drop']:.1f}, "
-                                  f"falls alike in {same['falls_agree']} of {same['episodes_compared']} episodes")
+  twin = ""
+  if same is not None:
+    difference = same["drop_difference"]
+    interval = "" if difference["ci95"][0] is None else " [{:.1f}, {:.1f}]".format(*difference["ci95"])
+    twin = (f"; from Gymnasium's own starts MJX drops {same['mjx_drop']['mean_drop']:.1f} "
+            f"(MJX − Gymnasium {difference['mean']:.1f}{interval}), falls alike in {same['falls_agree']} of "
+            f"{same['episodes_compared']} episodes")
   return (f"confirmed in Gymnasium {confirmation['env_id']} (MuJoCo C, {confirmation['episodes']} episodes): "
           f"drop {words(confirmation['gymnasium_drop'])}; in MJX {words(confirmation['mjx_drop'])}; 95 % intervals "
           f"{'overlap' if confirmation['drop_intervals_overlap'] else 'do not overlap'}{twin}")

@@ -77,7 +77,8 @@ top-level ``seed``; version 4 keeps the job's :class:`~mjx_attack.spec.AttackSpe
 ``confirmation``          ``gymnasium:<id>`` robots only (:func:`mjx_attack.confirm.confirm`): the best δ and δ = 0
                           re-scored in Gymnasium's own env (MuJoCo C): env_id, kwargs, episodes, horizon, seeds,
                           gymnasium_drop and mjx_drop (each a paired t-test plus drop_ci95), drop_intervals_overlap,
-                          same_starts (MJX from Gymnasium's own starts: mjx_drop, falls_agree of episodes_compared,
+                          same_starts (MJX from Gymnasium's own starts: mjx_drop, drop_difference (MJX − Gymnasium per start: mean,
+                          ci95), falls_agree of episodes_compared,
                           max_abs_return_difference),
                           attacked, baseline (mean_return, return_ci95, fall_rate, reward_terms, returns)
 ``versions``, ``device``, ``commit``, ``host``, ``cpu``, ``created``   provenance (:func:`mjx_attack.provenance.provenance`);

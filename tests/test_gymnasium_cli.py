@@ -117,3 +117,24 @@ def test_audit_confirms_its_attributed_delta_in_gymnasium(tmp_path):
   same = confirmation["same_starts"]  # MJX from those very starts: the same episodes, so the same drop
   assert (same["falls_agree"], same["episodes_compared"]) == (6, 6) and same["max_abs_return_difference"] < 0.05
   assert same["mjx_drop"]["mean_drop"] == pytest.approx(confirmation["gymnasium_drop"]["mean_drop"], abs=0.05)
+  assert same["drop_difference"]["mean"] == pytest.approx(
+      same["mjx_drop"]["mean_drop"] - confirmation["gymnasium_drop"]["mean_drop"], abs=1e-9)
+
+
+def test_the_confirmation_line_gives_the_same_starts_difference_of_drops():
+  """The difference of drops is taken start by start, and the CLI's line gives it with its interval."""
+  from mjx_attack import confirm
+
+  twin = np.array([[10.0, 12.0, 11.0], [4.0, 5.0, 7.0]])  # MJX from Gymnasium's starts: δ = 0, then δ
+  baseline, attacked = np.array([10.0, 12.0, 11.5]), np.array([5.0, 5.0, 7.5])
+  difference = confirm._difference_of_drops(twin, baseline, attacked)
+  assert difference["mean"] == pytest.approx(np.mean([6 - 5, 7 - 7, 4 - 4]))
+  assert difference["ci95"][0] < difference["mean"] < difference["ci95"][1]
+  test = {"mean_drop": 5.0, "drop_ci95": [4.0, 6.0], "baseline_mean": 11.0, "attacked_mean": 6.0}
+  line = confirm.summary_line({"env_id": "Hopper-v5", "episodes": 3, "gymnasium_drop": test, "mjx_drop": test,
+                               "drop_intervals_overlap": True,
+                               "same_starts": {"mjx_drop": {"mean_drop": 5.3}, "drop_difference": difference,
+                                               "falls_agree": 6, "episodes_compared": 6}})
+  low, high = difference["ci95"]
+  assert line.endswith(f"from Gymnasium's own starts MJX drops 5.3 (MJX − Gymnasium 0.3 [{low:.1f}, {high:.1f}]), "
+                       "falls alike in 6 of 6 episodes")
