@@ -28,7 +28,7 @@ from scipy import stats
 
 from benchmarks.common import parser, write_results
 from mjx_attack import job
-from mjx_attack.confirm import gymnasium_starts, mjx_from_starts, run_episodes
+from mjx_attack.confirm import mjx_from_starts, run_episodes
 from mjx_attack.robots import shipped_policy
 from mjx_attack.envs import make_env
 from mjx_attack.policies import load_policy
@@ -67,12 +67,11 @@ def compare(env_name: str, policy: str, delta: np.ndarray, episodes: int, horizo
 def compare_paired(env, policy, deltas: list[np.ndarray], episodes: int, horizon: int, seed: int) -> list[dict]:
   """Each of ``episodes`` Gymnasium starts (seeds ``seed`` …) in both worlds under each δ of ``deltas``: per-start
   return differences (MJX − Gymnasium) and the agreement on falls, one dict per δ."""
-  qpos, qvel = gymnasium_starts(env.source, episodes, seed)
-  mjx_all = mjx_from_starts(env, policy, np.stack(deltas), qpos, qvel, horizon)
+  gyms = [run_episodes(env.source, policy, delta, episodes, horizon, seed) for delta in deltas]
+  mjx_all = mjx_from_starts(env, policy, np.stack(deltas), gyms[0]["qpos"], gyms[0]["qvel"], horizon)
   cases = []
-  for row, delta in enumerate(deltas):
+  for row, (delta, gym) in enumerate(zip(deltas, gyms)):
     mjx = {name: values[row] for name, values in mjx_all.items()}
-    gym = run_episodes(env.source, policy, delta, episodes, horizon, seed)
     difference = mjx["returns"] - gym["returns"]
     mean, low, high = mean_ci(difference)
     mjx_fell, gym_fell = np.asarray(mjx["fell"], bool), np.asarray(gym["fell"], bool)

@@ -31,12 +31,15 @@ def applies(env_name: str) -> bool:
 def run_episodes(source, policy, delta, episodes: int, horizon: int, seed: int) -> dict:
   """``episodes`` episodes of Gymnasium's env under ``delta``, stepped together, the policy batched.
 
-  Returns the per-episode ``returns``, ``lengths``, ``terminated`` (fell) and the summed ``info`` terms.
+  Returns the per-episode ``returns``, ``lengths``, ``terminated`` (fell), the summed ``info`` terms, and the
+  ``qpos`` [E, nq] / ``qvel`` [E, nv] each episode started from (seed ``seed + i``).
   """
   from mjx_attack.gymnasium_wrapper import JointTorqueAttack
 
   envs = [JointTorqueAttack(source.make(), delta) for _ in range(episodes)]
   obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
+  qpos = np.stack([env.unwrapped.data.qpos.copy() for env in envs])
+  qvel = np.stack([env.unwrapped.data.qvel.copy() for env in envs])
   batched = jax.jit(jax.vmap(policy))
   returns, lengths = np.zeros(episodes), np.zeros(episodes, int)
   fell, alive = np.zeros(episodes, bool), np.ones(episodes, bool)
@@ -56,18 +59,7 @@ def run_episodes(source, policy, delta, episodes: int, horizon: int, seed: int) 
       break
   for env in envs:
     env.close()
-  return {"returns": returns, "lengths": lengths, "fell": fell, "terms": terms}
-
-
-def gymnasium_starts(source, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-  """The (qpos [E, nq], qvel [E, nv]) that ``reset(seed=seed + i)`` of Gymnasium's own env puts the robot in."""
-  env = source.make()
-  starts = []
-  for i in range(episodes):
-    env.reset(seed=seed + i)
-    starts.append((env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()))
-  env.close()
-  return np.stack([q for q, _ in starts]), np.stack([qd for _, qd in starts])
+  return {"returns": returns, "lengths": lengths, "fell": fell, "terms": terms, "qpos": qpos, "qvel": qvel}
 
 
 def mjx_from_starts(env, policy, deltas: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, horizon: int) -> dict:
@@ -167,8 +159,8 @@ def confirm(env, policy, delta, rescore: dict, *, episodes: int, horizon: int, s
   baseline = run_episodes(source, policy, np.zeros_like(np.asarray(delta)), episodes, horizon, first)
   gymnasium_drop = drop(baseline["returns"], attacked["returns"])
   mjx_drop = drop(rescore["baseline"]["returns"], rescore["attacked"]["returns"])
-  qpos, qvel = gymnasium_starts(source, episodes, first)
-  twin = mjx_from_starts(env, policy, np.stack([np.zeros_like(np.asarray(delta)), delta]), qpos, qvel, horizon)
+  twin = mjx_from_starts(env, policy, np.stack([np.zeros_like(np.asarray(delta)), delta]), baseline["qpos"],
+                         baseline["qvel"], horizon)
   same_starts = {
       "what": "MJX from the very states Gymnasium's episodes started in (reset_to), the same δ and δ = 0",
       "mjx_drop": drop(twin["returns"][0], twin["returns"][1]),
