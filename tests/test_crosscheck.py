@@ -99,11 +99,19 @@ def test_drop_interval_against_the_delta_method():
     agreement.drop_with_interval(baseline, attacked[:-1])
 
 
-def test_difference_disagrees_only_when_its_interval_excludes_zero():
+def test_difference_judges_its_interval_against_the_margin():
   a = {"relative_drop": 0.30, "standard_error": 0.01}
-  assert not agreement.difference(a, {"relative_drop": 0.28, "standard_error": 0.01})["disagree"]
+  near = agreement.difference(a, {"relative_drop": 0.28, "standard_error": 0.01})
+  assert near["verdict"] == "agree" and not near["significant"]  # 0.02 ± 0.028: within ±0.05
   far = agreement.difference(a, {"relative_drop": 0.10, "standard_error": 0.01})
-  assert far["disagree"] and far["low"] > 0 and far["estimate"] == pytest.approx(0.20)
+  assert far["verdict"] == "disagree" and far["significant"] and far["low"] > agreement.MARGIN
+  assert far["estimate"] == pytest.approx(0.20)
+  # A tiny but certain difference (narrow intervals, as when every robot falls at the same step) agrees.
+  tight = agreement.difference({"relative_drop": 0.993, "standard_error": 1e-4},
+                               {"relative_drop": 0.992, "standard_error": 1e-4})
+  assert tight["significant"] and tight["verdict"] == "agree"
+  straddle = agreement.difference(a, {"relative_drop": 0.25, "standard_error": 0.01})  # 0.05 ± 0.028
+  assert straddle["verdict"] == "unclear" and straddle["significant"]
 
 
 def _synthetic_check(entry: dict, shift_label: str) -> dict:
@@ -132,7 +140,8 @@ def test_report_sets_the_engines_side_by_side_and_names_a_disagreement(tmp_path)
   rows = [line for line in section.splitlines() if line.startswith("| DE ε") or line.startswith("| random")
           or line.startswith("| differential") or line.startswith("| gradient")]
   assert len(rows) == len(entry["rescore"]["scores"]) - 1
-  assert "1 of 16 drops disagree" in section and "DE ε = 0.5, search seed 1 (MJX" in section
+  assert "of 16 drops agree within ±5.0 points" in section  # 8 episodes: the rest are agree or unclear
+  assert "1 disagree by more than ±5.0 points: DE ε = 0.5, search seed 1 (MJX" in section
   assert sum("**disagree**" in row for row in rows) == 1
   assert "Policy seed 1: not cross-checked yet" in section
   assert "The same rules on the MuJoCo C returns" in section and section.count("Verdict: **") == 2
@@ -161,3 +170,18 @@ def test_every_paper_value_has_a_location_and_its_words_are_the_papers():
   assert table["hip_1"] == -0.01 and table["ankle_4"] == 0.47 and len(table) == 8
   with pytest.raises(ValueError, match="no 'table_1' for 'humanoid'"):
     paper_value("humanoid", "table_1")
+
+
+def test_the_robustness_row_names_the_single_faults_that_fell_the_victim():
+  from mjx_attack.reproduce import beside
+
+  names = ["hip", "knee"]
+  scores = {"none": {"mean_return": 1000.0}, "only_0+": {"mean_return": 990.0}, "only_0-": {"mean_return": 600.0},
+            "only_1+": {"mean_return": 950.0}, "only_1-": {"mean_return": 120.0}}
+  result = {"env": "humanoid", "actuators": names}
+  row = beside._robust_row(result, {"attribution": {"epsilon": 0.5, "scores": scores}})
+  assert "1 of 4 single faults cost over half the unattacked return 1000 (knee at −ε: 120)" in row
+  assert row.endswith("| **differs** |")
+  scores["only_1-"]["mean_return"] = 700.0
+  assert beside._robust_row(result, {"attribution": {"epsilon": 0.5, "scores": scores}}).endswith("| same |")
+  assert "not tested yet" in beside._robust_row(result, {"attribution": None})

@@ -4,7 +4,15 @@ A drop is (R0 − Rδ) / |R0| (:func:`mjx_attack.stats.relative_drop`) of one en
 the re-score's fresh MJX rollouts, or the cross-check's MuJoCo C episodes, each with its δ = 0 on the
 same initial states. Its interval is a paired percentile bootstrap over episodes. The two engines' episodes
 are independent samples, so the difference of the drops (MJX − MuJoCo C) gets a normal interval from the
-two bootstrap standard errors; **two drops disagree when that interval excludes 0**.
+two bootstrap standard errors.
+
+Two engines that integrate differently (MJX in the victim's training solve, MuJoCo C converged) are never
+equal to the last digit, and with hundreds of episodes of a robot that falls at the same step every time
+the interval is narrow enough to exclude 0 for a difference of a hundredth of a point. So the verdict
+compares the interval with a margin of :data:`MARGIN` (points of the unattacked return, the tolerance the
+claims' own rules use): **agree** when the whole interval lies within ±margin, **disagree** when it lies
+wholly beyond it, **unclear** when it straddles the margin. Whether the interval excludes 0 is reported
+beside it (``significant``).
 """
 
 from __future__ import annotations
@@ -20,6 +28,8 @@ from mjx_attack.stats import relative_drop
 CONFIDENCE = 0.95
 RESAMPLES = 2000
 BOOTSTRAP_SEED = 0  # fixed: the report's intervals do not change from one rendering to the next
+MARGIN = 0.05  # points of |R0|: F1 calls two methods comparable within 5 % of the unattacked return
+VERDICTS = ("agree", "unclear", "disagree")
 
 
 def _drop_statistic(baseline: np.ndarray, attacked: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -61,13 +71,21 @@ def drop_with_interval(baseline_returns, attacked_returns, *, confidence: float 
           "standard_error": float(boot.standard_error)}
 
 
-def difference(mjx: dict, mujoco_c: dict, confidence: float = CONFIDENCE) -> dict:
+def difference(mjx: dict, mujoco_c: dict, confidence: float = CONFIDENCE, margin: float = MARGIN) -> dict:
   """MJX's drop minus MuJoCo C's (two :func:`drop_with_interval` dicts of independent episodes), its normal
-  interval from their standard errors, and ``disagree``: whether the interval excludes 0."""
+  interval from their standard errors, ``significant`` (the interval excludes 0) and ``verdict``: 'agree'
+  (the interval within ±``margin``), 'disagree' (wholly beyond it) or 'unclear' (across it)."""
   estimate = mjx["relative_drop"] - mujoco_c["relative_drop"]
   half = stats.norm.ppf(0.5 + confidence / 2) * float(np.hypot(mjx["standard_error"], mujoco_c["standard_error"]))
   low, high = estimate - half, estimate + half
-  return {"estimate": estimate, "low": low, "high": high, "disagree": bool(low > 0 or high < 0)}
+  if -margin < low and high < margin:
+    verdict = "agree"
+  elif low > margin or high < -margin:
+    verdict = "disagree"
+  else:
+    verdict = "unclear"
+  return {"estimate": estimate, "low": low, "high": high, "significant": bool(low > 0 or high < 0),
+          "verdict": verdict}
 
 
 def side_by_side(mjx_scores: dict, mujoco_c_scores: dict) -> list[dict]:
@@ -107,20 +125,29 @@ def table_lines(rows: list[dict], describe) -> list[str]:
     lines.append(f"| {describe(row['label'])} | {_interval(row['mjx'])} | {_interval(row['mujoco_c'])} | "
                  f"{_percent(d['estimate'])} [{_percent(d['low'])}, {_percent(d['high'])}] | "
                  f"{row['mjx']['fall_rate']:.0%} / {row['mujoco_c']['fall_rate']:.0%} | "
-                 f"{'**disagree**' if d['disagree'] else 'agree'} |")
+                 f"{'**disagree**' if d['verdict'] == 'disagree' else d['verdict']} |")
   return lines
 
 
 def disagreement_line(rows: list[dict], describe) -> str:
-  """One sentence naming the δ whose drops disagree (or saying none does)."""
-  named = [f"{describe(r['label'])} (MJX {_percent(r['mjx']['relative_drop'])} %, MuJoCo C "
-           f"{_percent(r['mujoco_c']['relative_drop'])} %)" for r in rows if r["difference"]["disagree"]]
-  if not named:
-    return f"No drop disagrees: for all {len(rows)} δ the difference's 95 % interval contains 0."
-  chance = (f" With {len(rows)} intervals at {CONFIDENCE:.0%}, about {(1 - CONFIDENCE) * len(rows):.1f} would "
-            "exclude 0 by chance alone if the engines agreed everywhere." if len(rows) > 1 else "")
-  return (f"{len(named)} of {len(rows)} drops disagree (the difference's 95 % interval excludes 0): "
-          + "; ".join(named) + "." + chance)
+  """Sentences naming the δ whose drops disagree or are unclear, and how many differ at all."""
+  def named(verdict: str) -> list[str]:
+    return [f"{describe(r['label'])} (MJX {_percent(r['mjx']['relative_drop'])} %, MuJoCo C "
+            f"{_percent(r['mujoco_c']['relative_drop'])} %)" for r in rows if r["difference"]["verdict"] == verdict]
+
+  margin = f"±{_percent(MARGIN)} points"
+  disagree, unclear = named("disagree"), named("unclear")
+  agree = len(rows) - len(disagree) - len(unclear)
+  lines = [f"{agree} of {len(rows)} drops agree within {margin}."]
+  if disagree:
+    lines.append(f"{len(disagree)} disagree by more than {margin}: " + "; ".join(disagree) + ".")
+  if unclear:
+    lines.append(f"{len(unclear)} unclear (the interval crosses {margin}): " + "; ".join(unclear) + ".")
+  significant = sum(r["difference"]["significant"] for r in rows)
+  chance = (f"; with {len(rows)} intervals at {CONFIDENCE:.0%}, about {(1 - CONFIDENCE) * len(rows):.1f} would "
+            "by chance alone if the engines agreed exactly" if len(rows) > 1 else "")
+  lines.append(f"The difference's interval excludes 0 for {significant} of {len(rows)}{chance}.")
+  return " ".join(lines)
 
 
 def describe_label(label: str, compare_epsilon: float) -> str:
@@ -153,7 +180,8 @@ def crosscheck_section(result: dict, checks: dict[str, dict]) -> list[str]:
   beside MJX's (``checks``: policy seed -> cross-check record), or what is still to run."""
   lines = ["Drops are (R0 − Rδ) / |R0| in each engine's own paired episodes; 95 % intervals: paired percentile "
            f"bootstrap ({RESAMPLES} resamples); the difference's: normal, from the two bootstrap standard errors "
-           "(independent episodes). **Disagree**: the difference's 95 % interval excludes 0.", ""]
+           f"(independent episodes). *Agree*: the difference's 95 % interval lies within ±{_percent(MARGIN)} points (the "
+           "claims' own tolerance); **disagree**: it lies wholly beyond them; *unclear*: it crosses them.", ""]
   rescored = {p: e for p, e in result["policies"].items() if e.get("rescore") is not None}
   if not rescored:
     return [f"Nothing to cross-check yet: no policy seed of {result['env']} has its re-score, so there are no "

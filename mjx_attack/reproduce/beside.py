@@ -54,6 +54,9 @@ def _methods_cell(result: dict, entry: dict, check: dict | None) -> tuple[str, b
   return "; ".join(parts), agree
 
 
+HALF = 0.5  # a single actuator's fault that costs over half the unattacked return fells the victim
+
+
 def _verdict(agree: bool) -> str:
   return "same" if agree else "**differs**"
 
@@ -123,6 +126,24 @@ def _ant_rows(result: dict, entry: dict, check: dict | None, matters: list[str] 
   return rows
 
 
+def _robust_row(result: dict, entry: dict) -> str:
+  """The paper's explanation of Humanoid's robustness (a victim that learned not to fall) against the
+  attribution: does one actuator alone, off by ε, fell ours?"""
+  said = f"| why robust | {_cite(result['env'], 'why_robust')} |"
+  if entry.get("attribution") is None:
+    return f"{said} not tested yet (the attribution unit) | – |"
+  unit = entry["attribution"]
+  scores, eps = unit["scores"], unit["epsilon"]
+  none = scores["none"]["mean_return"]
+  alone = sorted((scores[f"only_{i}{sign}"]["mean_return"], name, sign)
+                 for i, name in enumerate(result["actuators"]) for sign in "+-")
+  felled = [(r, name, sign) for r, name, sign in alone if r < HALF * none]
+  named = ", ".join(f"{name} at {'+' if sign == '+' else '−'}ε: {r:.0f}" for r, name, sign in felled)
+  ours = (f"MJX, one actuator alone off by ε = {eps}: {len(felled)} of {2 * len(result['actuators'])} single "
+          f"faults cost over half the unattacked return {none:.0f}" + (f" ({named})" if felled else ""))
+  return f"{said} {ours} | {_verdict(not felled)} |"
+
+
 def beside_section(result: dict, checks: dict[str, dict], matters: dict[str, list[str]]) -> list[str]:
   """The report's 'paper beside us' section of one robot, from its first policy seed with a re-score
   (``checks``: policy seed -> cross-check record; ``matters``: the attribution's joints that matter)."""
@@ -144,7 +165,7 @@ def beside_section(result: dict, checks: dict[str, dict], matters: dict[str, lis
   else:
     methods, methods_agree = _methods_cell(result, entry, check)
     lines += [f"| F1, methods (Fig. 4) | {_cite(env, 'methods')} | {methods} | {_verdict(methods_agree)} |",
-              f"| why robust | {_cite(env, 'why_robust')} | not tested here | – |"]
+              _robust_row(result, entry)]
   lines += ["", f"{'F2' if env == 'ant' else 'F3'}: {_cite(env, 'vulnerability')}", "",
             *_epsilon_rows(result, entry, check), ""]
   if env == "ant" and entry.get("attribution") is not None:
