@@ -290,8 +290,9 @@ def run_plan(stages: list[Stage], state: Path, *, budget_s: float, deadline_s: f
       log(f"[queue] {stage.name}: needs ~{needed:.0f} s, {left:.0f} s left; a later call")
       continue
     log(f"[queue] {stage.name}: starting")
-    if "estimate_s" not in entry:  # what the queue expected before the stage's first run, beside what it took
+    if "estimate_s" not in entry:  # what the queue expected of the stage from here on, beside what it took
       entry["estimate_s"] = stage.estimator(state) if stage.estimator is not None else stage.estimate_s
+      entry["spent_before_estimate_s"] = entry["gpu_s"]  # > 0 for a stage that ran before estimates were kept
     run = run_stage(stage, state, log_dir, start + deadline_s, grace_s)
     resumed = stage.resumable and run["status"] in ("paused", "killed")
     entry.update(status="in progress" if resumed else run["status"], gpu_s=entry["gpu_s"] + run["wall_s"])

@@ -295,6 +295,17 @@ def estimate_check_lines(state: Path | None, env_names=("ant", "humanoid")) -> l
           "robot in what is left): " + ("; ".join(found) if found else "none found") + "."]
 
 
+def estimate_beside_actual(entry: dict) -> str:
+  """A stage's recorded estimate beside the GPU time it took after the estimate was made, and the error."""
+  before = entry.get("spent_before_estimate_s", 0.0)
+  after = entry["gpu_s"] - before
+  error = f"{after / entry['estimate_s'] - 1:+.0%}" if entry["status"] == "done" else "not finished"
+  if before:
+    return (f"estimated {_minutes(entry['estimate_s'])} at a resume, {_minutes(before)} min in; "
+            f"{_minutes(after)} min after it, {error}")
+  return f"estimated {_minutes(entry['estimate_s'])}, {error}"
+
+
 def harden_estimate_s(state: Path | None) -> float:
   """GPU seconds of ``make harden``'s plan: its PPO units at its own per-unit guess, its searches and
   re-scores in env steps at the measured rate of its physics, its MuJoCo C scoring at its guess."""
@@ -346,7 +357,7 @@ def status_lines(plan: str, stages: list, state: Path | None, budget_s: float = 
         next_stage, status = stage.name, f"next ({status})" if status != "to run" else "next"
     spent = f", {_minutes(entry['gpu_s'])} min spent" if entry["gpu_s"] else ""
     if entry["gpu_s"] and entry.get("estimate_s"):
-      spent += f" (estimated {_minutes(entry['estimate_s'])})"
+      spent += f" ({estimate_beside_actual(entry)})"
     shown = "" if status == "done" or given_up else _minutes(expected)
     rows.append(f"{number:>3}  {stage.name:<28} {status + spent:<34} {shown:>7}")
     # A stage marked to run again (--redo) has a result of its earlier benchmark: not shown.

@@ -390,9 +390,18 @@ def test_a_stage_records_its_estimate_and_its_commands_compile_into_the_carried_
   monkeypatch.setitem(gpu_session.PLANS, "fake", [stage])
   code, state = _call(tmp_path, 0, "fake", budget=5, deadline=5)
   entry = json.loads((state / "done.json").read_text())["show"]
-  assert code == 0 and entry["estimate_s"] == 0.1 and entry["gpu_s"] > 0
+  assert code == 0 and entry["estimate_s"] == 0.1 and entry["gpu_s"] > 0 and entry["spent_before_estimate_s"] == 0
   printed = (state / "logs" / "show-0.log").read_text().split()
   assert printed[0].endswith(f"{gpu_session.COMPILE_CACHE}/jax") and printed[1].endswith(f"{gpu_session.COMPILE_CACHE}/warp")
+
+
+def test_an_estimate_made_at_a_resume_is_set_beside_the_time_after_it():
+  fresh = {"status": "done", "gpu_s": 330.0, "estimate_s": 300.0}
+  assert gpu_status.estimate_beside_actual(fresh) == "estimated 5.0, +10%"
+  resumed = {"status": "done", "gpu_s": 1200.0, "estimate_s": 300.0, "spent_before_estimate_s": 900.0}
+  assert gpu_status.estimate_beside_actual(resumed) == "estimated 5.0 at a resume, 15.0 min in; 5.0 min after it, +0%"
+  running = {"status": "in progress", "gpu_s": 100.0, "estimate_s": 300.0}
+  assert gpu_status.estimate_beside_actual(running) == "estimated 5.0, not finished"
 
 
 def test_unit_rates_follow_the_batch_and_predict_the_units_run(tmp_path):
