@@ -223,7 +223,7 @@ class CompactionPolicy:
 
   def choose(self, history: dict) -> str:
     """:data:`PLAIN` or :data:`COMPACTED` for the next chunk, from a search history
-    (:func:`mjx_attack.search.driver.history_arrays`; a sweep's lanes are averaged)."""
+    (:func:`mjx_attack.search.history.history_arrays`; a sweep's lanes are averaged)."""
     living = np.asarray(history.get("living_fraction", ()), np.float64)
     last = living[-1] if len(living) else np.full(1, np.nan)
     measured = float(np.mean(last)) if np.all(np.isfinite(last)) else None

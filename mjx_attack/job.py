@@ -33,8 +33,8 @@ from mjx_attack.envs import actuator_names, make_env
 from mjx_attack.evaluate import (Evaluation, Fitness, evaluate_from_starts, join_evaluations, key_batch_shape,
                                  make_fitness, summarize)
 from mjx_attack.policies import LoadedPolicy, load_policy
-from mjx_attack.search import Budget, SearchMethod, SearchResult, build_method, run_search
-from mjx_attack.search.driver import ObjectiveChoice, initial_state
+from mjx_attack.search import (Budget, ObjectiveChoice, SearchMethod, SearchResult, build_method, initial_state,
+                               run_search)
 from mjx_attack.spec import AttackSpec, EvaluatorSpec, VictimSpec, VideoSpec
 from mjx_attack.stats import paired_t_test
 

@@ -184,7 +184,7 @@ def _victim(env):
 
 def test_attack_picks_off_on_or_automatic_compaction_from_its_spec(ant_env):
   from mjx_attack.job import build_objective
-  from mjx_attack.search.driver import ObjectiveChoice
+  from mjx_attack.search import ObjectiveChoice
   from mjx_attack.spec import EvaluatorSpec
 
   assert EvaluatorSpec(3, 14).compaction_setting is None

@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from mjx_attack.search import (BestSoFar, Budget, DEConfig, FDConfig, RandomSearchConfig, make_de, make_fd,
+from mjx_attack.search import (BestSoFar, Budget, DEConfig, FDConfig, ObjectiveChoice, RandomSearchConfig, make_de, make_fd,
                                make_method, make_random_search, make_sweep, run_search)
 from mjx_attack.search.de import BASES
-from mjx_attack.search.driver import ObjectiveChoice
 
 TARGET = jnp.array([0.3, -0.2, 0.1, 0.45])
 

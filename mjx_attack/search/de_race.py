@@ -56,7 +56,7 @@ from flax import struct
 
 from mjx_attack.search.base import SearchMethod, sanitize_fitness
 from mjx_attack.search.de import DEConfig, DEState, make_de
-from mjx_attack.search.driver import objective_sizes
+from mjx_attack.search.objective import objective_sizes
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,16 +6,10 @@ reports progress and may checkpoint. Generation g draws its randomness from
 ``fold_in(key, g)``, so a run's result does not depend on how it was chunked,
 interrupted or resumed.
 
-The driver knows nothing of robots (it imports no env, evaluator or brax). An
-objective is ``(key, candidates [B, D]) -> fitness [B]``, or an object with a
-``mean_return`` [B] attribute (the fitness) and optionally ``diverged`` [B, ...]
-(True where a rollout diverged; counted per generation) and ``living_fraction``
-[B] (the share of each candidate's stepped env steps in which its robot still
-stood; averaged per generation), e.g. :class:`mjx_attack.evaluate.Evaluation`.
-An objective carries its own sizes as attributes, ``num_rollouts`` (M) and
-``horizon`` (T), for the rollout and env-step counts of the budget and history
-(:class:`mjx_attack.evaluate.Fitness` does); without them one candidate counts
-as one rollout of one step.
+The driver knows nothing of robots (it imports no env, evaluator or brax). What
+it scores is an objective (:mod:`mjx_attack.search.objective`); when it stops, a
+:class:`~mjx_attack.search.budget.Budget`; what it returns and logs, the
+:mod:`mjx_attack.search.history` types.
 
 A method with its own ``evaluate`` (``de-race``: staged rollouts) scores its
 candidates itself, given the objective, and reports the rollouts it stepped
@@ -39,162 +33,20 @@ device; the objective splits its rollouts over them. One compile either way.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
-from collections.abc import Callable, Mapping
-from typing import Any
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 from jax.sharding import Mesh
 
 from mjx_attack import sharding
 from mjx_attack.search.base import SearchMethod, sanitize_fitness
-
-# (key, [B, D]) -> fitness [B], or an object with .mean_return [B] (optionally .diverged, .living_fraction)
-Objective = Callable[[jax.Array, jax.Array], Any]
-
-
-@dataclasses.dataclass(frozen=True)
-class ObjectiveChoice:
-  """Interchangeable objectives for one search; ``choose`` picks one before every chunk.
-
-  Meant for objectives that score the same thing at different costs, such as
-  the plain and the compacted evaluator: the search's keys do not change with
-  the pick, but an evaluator's batch layout may move single episodes (see
-  :mod:`mjx_attack.compaction`), so the trajectory depends on the picks.
-
-  Attributes:
-    objectives: name -> objective, all with the same sizes (M, T) and mesh.
-    choose: ``history -> name``; ``history`` is :func:`history_arrays` of the
-      generations before the chunk (a resumed run's included; empty arrays for
-      the first chunk), and the name must be a key of ``objectives``.
-  """
-
-  objectives: Mapping[str, Objective]
-  choose: Callable[[dict], str]
-
-  def __post_init__(self):
-    if not self.objectives:
-      raise ValueError("an ObjectiveChoice needs at least one objective, got none")
-    if not all(isinstance(name, str) for name in self.objectives):
-      raise ValueError(f"objective names must be strings, got {list(self.objectives)!r}")
-
-  @property
-  def names(self) -> tuple[str, ...]:
-    """The objectives' names; ``history['objective']`` holds indices into this."""
-    return tuple(self.objectives)
-
-
-@dataclasses.dataclass(frozen=True)
-class Budget:
-  """When to stop; the first limit reached ends the search (at least one is required).
-
-  ``max_seconds`` counts search time after compilation and is checked between
-  chunks, so a run may overshoot it by up to one chunk.
-  """
-
-  max_generations: int | None = None
-  max_evaluations: int | None = None  # candidates scored
-  max_rollouts: int | None = None  # candidates × M
-  max_env_steps: int | None = None  # candidates × M × T (steps simulated)
-  max_seconds: float | None = None
-
-  def __post_init__(self):
-    values = dataclasses.asdict(self)
-    if all(v is None for v in values.values()):
-      raise ValueError("a budget needs at least one limit (generations, evaluations, rollouts, env steps or seconds)")
-    for name, value in values.items():
-      if value is not None and not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-        raise ValueError(f"budget {name} must be a positive number, got {value!r}")
-
-  def generation_limit(self, evaluations_per_generation: int) -> int | None:
-    """The generation count implied by the count limits (None if only seconds)."""
-    limits = [self.max_generations]
-    if self.max_evaluations is not None:
-      limits.append(math.ceil(self.max_evaluations / evaluations_per_generation))
-    limits = [limit for limit in limits if limit is not None]
-    return int(min(limits)) if limits else None
-
-
-@struct.dataclass
-class GenerationLog:
-  best_fitness: jax.Array  # best-so-far after this generation
-  generation_best: jax.Array  # lowest fitness scored in this generation
-  num_diverged: jax.Array  # rollouts that diverged in this generation
-  living_fraction: jax.Array  # share of this generation's stepped env steps with the robot standing (NaN: unknown)
-  rollouts: jax.Array  # [] rollouts stepped in this generation
-
-
-@dataclasses.dataclass
-class SearchResult:
-  """What a search returns: the best δ, its fitness, the final state, and the history.
-
-  For a sweep (:func:`mjx_attack.search.make_sweep`) ``best_params`` is [K, D],
-  ``best_fitness`` an array [K] and the per-lane history arrays [G, K].
-
-  ``history`` maps names to per-generation numpy arrays: generation,
-  best_fitness, generation_best, num_diverged, living_fraction (NaN where the
-  objective reports none), evaluations, rollouts, env_steps (cumulative) and
-  elapsed_s (search seconds, interpolated inside a chunk); with an
-  :class:`ObjectiveChoice` also objective (the index into ``objective_names``
-  of the objective that scored the generation; −1: not recorded).
-
-  ``compile_seconds`` sums the compiles of every objective that was picked
-  (``compile_seconds_by_objective``); ``search_seconds`` excludes them.
-  """
-
-  best_params: np.ndarray
-  best_fitness: float
-  state: Any
-  history: dict[str, np.ndarray]
-  stopped_by: str
-  compile_seconds: float
-  search_seconds: float
-  objective_names: tuple[str, ...] = ()
-  compile_seconds_by_objective: dict[str, float] = dataclasses.field(default_factory=dict)
-  lane_generations: np.ndarray | None = None  # lanes: the generations each lane ran (see lane_history)
-
-
-def _fitness_and_divergence(result) -> tuple[jax.Array, jax.Array]:
-  """(fitness [B], diverged rollouts per candidate [B]) of an objective's output (see the module docstring)."""
-  fitness = getattr(result, "mean_return", None)
-  if fitness is None:
-    fitness = jnp.asarray(result)
-    return fitness, jnp.zeros(fitness.shape, jnp.int32)
-  fitness = jnp.asarray(fitness)
-  diverged = getattr(result, "diverged", None)
-  if diverged is None:
-    return fitness, jnp.zeros(fitness.shape, jnp.int32)
-  diverged = jnp.asarray(diverged).reshape(fitness.shape + (-1,))  # [B, M]
-  return fitness, jnp.sum(diverged, axis=-1, dtype=jnp.int32)
-
-
-def _living_fraction(result, count: int) -> jax.Array:
-  """[B] each candidate's living-step fraction from an objective's output, NaN where it reports none."""
-  living = getattr(result, "living_fraction", None)
-  if living is None:
-    return jnp.full((count,), jnp.nan, jnp.float32)
-  return jnp.asarray(living, jnp.float32).reshape(count)
-
-
-def objective_sizes(objective: Objective) -> tuple[int, int]:
-  """(M, T) for counting: the objective's own ``num_rollouts`` / ``horizon`` attributes, else 1."""
-  sizes = []
-  for name in ("num_rollouts", "horizon"):
-    value = getattr(objective, name, None)
-    value = 1 if value is None else value
-    if not isinstance(value, (int, np.integer)) or value < 1:
-      raise ValueError(f"the objective's {name} must be an integer >= 1, got {value!r}")
-    sizes.append(int(value))
-  return sizes[0], sizes[1]
-
-
-def objective_mesh(objective: Objective, mesh: Mesh | None = None) -> Mesh:
-  """``mesh``, else the objective's own (a :class:`~mjx_attack.evaluate.Fitness` has one), else every device."""
-  return sharding.resolve_mesh(mesh if mesh is not None else getattr(objective, "mesh", None))
+from mjx_attack.search.budget import Budget, generation_limit, lane_budgets
+from mjx_attack.search.history import LOG_NAMES, GenerationLog, SearchResult, history_arrays, missing_log
+from mjx_attack.search.objective import (Objective, ObjectiveChoice, common_sizes, fitness_and_divergence,
+                                         living_fraction, objective_mesh, objective_sizes)
 
 
 def _split_keys(key: jax.Array, lanes: int) -> tuple[jax.Array, jax.Array]:
@@ -258,8 +110,8 @@ def make_chunk(method: SearchMethod, objective: Objective, generations_per_chunk
       scored = _score(objective, eval_key, candidates, lanes)
     else:  # a method that scores its candidates itself (in stages, say)
       scored, asked = method.evaluate(eval_key, asked, candidates, objective)
-    fitness, diverged = _fitness_and_divergence(scored)
-    living = _living_fraction(scored, fitness.shape[0])
+    fitness, diverged = fitness_and_divergence(scored)
+    living = living_fraction(scored, fitness.shape[0])
     # Rollouts stepped: a method that scores itself says how many; else the batch's (for lanes, each lane's).
     rollouts = getattr(scored, "rollouts", None)
     if rollouts is None:
@@ -322,7 +174,7 @@ def run_search(
       per lane (the group's seconds: the smallest lane's). A lane past its
       budget stands still while the others go on.
     generations_per_chunk: generations per jitted call (progress granularity).
-    initial: a snapshot from :func:`snapshot` (a resumed run) or None.
+    initial: a snapshot ``on_chunk`` was given (a resumed run) or None.
     on_chunk: called after every chunk with the current snapshot (progress,
       checkpoints). Library code never prints; the CLI passes a callback.
     should_stop: polled after every chunk; True ends the run early ('interrupted').
@@ -337,34 +189,14 @@ def run_search(
     raise ValueError(f"generations_per_chunk must be an integer >= 1, got {generations_per_chunk!r}")
   choice = objective if isinstance(objective, ObjectiveChoice) else None
   objectives = dict(choice.objectives) if choice is not None else {"objective": objective}
-  rollouts_per_candidate, steps_per_rollout = _common_sizes(objectives)
-  budgets = _lane_budgets(budget, method.lanes)
+  rollouts_per_candidate, steps_per_rollout = common_sizes(objectives)
+  limits = _Limits.of(method, lane_budgets(budget, method.lanes), rollouts_per_candidate, steps_per_rollout)
   init_key, run_key = _split_keys(key, method.lanes)
-  per_generation = method.batch_size // max(method.lanes, 1)  # one lane's candidates a generation
-  # A fixed count of rollouts a generation makes the count limits exact generation limits; a method that scores
-  # itself (de-race) steps a varying count, checked between chunks (it may overshoot by up to one chunk).
-  exact = method.evaluate is None
-  rollouts_per_generation = per_generation * rollouts_per_candidate
-  lane_limits = [_generation_limit(b, per_generation, rollouts_per_generation if exact else None, steps_per_rollout)
-                 for b in budgets]
-  limit = None if None in lane_limits else max(lane_limits)
-  budget = dataclasses.replace(budgets[0], max_seconds=min(
-      (b.max_seconds for b in budgets if b.max_seconds is not None), default=None))
-  rollout_limits = [] if exact else [(budget.max_rollouts, 1), (budget.max_env_steps, steps_per_rollout)]
-
   log_names = LOG_NAMES + (("objective",) if choice is not None else ())
-  if initial is None:
-    state = method.init(init_key)
-    generation, elapsed, logs = 0, 0.0, {name: [] for name in log_names + ("elapsed_s",)}
-  else:
-    state, generation, elapsed = initial["state"], int(initial["generation"]), float(initial["elapsed_s"])
-    logs = {name: list(values) for name, values in initial["logs"].items()}
-    for name in log_names:  # a snapshot from before a log existed: unknown for its generations
-      if name not in logs:
-        logs[name] = _missing_log(name, logs["best_fitness"], rollouts_per_generation, method.lanes)
+  state, generation, elapsed, logs = _start(method, init_key, initial, log_names, limits)
 
   def history(count: int | None = None) -> dict:  # of the first ``count`` generations (default: all)
-    return history_arrays({name: values[:count] for name, values in logs.items()}, per_generation,
+    return history_arrays({name: values[:count] for name, values in logs.items()}, limits.per_generation,
                           rollouts_per_candidate, steps_per_rollout)
 
   def pick(generation: int) -> str:  # the objective of the chunk holding ``generation``
@@ -377,50 +209,28 @@ def run_search(
   mesh = objective_mesh(next(iter(objectives.values())), mesh)
   state, run_key = sharding.replicate((state, run_key), mesh)
   chunks = _LazyChunks(method, objectives, generations_per_chunk, mesh)
-  chunks.get(pick(generation), state, run_key, _chunk_limits(0, lane_limits, method.lanes))  # compiled before the
-  # loop (timed apart)
+  bounds_like = _chunk_limits(0, limits.lane_limits, method.lanes)
+  chunks.get(pick(generation), state, run_key, bounds_like)  # compiled before the loop (timed apart)
 
-  def snapshot() -> dict:
-    return {"state": state, "generation": generation, "elapsed_s": elapsed, "logs": logs}
-
-  bounds_like = _chunk_limits(0, lane_limits, method.lanes)
-  stopped_by = "budget"
   while True:
-    if limit is not None and generation >= limit:
-      stopped_by = "generations" if limit == budgets[lane_limits.index(limit)].max_generations else "count budget"
-      break
-    if budget.max_seconds is not None and elapsed >= budget.max_seconds:
-      stopped_by = "seconds"
-      break
-    if should_stop is not None and should_stop():
-      stopped_by = "interrupted"
-      break
-    rollouts_so_far = sum(logs["rollouts"]) if rollout_limits else 0  # only a method that scores itself: no lanes
-    if any(count_limit is not None and rollouts_so_far * per >= count_limit for count_limit, per in rollout_limits):
-      stopped_by = "count budget"
+    stopped_by = limits.stop_reason(generation, elapsed, logs["rollouts"], should_stop)
+    if stopped_by is not None:
       break
     name = pick(generation)
     compiled = chunks.get(name, state, run_key, bounds_like)
     chunk_limit = generation - generation % generations_per_chunk + generations_per_chunk
-    chunk_limit = chunk_limit if limit is None else min(limit, chunk_limit)
+    chunk_limit = chunk_limit if limits.limit is None else min(limits.limit, chunk_limit)
     start = time.perf_counter()
-    bounds = sharding.replicate((jnp.int32(generation), _chunk_limits(chunk_limit, lane_limits, method.lanes)), mesh)
+    bounds = sharding.replicate((jnp.int32(generation), _chunk_limits(chunk_limit, limits.lane_limits, method.lanes)),
+                                mesh)
     state, chunk_logs = compiled(state, run_key, *bounds)
     chunk_logs = jax.device_get(chunk_logs)
     seconds = time.perf_counter() - start
-    done = chunk_limit - generation
-    for i in range(done):  # .tolist(): a float for a plain method, a list of K for a sweep
-      logs["best_fitness"].append(chunk_logs.best_fitness[i].astype(float).tolist())
-      logs["generation_best"].append(chunk_logs.generation_best[i].astype(float).tolist())
-      logs["num_diverged"].append(chunk_logs.num_diverged[i].astype(int).tolist())
-      logs["living_fraction"].append(chunk_logs.living_fraction[i].astype(float).tolist())
-      logs["rollouts"].append(chunk_logs.rollouts[i].astype(int).tolist())  # an int, or one per lane
-      logs["elapsed_s"].append(elapsed + seconds * (i + 1) / done)
-      if choice is not None:
-        logs["objective"].append(choice.names.index(name))
+    _append(logs, chunk_logs, chunk_limit - generation, elapsed, seconds,
+            choice.names.index(name) if choice is not None else None)
     generation, elapsed = chunk_limit, elapsed + seconds
     if on_chunk is not None:
-      on_chunk(snapshot())
+      on_chunk({"state": state, "generation": generation, "elapsed_s": elapsed, "logs": logs})
 
   best = jax.device_get(state.best)
   best_fitness = np.asarray(best.fitness, np.float64)
@@ -429,35 +239,84 @@ def run_search(
       stopped_by, sum(chunks.compile_seconds.values()), elapsed,
       objective_names=choice.names if choice is not None else (),
       compile_seconds_by_objective=dict(chunks.compile_seconds) if choice is not None else {},
-      lane_generations=(np.asarray([generation if lane is None else min(generation, lane) for lane in lane_limits])
-                        if method.lanes else None),
+      lane_generations=(np.asarray([generation if lane is None else min(generation, lane)
+                                    for lane in limits.lane_limits]) if method.lanes else None),
   )
 
 
-def _lane_budgets(budget: Budget | list[Budget], lanes: int) -> list[Budget]:
-  """One Budget per lane (one for a plain method); ValueError for a list of the wrong length."""
-  if isinstance(budget, Budget):
-    return [budget] * max(lanes, 1)
-  budgets = list(budget)
-  if len(budgets) != max(lanes, 1) or not all(isinstance(b, Budget) for b in budgets):
-    raise ValueError(f"give one Budget, or a list of one Budget per lane ({max(lanes, 1)}), got {budget!r}")
-  return budgets
+@dataclasses.dataclass(frozen=True)
+class _Limits:
+  """A run's budgets turned into what the loop checks between chunks.
+
+  A fixed count of rollouts a generation makes the count limits exact generation limits; a method that
+  scores itself (de-race) steps a varying count, checked between chunks (it may overshoot by one chunk).
+  """
+
+  budgets: list[Budget]  # one per lane (one for a plain method)
+  per_generation: int  # one lane's candidates a generation
+  rollouts_per_generation: int  # one lane's, at the fixed count
+  lane_limits: list[int | None]  # the generations each lane's count limits allow
+  max_seconds: float | None  # the smallest lane's
+  rollout_limits: tuple[tuple[int | None, int], ...]  # (limit, env steps a rollout counts), a varying count only
+
+  @classmethod
+  def of(cls, method: SearchMethod, budgets: list[Budget], rollouts_per_candidate: int,
+         steps_per_rollout: int) -> _Limits:
+    per_generation = method.batch_size // max(method.lanes, 1)
+    rollouts_per_generation = per_generation * rollouts_per_candidate
+    exact = method.evaluate is None
+    lane_limits = [generation_limit(b, per_generation, rollouts_per_generation if exact else None, steps_per_rollout)
+                   for b in budgets]
+    seconds = min((b.max_seconds for b in budgets if b.max_seconds is not None), default=None)
+    rollout_limits = () if exact else ((budgets[0].max_rollouts, 1), (budgets[0].max_env_steps, steps_per_rollout))
+    return cls(budgets, per_generation, rollouts_per_generation, lane_limits, seconds, rollout_limits)
+
+  @property
+  def limit(self) -> int | None:
+    """The last generation any lane may run (None: only seconds or a varying count limit the run)."""
+    return None if None in self.lane_limits else max(self.lane_limits)
+
+  def stop_reason(self, generation: int, elapsed: float, rollouts: list,
+                  should_stop: Callable[[], bool] | None) -> str | None:
+    """Why the run stops before ``generation`` (after ``elapsed`` search seconds and the ``rollouts``
+    logged a generation; ``should_stop`` polled once the budget allows more), or None to go on."""
+    limit = self.limit
+    if limit is not None and generation >= limit:
+      return "generations" if limit == self.budgets[self.lane_limits.index(limit)].max_generations else "count budget"
+    if self.max_seconds is not None and elapsed >= self.max_seconds:
+      return "seconds"
+    if should_stop is not None and should_stop():
+      return "interrupted"
+    stepped = sum(rollouts) if self.rollout_limits else 0  # only a method that scores itself: no lanes
+    if any(count is not None and stepped * per >= count for count, per in self.rollout_limits):
+      return "count budget"
+    return None
 
 
-def _generation_limit(budget: Budget, per_generation: int, rollouts_per_generation: int | None,
-                      steps_per_rollout: int) -> int | None:
-  """The generations ``budget``'s limits allow a search of ``per_generation`` candidates stepping
-  ``rollouts_per_generation`` rollouts a generation (None: a varying count, which only the rollout and
-  env-step checks between chunks limit). None: no count limit."""
-  limit = budget.generation_limit(per_generation)
-  if rollouts_per_generation is None:
-    return limit
-  for count_limit, per in ((budget.max_rollouts, rollouts_per_generation),
-                           (budget.max_env_steps, rollouts_per_generation * steps_per_rollout)):
-    if count_limit is not None:
-      by_count = math.ceil(count_limit / per)
-      limit = by_count if limit is None else min(limit, by_count)
-  return limit
+def _start(method: SearchMethod, init_key: jax.Array, initial: dict | None, log_names: tuple[str, ...],
+           limits: _Limits) -> tuple:
+  """(state, generation, elapsed seconds, logs) of a fresh run, or of the snapshot ``initial`` resumes."""
+  if initial is None:
+    return method.init(init_key), 0, 0.0, {name: [] for name in log_names + ("elapsed_s",)}
+  logs = {name: list(values) for name, values in initial["logs"].items()}
+  for name in log_names:  # a snapshot from before a log existed: unknown for its generations
+    if name not in logs:
+      logs[name] = missing_log(name, logs["best_fitness"], limits.rollouts_per_generation, method.lanes)
+  return initial["state"], int(initial["generation"]), float(initial["elapsed_s"]), logs
+
+
+def _append(logs: dict, chunk_logs: GenerationLog, done: int, elapsed: float, seconds: float,
+            objective_index: int | None) -> None:
+  """Adds a chunk's ``done`` generations to ``logs``, its ``seconds`` spread evenly over them."""
+  for i in range(done):  # .tolist(): a float for a plain method, a list of K for a sweep
+    logs["best_fitness"].append(chunk_logs.best_fitness[i].astype(float).tolist())
+    logs["generation_best"].append(chunk_logs.generation_best[i].astype(float).tolist())
+    logs["num_diverged"].append(chunk_logs.num_diverged[i].astype(int).tolist())
+    logs["living_fraction"].append(chunk_logs.living_fraction[i].astype(float).tolist())
+    logs["rollouts"].append(chunk_logs.rollouts[i].astype(int).tolist())  # an int, or one per lane
+    logs["elapsed_s"].append(elapsed + seconds * (i + 1) / done)
+    if objective_index is not None:
+      logs["objective"].append(objective_index)
 
 
 def _chunk_limits(chunk_limit: int, lane_limits: list[int | None], lanes: int) -> jax.Array:
@@ -465,37 +324,6 @@ def _chunk_limits(chunk_limit: int, lane_limits: list[int | None], lanes: int) -
   if not lanes:
     return jnp.int32(chunk_limit)
   return jnp.asarray([chunk_limit if lane is None else min(chunk_limit, lane) for lane in lane_limits], jnp.int32)
-
-
-def lane_history(result: SearchResult, lane: int) -> dict[str, np.ndarray]:
-  """Lane ``lane``'s history in a lanes search: its own column of every per-lane log, up to its own last
-  generation (a lane stood still once its budget was spent)."""
-  count = int(result.lane_generations[lane])
-  return {name: (values[:count, lane] if values.ndim > 1 else values[:count]) for name, values in result.history.items()}
-
-
-LOG_NAMES = ("best_fitness", "generation_best", "num_diverged", "living_fraction", "rollouts")  # besides elapsed_s
-
-
-def _missing_log(name: str, best_fitness: list, rollouts_per_generation: int, lanes: int = 0) -> list:
-  """A log a resumed snapshot predates, for its generations: living_fraction NaN (per lane), objective −1,
-  rollouts the fixed count a generation (per lane for lanes)."""
-  if name == "objective":
-    return [-1] * len(best_fitness)
-  if name == "rollouts":
-    return [[rollouts_per_generation] * lanes if lanes else rollouts_per_generation] * len(best_fitness)
-  return np.full(np.shape(best_fitness), np.nan).tolist()
-
-
-def _common_sizes(objectives: dict) -> tuple[int, int]:
-  """(M, T) shared by every objective; ValueError naming the first that differs."""
-  sizes = {name: objective_sizes(o) for name, o in objectives.items()}
-  first, reference = next(iter(sizes.items()))
-  for name, own in sizes.items():
-    if own != reference:
-      raise ValueError(f"objective {name!r} has (M, T) = {own}, objective {first!r} {reference}; "
-                       "the objectives of one search must have the same sizes")
-  return reference
 
 
 class _LazyChunks:
@@ -517,28 +345,3 @@ class _LazyChunks:
     return self._compiled[name]
 
 
-def history_arrays(logs: dict, per_generation: int, rollouts_per_candidate: int, steps_per_rollout: int) -> dict:
-  """Per-generation logs as numpy arrays, with cumulative evaluation counts (rollouts: the logged ones, else
-  ``per_generation`` · ``rollouts_per_candidate`` a generation)."""
-  count = len(logs["best_fitness"])
-  generations = np.arange(1, count + 1)
-  evaluations = generations * per_generation
-  if "rollouts" in logs:
-    rollouts = np.cumsum(np.asarray(logs["rollouts"], np.int64), axis=0)  # [G], or [G, L] for lanes
-  else:
-    rollouts = generations * per_generation * rollouts_per_candidate
-  history = {
-      "generation": generations,
-      "best_fitness": np.asarray(logs["best_fitness"], np.float64),
-      "generation_best": np.asarray(logs["generation_best"], np.float64),
-      "num_diverged": np.asarray(logs["num_diverged"], np.int64),
-      "living_fraction": np.asarray(logs["living_fraction"] if "living_fraction" in logs
-                                    else _missing_log("living_fraction", logs["best_fitness"], 0), np.float64),
-      "evaluations": evaluations,
-      "rollouts": rollouts,
-      "env_steps": rollouts * steps_per_rollout,
-      "elapsed_s": np.asarray(logs["elapsed_s"], np.float64),
-  }
-  if "objective" in logs:
-    history["objective"] = np.asarray(logs["objective"], np.int64)
-  return history
