@@ -185,3 +185,30 @@ def test_the_robustness_row_names_the_single_faults_that_fell_the_victim():
   scores["only_1-"]["mean_return"] = 700.0
   assert beside._robust_row(result, {"attribution": {"epsilon": 0.5, "scores": scores}}).endswith("| same |")
   assert "not tested yet" in beside._robust_row(result, {"attribution": None})
+
+
+@pytest.mark.skipif(not (TOY / "ant.json").is_file(), reason="no toy reproduction JSON")
+def test_a_disagreement_is_set_beside_the_same_delta_in_another_solve(tmp_path):
+  result = json.loads((TOY / "ant.json").read_text())
+  entry = result["policies"]["0"]
+  converged = _synthetic_check(entry, "de_eps_0.5_s1")  # MuJoCo C converged loses 90 % on one δ
+  training = copy.deepcopy(_synthetic_check(entry, "de_eps_0.5_s1"))
+  training["scores"] = copy.deepcopy(entry["rescore"]["scores"])  # ... the training solve matches MJX exactly
+  training["identity"]["physics"] = {"name": "brax", "description": "the victims' training solve"}
+  text = report.write_report({"ant": result}, tmp_path, render=False, crosschecks={"ant": {"0": converged}},
+                             other_solves={"ant": {"0": [training]}}).read_text()
+  section = text.split("### The claims cross-checked in MuJoCo C")[1].split("### The paper beside us")[0]
+  line = next(line for line in section.splitlines() if line.startswith("The same δ in MuJoCo C under `brax`"))
+  seed_1 = line.split("DE ε = 0.5, search seed 1: ")[1]
+  assert seed_1.split(" %, falls")[0] == agreement._interval(  # the training solve's drop of that δ, then MJX − it: 0
+      agreement.drop_with_interval(entry["rescore"]["scores"]["none"]["returns"],
+                                   entry["rescore"]["scores"]["de_eps_0.5_s1"]["returns"]))
+  assert "(MJX − it: 0.0 [" in seed_1
+  rows = agreement.side_by_side(entry["rescore"]["scores"], converged["scores"])
+  flagged = [r for r in rows if r["difference"]["verdict"] != "agree"]
+  assert line.count("search seed") == len(flagged)  # only the δ that do not agree
+
+
+def test_a_crosscheck_in_another_solve_has_its_own_file(tmp_path):
+  assert crosscheck.output_path(tmp_path, "ant", 0).name == "ant-p0.json"
+  assert crosscheck.output_path(tmp_path, "ant", 0, "brax").name == "ant-p0-brax.json"

@@ -33,6 +33,7 @@ DEFAULT_OUT = Path("runs/reproduction")  # the committed reproduction is benchma
 
 
 def main(argv: list[str] | None = None) -> int:
+  from mjx_attack.physics import PHYSICS_NAMES
   from mjx_attack.presets import PRESET_NAMES
   from mjx_attack.robots import robot_names
 
@@ -63,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
   check.add_argument("--episodes", type=int, default=200, help="MuJoCo C episodes per δ (the same for every δ)")
   check.add_argument("--horizon", type=int, default=1000, help="T, env steps per episode")
   check.add_argument("--first-seed", type=int, default=0, help="numpy seed of the first episode's initial state")
+  check.add_argument("--physics", default="converged", choices=PHYSICS_NAMES,
+                     help="MuJoCo C's solve: the converged one the report judges by, or another (the victims' "
+                          "training solve, to tell the solve's part of a difference from the engine's)")
   check.add_argument("--deadline-s", type=float, help="stop starting δ after this many seconds (resume later)")
   check.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder of the units (reads <env>/rescore-p<k>.json)")
   check.add_argument("--resume", action="store_true", help="continue the cross-check already in --out")
@@ -94,10 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"error: no <env>.json in {args.out}; run `python -m mjx_attack.reproduce run` first", file=sys.stderr)
     return 2
   try:
-    crosschecks = {env_name: _crosschecks(args.out, env_name) for env_name in results}
+    found = {env_name: _crosschecks(args.out, env_name) for env_name in results}
   except ValueError as error:
     return cli.report_error(error)
-  path = report_module.write_report(results, args.out, render=not args.no_render, crosschecks=crosschecks)
+  path = report_module.write_report(results, args.out, render=not args.no_render,
+                                    crosschecks={env_name: checks for env_name, (checks, _) in found.items()},
+                                    other_solves={env_name: solves for env_name, (_, solves) in found.items()})
   print(f"wrote {path}")
   return 0
 
@@ -146,25 +152,30 @@ def _run(parser, args) -> int:
   return cli.DONE if complete else cli.PAUSED
 
 
-def _crosschecks(out: Path, env_name: str) -> dict[str, dict]:
-  """The MuJoCo C cross-checks of a robot in ``out`` by policy seed (ValueError for one of another schema)."""
+def _crosschecks(out: Path, env_name: str) -> tuple[dict[str, dict], dict[str, list[dict]]]:
+  """The MuJoCo C cross-checks of a robot in ``out``: policy seed -> the converged solve's record, and policy
+  seed -> the records in other solves (ValueError for one of another schema)."""
   from mjx_attack.reproduce import crosscheck
 
-  found = {}
+  found, others = {}, {}
   for path in sorted((out / "crosscheck").glob(f"{env_name}-p*.json")):
     record = json.loads(path.read_text())
     if record.get("schema_version") != crosscheck.SCHEMA_VERSION:
       raise ValueError(f"{path} has cross-check schema {record.get('schema_version')}, this report reads "
                        f"{crosscheck.SCHEMA_VERSION}; move it away and rerun `python -m mjx_attack.reproduce crosscheck`")
-    found[str(record["identity"]["policy_seed"])] = record
-  return found
+    seed = str(record["identity"]["policy_seed"])
+    if record["identity"]["physics"]["name"] == crosscheck.CROSSCHECK_PHYSICS:
+      found[seed] = record
+    else:
+      others.setdefault(seed, []).append(record)
+  return found, others
 
 
 def _crosscheck(args: argparse.Namespace) -> int:
   from mjx_attack.reproduce import crosscheck
 
   source = crosscheck.rescore_path(args.out, args.env, args.policy_seed)
-  path = crosscheck.output_path(args.out, args.env, args.policy_seed)
+  path = crosscheck.output_path(args.out, args.env, args.policy_seed, args.physics)
   if not source.is_file():
     return cli.report_error(cli.UsageError(f"no re-score of {args.env} policy seed {args.policy_seed} ({source}): "
                                            "nothing to cross-check yet"))
@@ -174,8 +185,8 @@ def _crosscheck(args: argparse.Namespace) -> int:
     return cli.report_error(cli.UsageError(f"--deadline-s must be > 0, got {args.deadline_s}"))
   rescore = json.loads(source.read_text())
   try:
-    config = crosscheck.CrosscheckConfig(args.env, args.policy_seed, rescore["policy"], episodes=args.episodes,
-                                         horizon=args.horizon, first_seed=args.first_seed)
+    config = crosscheck.CrosscheckConfig(args.env, args.policy_seed, rescore["policy"], physics=args.physics,
+                                         episodes=args.episodes, horizon=args.horizon, first_seed=args.first_seed)
     deadline = time.time() + args.deadline_s if args.deadline_s else None
     record = crosscheck.run_crosscheck(config, rescore, path, deadline=deadline,
                                        log=lambda line: print(line, flush=True))

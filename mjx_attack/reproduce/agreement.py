@@ -150,6 +150,30 @@ def disagreement_line(rows: list[dict], describe) -> str:
   return " ".join(lines)
 
 
+def solve_lines(rows: list[dict], others: list[dict], describe) -> list[str]:
+  """The δ whose drops do not agree, each in MuJoCo C under other solves (``others``: cross-check records)
+  beside MJX's: where MJX agrees with MuJoCo C in the victims' own solve but not in the converged one, the
+  difference is the solve's, not the engine's."""
+  flagged = [r for r in rows if r["difference"]["verdict"] != "agree"]
+  lines = []
+  for record in others:
+    scores, physics = record["scores"], record["identity"]["physics"]
+    cells = []
+    for row in flagged:
+      if row["label"] not in scores or UNATTACKED not in scores:
+        continue
+      drop = drop_with_interval(scores[UNATTACKED]["returns"], scores[row["label"]]["returns"])
+      beside = difference(row["mjx"], drop)
+      cells.append(f"{describe(row['label'])}: {_interval(drop)} %, falls {scores[row['label']]['fall_rate']:.0%} "
+                   f"(MJX − it: {_percent(beside['estimate'])} [{_percent(beside['low'])}, "
+                   f"{_percent(beside['high'])}] points, {beside['verdict']})")
+    if cells:
+      lines += [f"The same δ in MuJoCo C under `{physics['name']}` ({physics['description']}), "
+                f"{record['identity']['episodes']} episodes from the same seeds: " + "; ".join(cells) + ". Where "
+                "MJX agrees with this solve but not with the converged one, the difference is the solve's.", ""]
+  return lines
+
+
 def describe_label(label: str, compare_epsilon: float) -> str:
   """A re-scored δ in words: 'DE ε = 0.3, search seed 1', 'random search ε = 0.5, search seed 0'."""
   from mjx_attack.experiments.figures import LABELS
@@ -175,9 +199,11 @@ def _header(p: str, entry: dict, check: dict) -> list[str]:
           f"{c_none['mean_return']:.1f} (falls {c_none['fall_rate']:.1%}).", ""]
 
 
-def crosscheck_section(result: dict, checks: dict[str, dict]) -> list[str]:
+def crosscheck_section(result: dict, checks: dict[str, dict], other_solves: dict[str, list[dict]] | None = None
+                       ) -> list[str]:
   """The report's MuJoCo C section of one robot: per policy seed with a re-score, its cross-check's drops
-  beside MJX's (``checks``: policy seed -> cross-check record), or what is still to run."""
+  beside MJX's (``checks``: policy seed -> cross-check record), or what is still to run; for the δ that do not
+  agree, their drops in the other solves of ``other_solves`` (policy seed -> cross-check records)."""
   lines = ["Drops are (R0 − Rδ) / |R0| in each engine's own paired episodes; 95 % intervals: paired percentile "
            f"bootstrap ({RESAMPLES} resamples); the difference's: normal, from the two bootstrap standard errors "
            f"(independent episodes). *Agree*: the difference's 95 % interval lies within ±{_percent(MARGIN)} points (the "
@@ -196,6 +222,7 @@ def crosscheck_section(result: dict, checks: dict[str, dict]) -> list[str]:
     describe = functools.partial(describe_label, compare_epsilon=result["compare_epsilon"])
     rows = side_by_side(entry["rescore"]["scores"], check["scores"])
     lines += [*_header(p, entry, check), *table_lines(rows, describe), "", disagreement_line(rows, describe), ""]
+    lines += [*solve_lines(rows, (other_solves or {}).get(p, []), describe)]
     missing = [label for label in check["labels"] if label not in check["scores"]]
     if missing:
       lines += [f"Still to run in MuJoCo C (`--resume` continues): {', '.join(missing)}.", ""]

@@ -65,9 +65,11 @@ class CrosscheckConfig:
     return list(range(self.first_seed, self.first_seed + self.episodes))
 
 
-def output_path(out: Path, env_name: str, policy_seed: int) -> Path:
-  """Where a robot's cross-check of one policy seed lives: ``out/crosscheck/<env>-p<k>.json``."""
-  return out / "crosscheck" / f"{env_name}-p{policy_seed}.json"
+def output_path(out: Path, env_name: str, policy_seed: int, physics: str = CROSSCHECK_PHYSICS) -> Path:
+  """Where a robot's cross-check of one policy seed lives: ``out/crosscheck/<env>-p<k>.json`` in the converged
+  solve, ``<env>-p<k>-<physics>.json`` in another (the victims' training solve, say)."""
+  suffix = "" if physics == CROSSCHECK_PHYSICS else f"-{physics}"
+  return out / "crosscheck" / f"{env_name}-p{policy_seed}{suffix}.json"
 
 
 def rescore_path(out: Path, env_name: str, policy_seed: int) -> Path:
