@@ -47,7 +47,7 @@ import numpy as np
 from benchmarks import common
 from benchmarks.victims import victim
 from mjx_attack.compaction import Compaction
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.fitness import make_fitness
 
 REPRODUCTION = common.RESULTS_DIR / "reproduction_v1" / "ant.json"  # the first Ant policy's final population
 COMPACTION = Compaction(segment=50, levels=3)

@@ -20,7 +20,8 @@ import jax.numpy as jnp
 from benchmarks import common
 from benchmarks.victims import victim
 from mjx_attack.envs.pipeline import for_batch
-from mjx_attack.evaluate import episodes, make_fitness
+from mjx_attack.evaluate import episodes
+from mjx_attack.fitness import make_fitness
 from mjx_attack.perturb import perturb_action
 
 PAPER_SIZES = {"ant": (120, 100, 1000), "humanoid": (255, 100, 1000)}  # P, M, T: P×M = 12,000 / 25,500

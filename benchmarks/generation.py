@@ -29,7 +29,7 @@ import numpy as np
 
 from benchmarks import common, cpu_baseline
 from benchmarks.victims import victim
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.fitness import make_fitness
 from mjx_attack.search import DEConfig, make_de, make_chunk
 
 

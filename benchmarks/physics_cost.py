@@ -21,7 +21,7 @@ import numpy as np
 
 from benchmarks import common, cpu_baseline
 from mjx_attack.envs import make_env
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.fitness import make_fitness
 from mjx_attack.physics import IMPLS, PHYSICS_NAMES, get_physics, resolve_impl
 from mjx_attack.policies import load_policy
 from mjx_attack.reference import numpy_policy

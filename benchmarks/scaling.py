@@ -44,7 +44,7 @@ import jax.numpy as jnp
 from benchmarks import common
 from benchmarks.victims import victim
 from mjx_attack import sharding
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.fitness import make_fitness
 from mjx_attack.search import DEConfig, make_chunk, make_de
 
 POPULATION, SWEEP_M, HORIZON = 120, (5, 25, 100, 200, 400), 1000

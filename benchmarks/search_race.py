@@ -52,7 +52,7 @@ from benchmarks.victims import victim_physics
 from mjx_attack import provenance, reference
 from mjx_attack.compaction import Compaction
 from mjx_attack.envs import make_env
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.fitness import make_fitness
 from mjx_attack.physics import DEFAULT_PHYSICS
 from mjx_attack.policies import load_policy
 from mjx_attack.robots import paper_population, robot_names

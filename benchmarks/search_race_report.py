@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.fitness import make_fitness
 
 HELD_OUT_SEED = 1_000_003  # never a search seed
 HELD_OUT_CHUNK = 24_000  # rollouts stepped at once when scoring (bounds GPU memory)

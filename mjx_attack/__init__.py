@@ -13,7 +13,8 @@ _compat.import_mjx_quietly()  # before the modules below import mujoco.mjx, whic
 
 from mjx_attack.compaction import Compaction
 from mjx_attack.envs import ENV_NAMES, RewardConfig, actuator_names, check_env, env_names, make_env, register_env
-from mjx_attack.evaluate import Evaluation, evaluate_perturbations, make_fitness
+from mjx_attack.evaluate import Evaluation, evaluate_perturbations
+from mjx_attack.fitness import make_fitness
 from mjx_attack.perturb import perturb_action, project, sample_uniform, validate_epsilon
 from mjx_attack.policies import LoadedPolicy, load_policy, policy_physics
 from mjx_attack.search import (METHODS, Budget, DEConfig, FDConfig, RandomSearchConfig, SearchMethod,

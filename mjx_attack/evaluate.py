@@ -121,7 +121,8 @@ def check_policy(env: Env, policy: Policy) -> None:
     )
 
 
-def _validate_sizes(num_rollouts: int, horizon: int, chunk_size: int | None) -> None:
+def check_sizes(num_rollouts: int, horizon: int, chunk_size: int | None) -> None:
+  """ValueError unless M, T and the chunk size (None: one chunk) are integers >= 1."""
   if not isinstance(num_rollouts, int) or num_rollouts < 1:
     raise ValueError(f"num_rollouts (M) must be an integer >= 1, got {num_rollouts!r}")
   if not isinstance(horizon, int) or horizon < 1:
@@ -318,7 +319,7 @@ def evaluate_perturbations(
 
   A pure function of its array arguments: callers may ``jax.jit`` it (with
   ``env``, ``policy`` and the keyword sizes static, e.g. through
-  :func:`make_fitness`), vmap it or call it inside their own scan.
+  :func:`mjx_attack.fitness.make_fitness`), vmap it or call it inside their own scan.
 
   Args:
     key: PRNG key for the initial states.
@@ -354,7 +355,7 @@ def evaluate_perturbations(
   Returns:
     An :class:`Evaluation` with [P] means and [P, M] per-rollout results.
   """
-  _validate_sizes(num_rollouts, horizon, chunk_size)
+  check_sizes(num_rollouts, horizon, chunk_size)
   deltas = validate_perturbations(deltas, env.action_size)
   flat_deltas, reset_keys = episodes(key, deltas, num_rollouts, common_random_numbers)
   return _evaluate_episodes(env, policy, flat_deltas, reset_keys, _candidate_policies(policy_index, deltas.shape[0]),
@@ -373,7 +374,7 @@ def _evaluate_episodes(env: Env, policy, flat_deltas: jax.Array, reset_keys: jax
                        mesh: Mesh | None) -> Evaluation:
   """The :class:`Evaluation` of P candidates' P·M episodes (candidate-major rows: flat δ, reset keys), each
   candidate acting with policy ``policy_index`` [P]."""
-  _check_compaction(policy, compaction)
+  check_compaction(policy, compaction)
   num_candidates = flat_deltas.shape[0] // num_rollouts
   rows = (flat_deltas, reset_keys, jnp.repeat(policy_index, num_rollouts))
   tracing = any(isinstance(x, jax.core.Tracer) for x in rows)
@@ -399,7 +400,7 @@ def evaluate_from_starts(env: Env, policy: Policy | PolicyLanes, deltas: jax.Arr
   re-score rollouts of the policy ``policy_index`` [P] names in a :class:`PolicyLanes`)."""
   per_candidate = len(key_batch_shape(reset_keys)) == 2
   num_rollouts = int(reset_keys.shape[1 if per_candidate else 0])
-  _validate_sizes(num_rollouts, horizon, chunk_size)
+  check_sizes(num_rollouts, horizon, chunk_size)
   deltas = validate_perturbations(deltas, env.action_size)
   if per_candidate:
     if reset_keys.shape[0] != deltas.shape[0]:
@@ -412,7 +413,8 @@ def evaluate_from_starts(env: Env, policy: Policy | PolicyLanes, deltas: jax.Arr
                             horizon=horizon, chunk_size=chunk_size, compaction=compaction, mesh=mesh)
 
 
-def _check_compaction(policy, compaction: Compaction | None) -> None:
+def check_compaction(policy: Policy | PolicyLanes, compaction: Compaction | None) -> None:
+  """ValueError for compaction with several policies in one batch (it reorders the episodes)."""
   if compaction is not None and isinstance(policy, PolicyLanes) and len(policy.policies) > 1:
     raise ValueError("compaction moves episodes within the batch and cannot carry each one's policy; "
                      "score several policies without compaction")
@@ -433,90 +435,6 @@ def join_evaluations(parts: list[Evaluation]) -> Evaluation:
   joined = jax.tree.map(lambda *arrays: np.concatenate([np.asarray(a) for a in arrays], axis=1), *per_rollout)
   mean = np.where(np.any(joined.diverged, axis=1), np.nan, np.mean(joined.returns, axis=1)).astype(np.float32)
   return joined.replace(mean_return=mean)
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Fitness:
-  """The evaluator closed over a robot, a policy and sizes: ``fitness(key, deltas) -> Evaluation``.
-
-  Made by :func:`make_fitness`. It carries its sizes, which
-  :func:`mjx_attack.search.run_search` reads to count rollouts and env steps,
-  and the devices it splits rollouts over, where the search places its state.
-
-  Attributes:
-    env, policy: the robot and the deterministic victim.
-    num_rollouts: M, rollouts per candidate.
-    horizon: T, steps per rollout.
-    mesh: the devices the rollouts are split over.
-    common_random_numbers, chunk_size, compaction: as :func:`evaluate_perturbations`.
-    lane_policies: for :meth:`score_lanes` with a :class:`PolicyLanes`: the policy of each search lane
-      (default: the first for every lane).
-  """
-
-  env: Env
-  policy: Policy | PolicyLanes
-  num_rollouts: int
-  horizon: int
-  mesh: Mesh
-  common_random_numbers: bool = True
-  chunk_size: int | None = None
-  compaction: Compaction | None = None
-  lane_policies: tuple[int, ...] | None = None
-
-  def __call__(self, key: jax.Array, deltas: jax.Array) -> Evaluation:
-    return evaluate_perturbations(
-        key, self.env, self.policy, deltas, num_rollouts=self.num_rollouts, horizon=self.horizon,
-        common_random_numbers=self.common_random_numbers, chunk_size=self.chunk_size, compaction=self.compaction,
-        mesh=self.mesh)
-
-  def score_lanes(self, keys: jax.Array, deltas: jax.Array) -> Evaluation:
-    """L searches' candidates in one batch: lane l's B rows of ``deltas`` [L·B, N_a] on the episodes that
-    ``fitness(keys[l], its rows)`` would step (so a lane scores as it would alone), against policy
-    ``lane_policies[l]``. Returns the :class:`Evaluation` of all L·B candidates, lane-major."""
-    count = keys.shape[0]
-    deltas = validate_perturbations(deltas, self.env.action_size)
-    per_lane = deltas.reshape((count, -1) + deltas.shape[1:])  # [L, B, N_a]
-    flat_deltas, reset_keys = jax.vmap(
-        lambda key, lane: episodes(key, lane, self.num_rollouts, self.common_random_numbers))(keys, per_lane)
-    lanes = self.lane_policies if self.lane_policies is not None else (0,) * count
-    if len(lanes) != count:
-      raise ValueError(f"the fitness has {len(lanes)} lane policies, the search {count} lanes")
-    policy_index = jnp.repeat(jnp.asarray(lanes, jnp.int32), per_lane.shape[1])
-    return _evaluate_episodes(self.env, self.policy, flat_deltas.reshape((-1,) + flat_deltas.shape[2:]),
-                              reset_keys.reshape((-1,) + reset_keys.shape[2:]), policy_index,
-                              num_rollouts=self.num_rollouts, horizon=self.horizon, chunk_size=self.chunk_size,
-                              compaction=self.compaction, mesh=self.mesh)
-
-
-def make_fitness(
-    env: Env,
-    policy: Policy,
-    *,
-    num_rollouts: int,
-    horizon: int,
-    common_random_numbers: bool = True,
-    chunk_size: int | None = None,
-    compaction: Compaction | None = None,
-    mesh: Mesh | None = None,
-    lane_policies: tuple[int, ...] | None = None,
-) -> Fitness:
-  """The evaluator closed over a robot, a policy and sizes: a :class:`Fitness`, ``fitness(key, deltas)``.
-
-  Checks the policy against the env once, here, so a mismatched action size is
-  a clear error before anything is compiled. ``mesh`` (default: every visible
-  device) is fixed here. ``policy`` may be a :class:`PolicyLanes`, with
-  ``lane_policies`` naming each search lane's policy (:meth:`Fitness.score_lanes`).
-  """
-  _validate_sizes(num_rollouts, horizon, chunk_size)
-  check_policy(env, policy)
-  if lane_policies is not None:
-    lane_policies = tuple(int(i) for i in lane_policies)
-    available = len(policy.policies) if isinstance(policy, PolicyLanes) else 1
-    if not lane_policies or not all(0 <= i < available for i in lane_policies):
-      raise ValueError(f"lane_policies must name policies 0 … {available - 1}, got {lane_policies!r}")
-  _check_compaction(policy, compaction)
-  return Fitness(env, policy, num_rollouts, horizon, sharding.resolve_mesh(mesh), common_random_numbers, chunk_size,
-                 compaction, lane_policies)
 
 
 def summarize(evaluation: Evaluation, index: int = 0) -> dict:

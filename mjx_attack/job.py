@@ -30,8 +30,8 @@ import numpy as np
 from mjx_attack import checkpoint, provenance, results, sharding
 from mjx_attack.compaction import COMPACTED, PLAIN, Compaction, CompactionPolicy
 from mjx_attack.envs import actuator_names, make_env
-from mjx_attack.evaluate import (Evaluation, Fitness, evaluate_from_starts, join_evaluations, key_batch_shape,
-                                 make_fitness, summarize)
+from mjx_attack.evaluate import Evaluation, evaluate_from_starts, join_evaluations, key_batch_shape, summarize
+from mjx_attack.fitness import Fitness, make_fitness
 from mjx_attack.policies import LoadedPolicy, load_policy
 from mjx_attack.search import (Budget, ObjectiveChoice, SearchMethod, SearchResult, build_method, initial_state,
                                run_search)

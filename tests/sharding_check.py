@@ -70,7 +70,7 @@ def check_toy() -> dict:
 
 def evaluations(env, policy, meshes: list[int], **options) -> dict[int, dict]:
   """The same candidates (δ = 0 and two random) scored on each mesh size: means and per-rollout results."""
-  from mjx_attack.evaluate import make_fitness
+  from mjx_attack.fitness import make_fitness
 
   deltas = jnp.concatenate([jnp.zeros((1, env.action_size)),
                             jax.random.uniform(jax.random.PRNGKey(3), (NUM_CANDIDATES - 1, env.action_size),
@@ -98,7 +98,7 @@ def agreement(found: dict[int, dict]) -> dict:
 
 
 def search_parts(env, policy, devices: int):
-  from mjx_attack.evaluate import make_fitness
+  from mjx_attack.fitness import make_fitness
   from mjx_attack.search import DEConfig, make_de
 
   method = make_de(env.action_size, DEConfig(0.5, POPULATION))

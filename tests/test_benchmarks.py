@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from benchmarks.victims import victim, victim_physics
-from mjx_attack.evaluate import make_fitness
+from mjx_attack.fitness import make_fitness
 from mjx_attack.physics import get_physics
 from mjx_attack.policies import policy_physics
 

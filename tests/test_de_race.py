@@ -95,7 +95,7 @@ def test_on_the_ant_de_race_steps_no_more_env_steps_per_generation_than_de(ant_e
   """At these toy sizes (a random policy, T = 20) too few comparisons are decided after 10 rollouts for the
   half tier to apply, so the race steps as many rollouts as DE; what it saves at the paper's sizes is the GPU
   race's to measure. This checks its accounting on the real evaluator."""
-  from mjx_attack.evaluate import make_fitness
+  from mjx_attack.fitness import make_fitness
 
   fitness = make_fitness(ant_env, random_ant_policy, num_rollouts=20, horizon=20)
   options = {"de": {}, "de-race": {"stages": (0.5, 1.0), "tiers": (0.5, 1.0)}}  # one look: fewer compiles

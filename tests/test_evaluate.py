@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from mjx_attack.envs import make_env
-from mjx_attack.evaluate import check_policy, evaluate_perturbations, make_fitness
+from mjx_attack.evaluate import check_policy, evaluate_perturbations
+from mjx_attack.fitness import make_fitness
 from mjx_attack.perturb import perturb_action
 
 M, T = 3, 10

@@ -81,7 +81,8 @@ def test_bad_lanes_are_refused():
 
 def test_lanes_of_policies_score_each_lane_as_its_policy_alone(ant_env, random_ant_policy):
   """One batch, two victims: each lane's episodes score as the plain evaluator scores them for its policy."""
-  from mjx_attack.evaluate import PolicyLanes, make_fitness
+  from mjx_attack.evaluate import PolicyLanes
+  from mjx_attack.fitness import make_fitness
   from mjx_attack.policies import init_random_policy
 
   other = init_random_policy(jax.random.PRNGKey(8), ant_env)

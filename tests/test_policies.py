@@ -92,7 +92,7 @@ def test_shipped_ant_policy_loads_and_walks(ant_env):
   victim = load_policy("ant", ant_env)
   assert (victim.observation_size, victim.action_size) == (27, 8)
   assert victim.metadata["env"] == "ant"
-  from mjx_attack.evaluate import make_fitness
+  from mjx_attack.fitness import make_fitness
 
   evaluation = jax.jit(make_fitness(ant_env, victim.policy, num_rollouts=2, horizon=40))(
       jax.random.PRNGKey(0), jnp.zeros((1, 8)))
@@ -106,7 +106,7 @@ def test_shipped_humanoid_policy_loads_and_walks():
   victim = load_policy("humanoid", env)
   assert (victim.observation_size, victim.action_size) == (244, 17)
   assert victim.metadata["env"] == "humanoid"
-  from mjx_attack.evaluate import make_fitness
+  from mjx_attack.fitness import make_fitness
 
   evaluation = jax.jit(make_fitness(env, victim.policy, num_rollouts=2, horizon=30))(
       jax.random.PRNGKey(0), jnp.zeros((1, 17)))

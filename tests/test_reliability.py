@@ -55,7 +55,8 @@ import mjx_attack
 from mjx_attack import checkpoint, provenance
 from mjx_attack.job import RESCORE_STREAM, attack_identity, load_victim
 from mjx_attack.envs import make_env
-from mjx_attack.evaluate import Evaluation, make_fitness
+from mjx_attack.evaluate import Evaluation
+from mjx_attack.fitness import make_fitness
 from mjx_attack.perturb import validate_epsilon, validate_perturbations
 from mjx_attack.policies import _checkpoint_dir, load_policy, resolve_policy_path
 from mjx_attack.run import build_parser, main, spec_from_args

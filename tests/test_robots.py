@@ -19,7 +19,8 @@ from brax.io import mjcf
 from mjx_attack.envs import (ENV_NAMES, actuator_names, check_env, env_names, make_env, register_env,
                              unregister_env)
 from mjx_attack.envs.base import AbstractObservationSize, PhysicsMixin
-from mjx_attack.evaluate import evaluate_perturbations, make_fitness
+from mjx_attack.evaluate import evaluate_perturbations
+from mjx_attack.fitness import make_fitness
 from mjx_attack.policies import load_policy
 from mjx_attack.search import Budget, make_method, run_search
 

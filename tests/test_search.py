@@ -130,7 +130,7 @@ def test_budgets_and_history():
   def objective(key, x):
     return jnp.sum(x**2, 1)
 
-  objective.num_rollouts, objective.horizon = 30, 50  # the sizes an evaluator (evaluate.Fitness) carries
+  objective.num_rollouts, objective.horizon = 30, 50  # the sizes an evaluator (fitness.Fitness) carries
   result = run_search(method, objective, jax.random.PRNGKey(0), Budget(max_rollouts=10 * 30 * 7),
                       generations_per_chunk=4)
   assert len(result.history["generation"]) == 7  # 10 candidates × 30 rollouts per generation

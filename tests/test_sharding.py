@@ -70,7 +70,7 @@ def test_one_device_mesh_adds_no_sharding(ant_env, random_ant_policy):
   rows = lambda x: x * 2.0
   assert sharding.shard_rollouts(rows, one) is rows
   assert sharding.replicate({"x": 1}, one) == {"x": 1}
-  from mjx_attack.evaluate import make_fitness
+  from mjx_attack.fitness import make_fitness
 
   fitness = make_fitness(ant_env, random_ant_policy, num_rollouts=2, horizon=2)  # default mesh: the one CPU device
   assert fitness.mesh.size == 1

@@ -28,7 +28,8 @@ import jax
 import numpy as np
 
 from mjx_attack import job
-from mjx_attack.evaluate import PolicyLanes, make_fitness, summarize
+from mjx_attack.evaluate import PolicyLanes, summarize
+from mjx_attack.fitness import make_fitness
 from mjx_attack.policies import load_policy, training_physics
 from mjx_attack.experiments.searches import Stalled, history_fields, sweep_search, unit_search
 from mjx_attack.experiments.sizes import COMPARE_EPSILON, COMPARE_METHODS, EPSILONS, RobotScale

@@ -28,7 +28,7 @@ __all__ = [
     "BestSoFar", "Budget", "DEConfig", "DERaceConfig", "DEState", "EvosaxConfig", "FDConfig", "FDState",
     "LanesState", "METHODS", "Objective", "ObjectiveChoice", "RandomSearchConfig", "RandomSearchState",
     "SearchMethod", "SearchResult", "SweepState", "build_method", "config_from_json", "config_name",
-    "config_to_json", "initial_state", "lane_history", "make_chunk", "make_de", "make_de_race", "make_evosax", "make_fd", "make_lanes", "make_method",
-    "make_random_search", "make_sweep", "method_config", "method_options", "objective_sizes", "run_search",
-    "sanitize_fitness",
+    "config_to_json", "initial_state", "lane_history", "make_chunk", "make_de", "make_de_race", "make_evosax",
+    "make_fd", "make_lanes", "make_method", "make_random_search", "make_sweep", "method_config", "method_options",
+    "objective_sizes", "run_search", "sanitize_fitness",
 ]

@@ -40,7 +40,7 @@ rollouts.
 
 The objective must give per-rollout returns (``returns`` [B, m], as
 :class:`mjx_attack.evaluate.Evaluation` does) and be resizable to m rollouts (a
-dataclass with a ``num_rollouts`` field, as :class:`mjx_attack.evaluate.Fitness`
+dataclass with a ``num_rollouts`` field, as :class:`mjx_attack.fitness.Fitness`
 is, or an object with ``with_rollouts(m)``).
 """
 
@@ -171,7 +171,7 @@ def _resized(objective, num_rollouts: int):
   if dataclasses.is_dataclass(objective) and "num_rollouts" in {f.name for f in dataclasses.fields(objective)}:
     return dataclasses.replace(objective, num_rollouts=num_rollouts)
   raise ValueError("de-race needs an objective it can resize (a dataclass with a num_rollouts field, such as "
-                   "mjx_attack.evaluate.Fitness, or one with with_rollouts(m))")
+                   "mjx_attack.fitness.Fitness, or one with with_rollouts(m))")
 
 
 def _score_stage(objective, key, deltas: jax.Array, num_rollouts: int):

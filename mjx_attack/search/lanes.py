@@ -6,7 +6,7 @@ lanes share the run's keys, every lane here is the search it would be alone: lan
 :func:`~mjx_attack.search.run_search` gives it the keys, budget and stop that
 ``run_search(method, objective, keys[l], budgets[l])`` would, scoring its candidates on the same episodes
 (the objective's ``score_lanes(keys [L], candidates [L·B, D])``, e.g.
-:meth:`mjx_attack.evaluate.Fitness.score_lanes`). So a lane's result equals its search run alone, up to the
+:meth:`mjx_attack.fitness.Fitness.score_lanes`). So a lane's result equals its search run alone, up to the
 batch layout's floating-point noise.
 
     lanes = make_lanes(make_fd(8, FDConfig(0.5)), 3)

@@ -90,7 +90,7 @@ def objective_sizes(objective: Objective) -> tuple[int, int]:
 
 
 def objective_mesh(objective: Objective, mesh: Mesh | None = None) -> Mesh:
-  """``mesh``, else the objective's own (a :class:`~mjx_attack.evaluate.Fitness` has one), else every device."""
+  """``mesh``, else the objective's own (a :class:`~mjx_attack.fitness.Fitness` has one), else every device."""
   return sharding.resolve_mesh(mesh if mesh is not None else getattr(objective, "mesh", None))
 
 
