@@ -163,6 +163,13 @@ def _deep_race(contestant: str, cap_s: float = DEEP_RACE_CAP_S, out: str = "{sta
   return _race("--contestants", contestant, "--no-merge", "--cap-s", f"{cap_s:g}", out=out)
 
 
+def _cold(stage_name: str) -> tuple[tuple[str, str], ...]:
+  """A JAX compilation cache of the stage's own, empty when it starts: its contestant compiles cold whatever
+  the carried cache holds."""
+  folder = "{scratch}/cold-jax-" + stage_name
+  return (("MJX_ATTACK_CACHE", folder), ("JAX_COMPILATION_CACHE_DIR", folder))
+
+
 def _deep_race_check(state: Path) -> str | None:
   race = read_json(state / "race-deep" / "search_race.json")
   from benchmarks.search_race_report import headline_line
@@ -171,8 +178,15 @@ def _deep_race_check(state: Path) -> str | None:
 
 
 CLAIMS = ("reproduce-claims-ant", "reproduce-claims-humanoid")
+# MuJoCo Warp builds its kernels at a machine's first execution, inside the search seconds of whichever
+# contestant runs first. The prime builds them into the carried Warp cache (compiling in a JAX cache of its own),
+# so every cold contestant starts alike: Warp's kernels built, as on any machine that ran the engine once, XLA cold.
+DEEP_RACE_PRIME = Stage("race-deep-prime", (_deep_race("engine", 5, out="{scratch}/race-deep-kernels"),), 150,
+                        needs=CLAIMS, env=_cold("race-deep-prime"))
 DEEP_RACE = [
-    *[Stage(f"race-deep-{c}", (_deep_race(c),), DEEP_RACE_CAP_S + 60, needs=CLAIMS) for c in DEEP_RACE_ENGINE],
+    DEEP_RACE_PRIME,
+    *[Stage(f"race-deep-{c}", (_deep_race(c),), DEEP_RACE_CAP_S + 60, needs=(*CLAIMS, DEEP_RACE_PRIME.name),
+            env=_cold(f"race-deep-{c}")) for c in DEEP_RACE_ENGINE],
     *[Stage(f"race-deep-{c}-warm", (_deep_race(c, 5, out="{scratch}/race-deep-prime"), _deep_race(f"{c}_warm")),
             DEEP_RACE_CAP_S + 120, needs=CLAIMS, env=WARM_CACHE) for c in DEEP_RACE_ENGINE[:2]],
     Stage("race-deep-scipy", (_deep_race("scipy", 420),), 480, needs=CLAIMS),
@@ -308,8 +322,8 @@ def run_plan(stages: list[Stage], state: Path, *, budget_s: float, deadline_s: f
 
 
 def redo(state: Path, names: list[str], stages: list[Stage]) -> None:
-  """Marks the stages ``names`` of ``state`` to run again: status 'to run', failures 0; their earlier runs and
-  GPU seconds stay in the record. Raises ValueError for a name that is not one of ``stages``."""
+  """Marks the stages ``names`` of ``state`` to run again: status 'to run', failures 0, no estimate (the next run
+  makes its own); their earlier runs and GPU seconds stay in the record. Raises ValueError for a name that is not one of ``stages``."""
   known = [stage.name for stage in stages]
   unknown = [name for name in names if name not in known]
   if unknown:
@@ -318,6 +332,8 @@ def redo(state: Path, names: list[str], stages: list[Stage]) -> None:
   for name in names:
     entry = record.setdefault(name, {"status": "to run", "failures": 0, "gpu_s": 0.0, "runs": []})
     entry.update(status="to run", failures=0)
+    entry.pop("estimate_s", None)  # the next run records its own, beside the GPU seconds spent before it
+    entry.pop("spent_before_estimate_s", None)
   _write_json(state / RECORD, record)
 
 

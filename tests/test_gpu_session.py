@@ -48,6 +48,19 @@ def test_every_command_of_every_plan_parses(command, tmp_path, monkeypatch, caps
       assert Path(arg).is_relative_to(tmp_path), arg
 
 
+def test_every_cold_contestant_of_the_deep_race_starts_alike(tmp_path):
+  """Warp's kernels are built by the prime before any cold contestant; each compiles in a JAX cache of its own."""
+  stages = {s.name: s for s in gpu_session.DEEP_RACE}
+  cold = [f"race-deep-{c}" for c in gpu_session.DEEP_RACE_ENGINE]
+  assert gpu_session.DEEP_RACE[0].name == "race-deep-prime"
+  assert all("race-deep-prime" in stages[name].needs for name in cold)
+  caches = {name: dict(stages[name].env)["JAX_COMPILATION_CACHE_DIR"] for name in cold + ["race-deep-prime"]}
+  assert len(set(caches.values())) == len(caches)  # none shares another's, nor the carried one
+  assert all(dict(stages[name].env)["MJX_ATTACK_CACHE"] == caches[name] for name in caches)
+  assert all(gpu_session._fill(c, tmp_path, 1.0).startswith(str(tmp_path / gpu_session.SCRATCH)) for c in caches.values())
+  assert all("WARP_CACHE_PATH" not in dict(stages[name].env) for name in caches)  # Warp's stays the carried one
+
+
 def test_the_queue_runs_every_plan_in_order_and_the_reproduction_claims_first():
   plans = gpu_session.PLANS
   claims = [s for s in plans["reproduce"] if s.name in gpu_session.CLAIMS]
@@ -207,11 +220,14 @@ def test_redo_runs_a_changed_stage_again_and_keeps_its_history(tmp_path, monkeyp
   gpu_session.unpack_state(redone, tmp_path / "look")
   entry = json.loads((tmp_path / "look" / "done.json").read_text())["once"]
   assert entry["status"] == "to run" and len(entry["runs"]) == 1 and entry["gpu_s"] > 0
+  assert "estimate_s" not in entry  # the run again makes its own estimate
+  first_gpu_s = entry["gpu_s"]
   (tmp_path / "out1").mkdir()
   (redone / "state.tgz").rename(tmp_path / "out1" / "state.tgz")
   code, state = _call(tmp_path, 2, "fake", budget=5, deadline=5)
   entry = json.loads((state / "done.json").read_text())["once"]
   assert code == 0 and entry["status"] == "done" and len(entry["runs"]) == 2
+  assert entry["estimate_s"] == 0.1 and entry["spent_before_estimate_s"] == first_gpu_s
   with pytest.raises(SystemExit) as refused:  # a name the plan lacks: argparse's one line, exit 2, nothing written
     gpu_session.main(["--plan", "fake", "--redo", "twice", "--resume-from", str(tmp_path / "out0"),
                       "--out", str(tmp_path / "nothing")])
