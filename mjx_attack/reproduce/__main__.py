@@ -3,7 +3,8 @@
     python -m mjx_attack.reproduce run [--env ant humanoid] [--preset auto|cpu|paper] [--deadline-s S] [--out DIR]
                                        [--resume]
     python -m mjx_attack.reproduce report [--out DIR]
-    python -m mjx_attack.reproduce crosscheck [--env ant] [--policy-seed 0] [--episodes 200] [--out DIR] [--resume]
+    python -m mjx_attack.reproduce crosscheck [--env ant] [--policy-seed 0] [--episodes 200] [--physics converged]
+                                              [--out DIR] [--resume]
 
 ``run`` executes the units of :mod:`mjx_attack.reproduce.plan` that are not in
 ``DIR/<env>/`` yet, until the deadline (searches checkpoint and resume), and
@@ -15,7 +16,9 @@ JSON, renders Fig. 8 with MuJoCo offscreen (EGL), draws the figures and writes
 ``DIR/report.md``; it reports the units that exist and gives a claim a verdict
 only from them. ``crosscheck`` runs every re-scored δ of a policy seed again in
 MuJoCo C on the CPU (:mod:`mjx_attack.reproduce.crosscheck`), into
-``DIR/crosscheck/<env>-p<k>.json``, which ``report`` sets beside the MJX drops.
+``DIR/crosscheck/<env>-p<k>.json``, which ``report`` sets beside the MJX drops; with ``--physics`` another
+solve (the victims' training solve, say) into ``<env>-p<k>-<physics>.json``, which ``report`` sets beside
+the drops that do not agree, to tell the solve's part of a difference from the engine's.
 """
 
 from __future__ import annotations
