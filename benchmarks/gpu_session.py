@@ -322,8 +322,9 @@ def run_plan(stages: list[Stage], state: Path, *, budget_s: float, deadline_s: f
 
 
 def redo(state: Path, names: list[str], stages: list[Stage]) -> None:
-  """Marks the stages ``names`` of ``state`` to run again: status 'to run', failures 0, no estimate (the next run
-  makes its own); their earlier runs and GPU seconds stay in the record. Raises ValueError for a name that is not one of ``stages``."""
+  """Marks the stages ``names`` of ``state`` to run again: status 'to run', failures 0, no estimate (the next
+  run makes its own); their earlier runs and GPU seconds stay in the record. Raises ValueError for a name that
+  is not one of ``stages``."""
   known = [stage.name for stage in stages]
   unknown = [name for name in names if name not in known]
   if unknown:

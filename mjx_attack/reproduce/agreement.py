@@ -29,7 +29,6 @@ CONFIDENCE = 0.95
 RESAMPLES = 2000
 BOOTSTRAP_SEED = 0  # fixed: the report's intervals do not change from one rendering to the next
 MARGIN = 0.05  # points of |R0|: F1 calls two methods comparable within 5 % of the unattacked return
-VERDICTS = ("agree", "unclear", "disagree")
 
 
 def _drop_statistic(baseline: np.ndarray, attacked: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -116,6 +115,11 @@ def _interval(drop: dict) -> str:
   return f"{_percent(drop['relative_drop'])} [{_percent(drop['low'])}, {_percent(drop['high'])}]"
 
 
+def _difference_cell(d: dict) -> str:
+  """A :func:`difference` in points: 'estimate [low, high]'."""
+  return f"{_percent(d['estimate'])} [{_percent(d['low'])}, {_percent(d['high'])}]"
+
+
 def table_lines(rows: list[dict], describe) -> list[str]:
   """The side-by-side table in markdown; ``describe(label)`` names a δ ('DE ε = 0.3, search seed 1')."""
   lines = ["| δ | MJX drop % [95 % CI] | MuJoCo C drop % [95 % CI] | MJX − MuJoCo C, points [95 % CI] | "
@@ -123,7 +127,7 @@ def table_lines(rows: list[dict], describe) -> list[str]:
   for row in rows:
     d = row["difference"]
     lines.append(f"| {describe(row['label'])} | {_interval(row['mjx'])} | {_interval(row['mujoco_c'])} | "
-                 f"{_percent(d['estimate'])} [{_percent(d['low'])}, {_percent(d['high'])}] | "
+                 f"{_difference_cell(d)} | "
                  f"{row['mjx']['fall_rate']:.0%} / {row['mujoco_c']['fall_rate']:.0%} | "
                  f"{'**disagree**' if d['verdict'] == 'disagree' else d['verdict']} |")
   return lines
@@ -165,8 +169,7 @@ def solve_lines(rows: list[dict], others: list[dict], describe) -> list[str]:
       drop = drop_with_interval(scores[UNATTACKED]["returns"], scores[row["label"]]["returns"])
       beside = difference(row["mjx"], drop)
       cells.append(f"{describe(row['label'])}: {_interval(drop)} %, falls {scores[row['label']]['fall_rate']:.0%} "
-                   f"(MJX − it: {_percent(beside['estimate'])} [{_percent(beside['low'])}, "
-                   f"{_percent(beside['high'])}] points, {beside['verdict']})")
+                   f"(MJX − it: {_difference_cell(beside)} points, {beside['verdict']})")
     if cells:
       lines += [f"The same δ in MuJoCo C under `{physics['name']}` ({physics['description']}), "
                 f"{record['identity']['episodes']} episodes from the same seeds: " + "; ".join(cells) + ". Where "
